@@ -1,0 +1,1 @@
+"""Jinja2 firmware templates, shipped as package data (shapegen.firmware_templates)."""

@@ -1,0 +1,83 @@
+"""Atomic output: nothing is ever half-written (write to a temporary file, then rename)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+from .errors import UserError
+
+
+def _check_parent(path: Path, option: str) -> None:
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise UserError(f"{option}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"{option}: directory {parent} is not writable")
+
+
+def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
+                      newline: str | None = None) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same directory."""
+    path = Path(path)
+    _check_parent(path, option)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--out") -> Path:
+    path = Path(path)
+    _check_parent(path, option)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any, option: str = "--out") -> Path:
+    return write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False) + "\n", option)
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike, option: str = "--out") -> Iterator[Path]:
+    """Yield a temporary sibling directory; on success it replaces ``path`` as a whole.
+
+    On any exception the temporary directory is removed and ``path`` is left untouched,
+    so a failed render never leaves a partial output tree.
+    """
+    path = Path(path)
+    _check_parent(path, option)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{option}: {path} exists and is not a directory")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.resolve().parent))
+    try:
+        yield tmp
+        if path.exists():
+            old = path.with_name(f".{path.name}.old.{os.getpid()}")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
