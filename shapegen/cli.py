@@ -57,8 +57,13 @@ def main(argv: list[str] | None = None) -> int:
             args = apply_config(parser, argv, args)
         result = args.func(args)
     except UserError as exc:
-        sys.stderr.write(f"shapegen {getattr(exc, 'command', '') or ''}".rstrip()
-                         + f": error: {exc}\n")
+        cmd = getattr(args, "command", None) if "args" in locals() else None
+        msg = " ".join(str(exc).split())  # always one line
+        sys.stderr.write(f"shapegen{' ' + cmd if cmd else ''}: error: {msg}\n")
+        return 2
+    except OSError as exc:  # e.g. an output path that cannot be written
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"shapegen: error: {where}{exc.strerror or exc}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("shapegen: interrupted\n")

@@ -1,0 +1,49 @@
+"""Shared test fixtures: where the paper's reference tables are, and a CLI runner."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _find_reference() -> Path:
+    for base in [ROOT, *ROOT.parents]:
+        cand = base / "shared" / "reference"
+        if cand.is_dir():
+            return cand
+        cand = base.parent / "shared" / "reference"
+        if cand.is_dir():
+            return cand
+    raise RuntimeError("cannot find shared/reference next to the checkout")
+
+
+REFERENCE = _find_reference()
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    return REFERENCE
+
+
+@pytest.fixture(scope="session")
+def table4(reference_dir):
+    """The paper's Table 4 convolved command: (times_s, amplitudes)."""
+    data = np.loadtxt(reference_dir / "table_4_convolved_command.csv", delimiter=",", skiprows=1)
+    return data[:, 1], data[:, 0]
+
+
+def run_cli(*args: str, cwd=None, timeout=600) -> subprocess.CompletedProcess:
+    """Run ``python -m shapegen ARGS`` and capture its output."""
+    return subprocess.run([sys.executable, "-m", "shapegen", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=timeout)
+
+
+@pytest.fixture
+def cli():
+    return run_cli

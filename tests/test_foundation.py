@@ -1,0 +1,132 @@
+"""The shared foundation: parameter validation, shaper files, CRC, tick grid, atomic output, CLI errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from shapegen.crane import CraneParameters
+from shapegen.crc import crc16_ccitt_false, table_crc
+from shapegen.errors import UserError
+from shapegen.fileio import atomic_directory, write_text_atomic
+from shapegen.shaperdoc import is_unity_magnitude, load_shaper, parse_shaper_text, shaper_document
+from shapegen.ticks import (command_level, hold_is_safe, maneuver_toggles, min_safe_hold,
+                            quantize_to_ticks)
+
+
+def test_default_crane_matches_table1(reference_dir):
+    rows = {r.split(",")[0]: r.split(",")[1] for r in
+            (reference_dir / "table_1_crane_parameters.csv").read_text().splitlines()[1:]}
+    p = CraneParameters()
+    assert p.rho == pytest.approx(float(rows["rho"]))
+    assert p.mu == pytest.approx(float(rows["mu"]), abs=5e-5)
+    assert p.j_c == pytest.approx(float(rows["J_C"]), abs=5e-5)
+
+
+@pytest.mark.parametrize("field,value", [
+    ("hoisting_length_m", 0.0), ("hoisting_length_m", -3.0), ("hoisting_length_m", math.nan),
+    ("container_mass_kg", 0.0), ("spreader_mass_kg", math.inf), ("g", -9.81),
+    ("offset_m", 1.0),  # below a/2 = 1.2955 m: the container's top would be above the joint
+])
+def test_crane_parameters_reject_impossible_values(field, value):
+    with pytest.raises(UserError) as exc:
+        CraneParameters(**{field: value})
+    assert CraneParameters.OPTION_NAMES[field] in str(exc.value)
+
+
+def test_offset_exactly_half_height_is_allowed():
+    p = CraneParameters(offset_m=2.591 / 2)
+    assert p.gap_m == pytest.approx(0.0)
+
+
+def test_crc_check_value():
+    # The catalogued check value of CRC-16/CCITT-FALSE.
+    assert crc16_ccitt_false(b"123456789") == 0x29B1
+    # A table CRC changes when any instant changes by one tick.
+    assert table_crc([0, 188, 725]) != table_crc([0, 189, 725])
+
+
+def test_csv_and_json_shaper_round_trip(tmp_path, reference_dir):
+    t, a, _ = load_shaper(reference_dir / "table_4_convolved_command.csv")
+    assert t.size == 25 and is_unity_magnitude(a)
+    doc = shaper_document(t, a, kind="test")
+    assert doc["duration_s"] == pytest.approx(7.802)
+    assert doc["min_interval_s"] == pytest.approx(0.070)
+    t2, a2, meta = parse_shaper_text(json.dumps(doc), "x.json")
+    np.testing.assert_allclose(t2, t)
+    np.testing.assert_allclose(a2, a)
+    assert meta["kind"] == "test"
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("{not json", "not valid JSON"),
+    ("amp,time\n1,0\n", "columns"),
+    ("amplitude,time_s\n1,0.5\n", "time 0"),
+    ("amplitude,time_s\n1,0\n-1,x\n", ":3:"),
+    ("amplitude,time_s\n1,0\n-1,0.5\n1,0.2\n", "sorted"),
+])
+def test_bad_shaper_files_are_user_errors(text, needle):
+    with pytest.raises(UserError, match=needle):
+        parse_shaper_text(text, "SHAPER f.csv")
+
+
+def test_missing_shaper_file(tmp_path):
+    with pytest.raises(UserError, match="not found"):
+        load_shaper(tmp_path / "nope.csv")
+
+
+def test_quantize_rejects_merged_toggles(table4):
+    t, _ = table4
+    np.testing.assert_array_equal(quantize_to_ticks(t, 1e-3)[:4], [0, 188, 725, 822])
+    with pytest.raises(UserError, match="merges toggles"):
+        quantize_to_ticks(t, 0.1)   # 7.004 and 7.074 s share a 100 ms tick
+
+
+def test_min_safe_hold_against_brute_force(table4):
+    """The interval formula for reverse-motion-free holds agrees with evaluating the command."""
+    t, a = table4
+    t_min = min_safe_hold(t)
+    grid = np.linspace(0, 10, 20001)
+    for hold in np.arange(0.0105, 8.5, 0.0173):
+        mt, ma = maneuver_toggles(t, a, hold)
+        level = command_level(mt, ma, grid)
+        in_01 = bool(np.all((np.abs(level) < 1e-9) | (np.abs(level - 1) < 1e-9)))
+        assert in_01 == hold_is_safe(t, hold), hold
+        if hold >= t_min:
+            assert in_01
+    # any hold ending before the press transition is complete leaves {0, 1} here
+    assert t_min == pytest.approx(t[-1])
+
+
+def test_maneuver_superposition_is_press_minus_release(table4):
+    t, a = table4
+    hold = 8.0
+    mt, ma = maneuver_toggles(t, a, hold)
+    q = np.linspace(0, 20, 4001) + 1.234e-4   # off the toggle instants (no float ties)
+    expected = command_level(t, a, q) - command_level(t, a, q - hold)
+    np.testing.assert_allclose(command_level(mt, ma, q), expected)
+
+
+def test_atomic_directory_leaves_nothing_on_failure(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError):
+        with atomic_directory(out) as d:
+            (d / "half.c").write_text("int x;")
+            raise RuntimeError("boom")
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_write_into_missing_directory_is_user_error(tmp_path):
+    with pytest.raises(UserError, match="does not exist"):
+        write_text_atomic(tmp_path / "no" / "f.json", "{}", "--out")
+
+
+def test_cli_usage_error_is_one_line(cli):
+    r = cli("no-such-command")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in r.stderr
