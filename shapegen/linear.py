@@ -197,3 +197,72 @@ def dimensionless_impulse_response(tau, rho: float, mu: float, j_c: float):
     tau = np.asarray(tau, dtype=float)
     s1, s2 = np.sin(om1 * tau) / om1, np.sin(om2 * tau) / om2
     return cp1 * s1 + cp2 * s2, ct1 * s1 + ct2 * s2
+
+
+# ---------------------------------------------------------------------------------------------
+# §2.3 Operational validity of the small-angle model (Figure 4)
+# ---------------------------------------------------------------------------------------------
+SMALL_ANGLE_LIMIT_DEG = 10.0   # eq. (11)
+
+
+def impulse_peak_angles(rho, mu, j_c):
+    """Peak |φ|, |θ| (rad) of the response to the normalised unit impulse u = δ(τ).
+
+    Each response is c₁ sin(Ω₁τ)/Ω₁ + c₂ sin(Ω₂τ)/Ω₂ with incommensurate Ω₁, Ω₂, whose
+    supremum over τ ≥ 0 is |c₁|/Ω₁ + |c₂|/Ω₂ (the two phases come arbitrarily close to
+    aligning). That closed form is the peak of an observation window long enough for that to
+    happen, and an upper bound for any window; it keeps the map exact and fully vectorised.
+    """
+    om1, om2, cp1, cp2, ct1, ct2 = dimensionless_impulse_coefficients(rho, mu, j_c)
+    return np.abs(cp1) / om1 + np.abs(cp2) / om2, np.abs(ct1) / om1 + np.abs(ct2) / om2
+
+
+@dataclass(frozen=True)
+class ValidityMap:
+    """The small-angle validity region over (ρ, μ) (Figure 4); arrays are [len(mu), len(rho)]."""
+
+    rho: np.ndarray
+    mu: np.ndarray
+    phi_max_deg: np.ndarray
+    theta_max_deg: np.ndarray
+    limit_deg: float
+
+    @property
+    def valid(self) -> np.ndarray:
+        return (self.phi_max_deg <= self.limit_deg) & (self.theta_max_deg <= self.limit_deg)
+
+    def boundary_rho(self) -> np.ndarray:
+        """Smallest ρ of the grid from which the criterion holds, per μ (NaN if none)."""
+        ok = self.valid
+        first = np.argmax(ok, axis=1)
+        return np.where(ok.any(axis=1), self.rho[first], np.nan)
+
+    def rows(self) -> list[dict]:
+        return [{"rho": float(r), "mu": float(m), "phi_max_deg": float(self.phi_max_deg[i, j]),
+                 "theta_max_deg": float(self.theta_max_deg[i, j]), "valid": bool(self.valid[i, j])}
+                for i, m in enumerate(self.mu) for j, r in enumerate(self.rho)]
+
+
+def small_angle_validity(rho, mu, container_height_m: float = 2.591,
+                         container_width_m: float = 2.438, length_range_m=(5.0, 40.0),
+                         offset_range_m=(0.5, 4.0), limit_deg: float = SMALL_ANGLE_LIMIT_DEG,
+                         offset_samples: int = 32) -> ValidityMap:
+    """Figure 4: where max |φ|, |θ| ≤ 10° under the unit (normalised) trolley impulse.
+
+    A point (ρ, μ) stands for every physical crane with ℓ/R = ρ inside the paper's scan
+    (ℓ 5…40 m, R 0.5…4 m); J_C = (a² + d²)/(12 R²) differs among them, so the point is valid
+    only if the criterion holds for all of them (worst case over ``offset_samples`` values of R
+    spanning the admissible interval [max(R_lo, ℓ_lo/ρ), min(R_hi, ℓ_hi/ρ)]). Points with no
+    admissible R use the nearest R bound.
+    """
+    rho = np.asarray(rho, dtype=float).ravel()
+    mu = np.asarray(mu, dtype=float).ravel()
+    r_lo = np.maximum(offset_range_m[0], length_range_m[0] / rho)
+    r_hi = np.minimum(offset_range_m[1], length_range_m[1] / rho)
+    r_hi = np.maximum(r_hi, r_lo)
+    s = np.linspace(0.0, 1.0, offset_samples)
+    r = r_lo[:, None] * (r_hi / r_lo)[:, None] ** s[None, :]           # [rho, sample], log-spaced
+    j_c = container_j_c(r, container_height_m, container_width_m)
+    phi, theta = impulse_peak_angles(rho[None, :, None], mu[:, None, None], j_c[None, :, :])
+    return ValidityMap(rho, mu, np.degrees(phi.max(axis=-1)), np.degrees(theta.max(axis=-1)),
+                       float(limit_deg))

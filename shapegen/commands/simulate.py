@@ -1,0 +1,63 @@
+"""``shapegen simulate [SHAPER] --length L1,... --offset R1,...``: residual sway of the test maneuver
+on the nonlinear multibody model, unshaped and shaped."""
+
+from __future__ import annotations
+
+import sys
+
+from ._common import positive_float
+from ._common import add_crane_options, add_standard_options
+from .sweep import grid_from_args
+
+COLUMNS = ("length_m", "offset_m", "unshaped_pp_m", "shaped_pp_m", "reduction_pct")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("simulate", help="press/release maneuver on the multibody model over a grid",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("shaper", nargs="?", metavar="SHAPER",
+                   help="shaper document (JSON) or CSV amplitude,time_s; omitted: unshaped only")
+    p.add_argument("--length", metavar="L1,L2,...", help="hoisting lengths ℓ (m), comma-separated")
+    p.add_argument("--offset", metavar="R1,R2,...", help="offsets R (m), comma-separated")
+    p.add_argument("--distance", default="16", metavar="M", help="travel distance (default 16 m)")
+    p.add_argument("--speed", default="2", metavar="M/S", help="trolley speed (default 2 m/s)")
+    p.add_argument("--hold", default="20", metavar="S",
+                   help="observation window after the trolley stops (default 20 s)")
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="processes (default: 2 cores)")
+    p.add_argument("--csv", metavar="FILE", help="also write the rows as a CSV table")
+    p.add_argument("--plot", metavar="FILE", help="also write the residual maps as a PNG (paper Figure 11)")
+    add_crane_options(p)
+    add_standard_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..envelope import simulate_sweep
+    base, lengths, offsets = grid_from_args(args)
+    distance = positive_float("--distance", args.distance)
+    speed = positive_float("--speed", args.speed)
+    hold = positive_float("--hold", args.hold)
+    times = amps = None
+    if args.shaper:
+        from ..shaperdoc import load_shaper
+        times, amps, _meta = load_shaper(args.shaper, "SHAPER")
+    rows = simulate_sweep(base, lengths, offsets, times, amps, distance, speed, hold,
+                          workers=args.workers, progress=True)
+    if args.csv:
+        from ..envelope import write_rows_csv
+        write_rows_csv(args.csv, rows, COLUMNS)
+    if args.plot:
+        from ..dynplots import plot_residual_maps
+        plot_residual_maps(rows, args.plot)
+    if args.json:
+        from ..cli import emit_json
+        emit_json({"rows": rows})
+    else:
+        print(f"maneuver: {distance:g} m at {speed:g} m/s, {hold:g} s observed after the stop"
+              + (f", shaper {args.shaper}" if args.shaper else ", unshaped"))
+        print(f"{'ℓ [m]':>8} {'R [m]':>8} {'unshaped pp [m]':>16} {'shaped pp [m]':>14} {'reduction':>10}")
+        for r in rows:
+            s = "" if r["shaped_pp_m"] is None else f"{r['shaped_pp_m']:14.5f}"
+            red = "" if r["reduction_pct"] is None else f"{r['reduction_pct']:9.2f}%"
+            print(f"{r['length_m']:8.3f} {r['offset_m']:8.3f} {r['unshaped_pp_m']:16.5f} {s:>14} {red:>10}")
+    return 0
