@@ -1,0 +1,635 @@
+"""The whole job in one pipeline: envelope → bands → commands → maneuvers → firmware → emulation → report.
+
+``shapegen demo`` runs, for one configured crane or lab rig (the paper's Panamax crane by
+default):
+
+1. the payload's modes over the operating envelope, linear and multibody → the two bands;
+2. the paper's convolved UM-EI command and shapegen's configured (band-guaranteed) command side
+   by side: toggles, duration, shortest interval, worst V per band, before and after the tick;
+3. the nonlinear maneuver sweep (16 m at 2 m/s on the crane) for both → residual table;
+4. rendering both firmware targets and building the PSoC one (sizes, ISR cost vs an FIR);
+5. emulating both targets with realistic disturbances, and a small Monte Carlo;
+6. ``DIR/report.html`` (self-contained) with the PNGs, CSVs, ``results.json``, VCD and the
+   rendered firmware trees.
+
+Each step calls the module that owns the work (dynamics, shapers, firmware, emulator); this
+module only sequences them, keeps their numbers in one JSON document and lays out the report.
+A step whose module is not available says so in the report and in ``results.json``
+(``"status": "unavailable"``) instead of showing numbers that were not computed. Everything
+is seeded, so two runs with one configuration give identical ``results.json`` apart from
+``timing_s``.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import io
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import __version__
+from .config import Config
+from .errors import UserError
+from .fileio import atomic_directory, write_json_atomic, write_text_atomic
+from .report import Num, Report, Section
+
+RESULTS_FORMAT = "shapegen.demo/1"
+V_GRID_POINTS = 4001          # dense frequency grid for "worst V in the band"
+QUICK_GRID = 3                # ℓ and R points of the --quick envelope (corners and centre)
+
+
+class StepUnavailable(Exception):
+    """A step's module is not (yet) part of this installation: reported, never faked."""
+
+
+def _need(module: str, *names: str):
+    """Import ``shapegen.<module>`` (or ``emulator.<module>``) and return the named attributes."""
+    try:
+        mod = importlib.import_module(module if module.startswith("emulator") else f"shapegen.{module}")
+    except ModuleNotFoundError as exc:
+        raise StepUnavailable(f"module {exc.name} is not available in this installation") from None
+    missing = [n for n in names if not hasattr(mod, n)]
+    if missing:
+        raise StepUnavailable(f"{mod.__name__} has no {', '.join(missing)}")
+    out = tuple(getattr(mod, n) for n in names)
+    return out[0] if len(out) == 1 else out
+
+
+def _jsonable(x: Any) -> Any:
+    """numpy scalars/arrays → Python; non-finite floats → None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+    write_text_atomic(path, buf.getvalue())
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+@dataclass
+class Demo:
+    """One run of the pipeline into ``out`` (a fresh directory)."""
+
+    cfg: Config
+    out: Path
+    quick: bool = False
+    progress: Callable[[str], None] = lambda msg: None
+    results: dict = field(default_factory=dict)
+    report: Report | None = None
+
+    # Shared state between steps -----------------------------------------------------------
+    commands: dict = field(default_factory=dict)      # name → (times, amps, label)
+    bands_hz: list = field(default_factory=list)
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        return np.linspace(*self.cfg["envelope.hoisting_length_m"], QUICK_GRID) if self.quick \
+            else self.cfg.lengths_m
+
+    @property
+    def offsets_m(self) -> np.ndarray:
+        return np.linspace(*self.cfg["envelope.offset_m"], QUICK_GRID) if self.quick \
+            else self.cfg.offsets_m
+
+    @property
+    def tick_s(self) -> float:
+        return self.cfg["controller.tick_us"] * 1e-6
+
+    def path(self, *parts: str) -> Path:
+        p = self.out.joinpath(*parts)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def rel(self, p: Path) -> str:
+        return p.relative_to(self.out).as_posix()
+
+    # ------------------------------------------------------------------------------------
+    def run(self) -> dict:
+        cfg = self.cfg
+        self.report = Report(f"shapegen demo — {cfg['rig.name']}",
+                             "Unity-magnitude anti-sway shaping, from the payload's modes to the "
+                             "emulated firmware." + (" Quick variant (reduced grids)." if self.quick else ""))
+        self.results = {
+            "format": RESULTS_FORMAT, "shapegen_version": __version__, "quick": self.quick,
+            "config_file": str(cfg.path) if cfg.path else None, "config": cfg.as_dict(),
+            "steps": {}, "files": [], "timing_s": {},
+        }
+        self._intro()
+        steps = [("modes", "Modes over the operating envelope", self.step_modes),
+                 ("shapers", "Commands: the paper's convolved UM-EI and shapegen's design", self.step_shapers),
+                 ("maneuvers", "Nonlinear maneuver sweep", self.step_maneuvers),
+                 ("firmware", "Firmware: rendered, built, measured", self.step_firmware),
+                 ("emulation", "Emulated controllers with realistic disturbances", self.step_emulation)]
+        for i, (key, title, fn) in enumerate(steps, start=1):
+            section = self.report.section(f"{i}. {title}")
+            t0 = time.perf_counter()
+            self.progress(f"[{i}/6] {title} ...")
+            try:
+                data = fn(section) or {}
+                data = {"status": "ok", **data}
+            except StepUnavailable as exc:
+                section.unavailable(f"Step {i}", str(exc))
+                data = {"status": "unavailable", "reason": str(exc)}
+            except UserError:
+                raise
+            except Exception as exc:  # a bug in a step: report it, keep the other steps
+                tb = traceback.format_exc()
+                write_text_atomic(self.path("logs", f"step{i}_{key}.txt"), tb)
+                reason = f"{exc.__class__.__name__}: {exc} (traceback in logs/step{i}_{key}.txt)"
+                section.unavailable(f"Step {i}", f"it failed — {reason}")
+                data = {"status": "failed", "reason": reason}
+            dt = time.perf_counter() - t0
+            self.results["steps"][key] = _jsonable(data)
+            self.results["timing_s"][key] = round(dt, 3)
+            self.progress(f"[{i}/6] {title}: {data['status']} ({dt:.1f} s)")
+        self.progress("[6/6] writing report.html, results.json ...")
+        self._files_section()
+        write_json_atomic(self.path("results.json"), _jsonable(self.results))
+        self.report.write(self.path("report.html"))
+        return self.results
+
+    def _intro(self) -> None:
+        cfg = self.cfg
+        s = self.report.section("The machine")
+        src = f"configuration file {cfg.path}" if cfg.path else "the built-in default (the paper's Panamax crane)"
+        s.paragraph(f"Configuration: {src}. Every number below is also in results.json "
+                    "(each table cell carries its JSON pointer).")
+        p = "/config"
+        rows = [
+            ("container mass m", Num(cfg["payload.container_mass_kg"], "g", f"{p}/payload/container_mass_kg"), "kg"),
+            ("spreader mass m_s", Num(cfg["payload.spreader_mass_kg"], "g", f"{p}/payload/spreader_mass_kg"), "kg"),
+            ("container height a", Num(cfg["payload.container_height_m"], "g", f"{p}/payload/container_height_m"), "m"),
+            ("container width d (along travel)", Num(cfg["payload.container_width_m"], "g",
+                                                     f"{p}/payload/container_width_m"), "m"),
+            ("hoisting length ℓ", f"{cfg['envelope.hoisting_length_m'][0]:g} … "
+                                  f"{cfg['envelope.hoisting_length_m'][1]:g}", "m"),
+            ("offset R", f"{cfg['envelope.offset_m'][0]:g} … {cfg['envelope.offset_m'][1]:g}", "m"),
+            ("maneuver", f"{cfg['maneuver.distance_m']:g} m at {cfg['maneuver.trolley_speed_m_s']:g} m/s, "
+                         f"then {cfg['maneuver.settle_s']:g} s", ""),
+            ("controller tick", Num(cfg["controller.tick_us"], "d", f"{p}/controller/tick_us"), "µs"),
+        ]
+        s.table(["parameter", "value", "unit"], rows)
+
+    # ------------------------------------------------------------------------------------
+    # Step 1
+    # ------------------------------------------------------------------------------------
+    def step_modes(self, s: Section) -> dict:
+        cfg = self.cfg
+        linear_sweep, multibody_sweep = _need("envelope", "linear_sweep", "multibody_sweep")
+        base = cfg.crane()
+        lin = linear_sweep(base, self.lengths_m, self.offsets_m)
+        lin_rows = lin.rows()
+        out: dict = {"linear": {"rows": lin_rows, "bands": lin.bands(), "summary": lin.summary()}}
+        _write_csv(self.path("modes_linear.csv"), lin_rows)
+        mb = multibody_sweep(base, self.lengths_m, self.offsets_m, progress=False)
+        mb_rows = mb.rows()
+        out["multibody"] = {"rows": mb_rows, "bands": mb.bands(), "summary": mb.summary()}
+        _write_csv(self.path("modes_multibody.csv"), mb_rows)
+
+        # The bands the design must cover: configured (the paper's eqs. 21-22 by default), or the
+        # envelope's own (multibody if available), widened by the configured margin.
+        found = out["multibody"]["bands"]
+        if cfg["shaper.bands_hz"]:
+            self.bands_hz = [list(b) for b in cfg["shaper.bands_hz"]]
+            source = "configuration [shaper] bands_hz"
+        else:
+            k = cfg["shaper.band_margin_pct"] / 100.0
+            self.bands_hz = [[found["f1_hz"][0] * (1 - k), found["f1_hz"][1] * (1 + k)],
+                             [found["f2_hz"][0] * (1 - k), found["f2_hz"][1] * (1 + k)]]
+            source = "envelope" + (f" ± {cfg['shaper.band_margin_pct']:g} %" if k else "")
+        out["design_bands_hz"] = self.bands_hz
+        out["design_bands_source"] = source
+        covered = [bool(lo <= found[key][0] and found[key][1] <= hi)
+                   for (lo, hi), key in zip(self.bands_hz, ("f1_hz", "f2_hz"))]
+        out["design_bands_cover_envelope"] = covered
+
+        # Report
+        s.paragraph(f"Grid: {len(self.lengths_m)} hoisting lengths × {len(self.offsets_m)} offsets"
+                    + (" (quick)" if self.quick else "") + ". Linear: the double pendulum linearised "
+                    "from the Lagrangian (paper Appendix A). Multibody: free decay of the nonlinear "
+                    "model from a 2° perturbation, spectral peak with sub-bin interpolation.")
+        rows = []
+        for name, key in (("linear", "linear"), ("multibody", "multibody")):
+            b = out[key].get("bands")
+            if not b:
+                continue
+            rows.append([name] + [Num(b[m][j], ".5f", f"/steps/modes/{key}/bands/{m}/{j}")
+                                  for m in ("f1_hz", "f2_hz") for j in (0, 1)])
+        rows.append(["design (" + source + ")"] + [Num(self.bands_hz[i][j], ".5f", f"/steps/modes/design_bands_hz/{i}/{j}")
+                                                    for i in (0, 1) for j in (0, 1)])
+        s.table(["model", "f1 min (Hz)", "f1 max (Hz)", "f2 min (Hz)", "f2 max (Hz)"], rows,
+                caption="Mode bands over the envelope", table_id="bands")
+        for i, ok in enumerate(covered):
+            if not ok:
+                s.note(f"The design band of mode {i + 1} does not cover the frequencies found over the "
+                       f"envelope: the guarantee of step 2 does not hold everywhere.")
+        fig = self._plot_modes(lin_rows, mb_rows)
+        s.figure(fig, "f1 and f2 over the envelope (lines: linear, markers: multibody); shaded: design bands")
+        self.results["files"] += ["modes_linear.csv"] + (["modes_multibody.csv"] if mb_rows else [])
+        return out
+
+    def _plot_modes(self, lin_rows, mb_rows) -> Path:
+        plt = _plt()
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+        offsets = sorted({r["offset_m"] for r in lin_rows})
+        colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
+        for ax, key, band in zip(axes, ("f1_hz", "f2_hz"), self.bands_hz):
+            ax.axhspan(band[0], band[1], color="tab:orange", alpha=0.15, label="design band")
+            for c, r in zip(colors, offsets):
+                pts = sorted((x["length_m"], x[key]) for x in lin_rows if x["offset_m"] == r)
+                ax.plot(*zip(*pts), color=c, label=f"R = {r:.3g} m")
+                if mb_rows:
+                    pts = sorted((x["length_m"], x[key]) for x in mb_rows if x["offset_m"] == r)
+                    ax.plot(*zip(*pts), "o", mfc="none", color=c, ms=6)
+            ax.set_xlabel("hoisting length ℓ (m)")
+            ax.set_ylabel(f"{key[:2]} (Hz)")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=7)
+        axes[0].set_title("global pendular mode f1")
+        axes[1].set_title("spreader–container ringing f2")
+        p = self.path("fig_modes.png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        self.results["files"].append(self.rel(p))
+        return p
+
+    # ------------------------------------------------------------------------------------
+    # Step 2
+    # ------------------------------------------------------------------------------------
+    def step_shapers(self, s: Section) -> dict:
+        cfg = self.cfg
+        if not self.bands_hz:
+            self.bands_hz = [list(b) for b in cfg["shaper.bands_hz"]]
+        if not self.bands_hz:
+            raise StepUnavailable("no design bands: bands_hz = [] and step 1 did not produce any")
+        residual_vibration, worst_in_band = _need("sensitivity", "residual_vibration", "worst_in_band")
+        shaper_document, save_shaper, is_um = _need("shaperdoc", "shaper_document", "save_shaper",
+                                                    "is_unity_magnitude")
+        quantize_to_ticks, min_safe_hold = _need("ticks", "quantize_to_ticks", "min_safe_hold")
+        freqs = cfg["shaper.design_frequencies_hz"]
+        vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
+
+        # The paper's method: one UM-EI per design frequency, convolved (§3, Table 4).
+        um_ei = _need("shapers", "um_ei")
+        convolve = _need("convolution", "convolve")
+        factors = [um_ei(f, zeta, vtol) for f in freqs]
+        paper = _as_pair(convolve(*factors))
+        self.commands["paper"] = (*paper, f"convolved UM-EI at {', '.join(f'{f:g}' for f in freqs)} Hz")
+
+        # shapegen's configured command (band-guaranteed by default).
+        missing = None
+        try:
+            t0 = time.perf_counter()
+            t, a, label, design_report = self._configured_command(paper, convolve)
+            design_s = time.perf_counter() - t0
+            self.commands["shapegen"] = (np.asarray(t, float), np.asarray(a, float), label)
+        except StepUnavailable as exc:
+            missing = str(exc)
+            s.unavailable("shapegen's configured command", missing)
+
+        out: dict = {"bands_hz": self.bands_hz, "vtol": vtol, "damping": zeta,
+                     "tick_s": self.tick_s, "commands": {}}
+        for name, (t, a, label) in self.commands.items():
+            tq = quantize_to_ticks(t, self.tick_s, option="[controller] tick_us") * self.tick_s
+            worst = [worst_in_band(t, a, b, zeta, V_GRID_POINTS) for b in self.bands_hz]
+            worst_q = [worst_in_band(tq, a, b, zeta, V_GRID_POINTS) for b in self.bands_hz]
+            gaps = np.diff(t)
+            doc = shaper_document(t, a, label=label, bands_hz=self.bands_hz,
+                                  worst_v_per_band=worst, worst_v_per_band_quantized=worst_q)
+            p = self.path("shapers", f"{name}.json")
+            save_shaper(p, doc)
+            _write_csv(self.path("shapers", f"{name}.csv"),
+                       [{"amplitude": int(round(x)), "time_s": f"{y:.6f}"} for x, y in zip(a, t)])
+            self.results["files"] += [self.rel(p), f"shapers/{name}.csv"]
+            out["commands"][name] = {
+                "label": label, "toggles": int(t.size), "duration_s": float(t[-1] - t[0]),
+                "min_interval_s": float(gaps.min()) if gaps.size else None,
+                "unity_magnitude": bool(is_um(a)),
+                "worst_v_per_band": worst, "worst_v_per_band_quantized": worst_q,
+                "meets_vtol": bool(max(worst_q) <= vtol + 1e-9),
+                "min_safe_hold_s": float(min_safe_hold(t)),
+                "file": self.rel(p),
+                "times_s": t.tolist(), "amplitudes": a.tolist(),
+            }
+        if missing:
+            out["commands"]["shapegen"] = {"status": "unavailable", "reason": missing}
+        else:
+            self.results["timing_s"]["shapegen_design"] = round(design_s, 3)
+        if not missing and design_report:
+            out["commands"]["shapegen"]["design_report"] = _jsonable(
+                {k: v for k, v in design_report.items() if not isinstance(v, (list, np.ndarray)) or len(v) < 200})
+
+        # Report
+        s.paragraph(f"Both commands are unity magnitude (the drive is only switched on or off). "
+                    f"Design bands: " + "; ".join(f"{lo:.4f}–{hi:.4f} Hz" for lo, hi in self.bands_hz)
+                    + f"; tolerance V ≤ {vtol:g}; minimum interval {cfg['shaper.min_interval_s']:g} s "
+                    f"for shapegen's design. V is evaluated on a {V_GRID_POINTS}-point grid per band, "
+                    f"before and after rounding the toggles to the {self.tick_s * 1e3:g} ms tick.")
+        rows = []
+        for name in self.commands:
+            c, p = out["commands"][name], f"/steps/shapers/commands/{name}"
+            rows.append([c["label"], Num(c["toggles"], "d", f"{p}/toggles"),
+                         Num(c["duration_s"], ".3f", f"{p}/duration_s"),
+                         Num(c["min_interval_s"], ".3f", f"{p}/min_interval_s")]
+                        + [Num(v, ".4f", f"{p}/worst_v_per_band/{i}") for i, v in enumerate(c["worst_v_per_band"])]
+                        + [Num(v, ".4f", f"{p}/worst_v_per_band_quantized/{i}")
+                           for i, v in enumerate(c["worst_v_per_band_quantized"])]
+                        + [c["meets_vtol"]])
+        cols = (["command", "toggles", "duration (s)", "min interval (s)"]
+                + [f"worst V band {i + 1}" for i in range(len(self.bands_hz))]
+                + [f"worst V band {i + 1} @tick" for i in range(len(self.bands_hz))] + ["meets Vtol"])
+        s.table(cols, rows, caption="The two commands side by side", table_id="commands")
+        s.figure(self._plot_commands(), "Residual vibration V(f) of both commands, design bands shaded, "
+                 "tolerance dashed; below: the bang–off–bang velocity commands")
+        return out
+
+    def _configured_command(self, paper, convolve):
+        """The command ``[shaper] kind`` asks for: (times, amps, label, design report)."""
+        cfg = self.cfg
+        kind, freqs = cfg["shaper.kind"], cfg["shaper.design_frequencies_hz"]
+        vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
+        if kind == "band":
+            design_band_command = _need("banddesign", "design_band_command")
+            t, a, rep = design_band_command(
+                self.bands_hz, vtol, cfg["shaper.min_interval_s"],
+                max_impulses=cfg["shaper.max_impulses"] or None, damping=zeta, tick_s=self.tick_s)
+            return t, a, "band-guaranteed (shapegen)", rep
+        if kind == "convolved":
+            return paper[0], paper[1], "convolved UM-EI (as configured)", {}
+        design_shaper = _need("shapers", "design_shaper")
+        parts = [design_shaper(kind, f, zeta, vtol) for f in freqs]
+        t, a = _as_pair(convolve(*parts))
+        return t, a, f"{kind} at {', '.join(f'{f:g}' for f in freqs)} Hz", {}
+
+    def _plot_commands(self) -> Path:
+        plt = _plt()
+        from .sensitivity import residual_vibration
+        hi = max(b[1] for b in self.bands_hz)
+        f = np.linspace(0.2 * min(b[0] for b in self.bands_hz), 1.5 * hi, 3000)
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 6.2), constrained_layout=True,
+                                      gridspec_kw={"height_ratios": [2, 1.2]})
+        for lo, up in self.bands_hz:
+            ax.axvspan(lo, up, color="tab:orange", alpha=0.15)
+        ax.axhline(100 * self.cfg["shaper.vtol"], color="k", ls="--", lw=1, label="tolerance")
+        for i, (name, (t, a, label)) in enumerate(self.commands.items()):
+            ax.plot(f, 100 * residual_vibration(t, a, f, self.cfg["shaper.damping"]), label=label)
+            tt = np.concatenate([[-0.5], t, [t[-1] + 1.0]])
+            lvl = np.concatenate([[0.0], np.cumsum(a), [np.sum(a)]])
+            ax2.step(tt, lvl * 0.9 + 1.1 * i, where="post", label=label)
+        ax.set_ylim(0, 40)
+        ax.set_xlabel("frequency (Hz)")
+        ax.set_ylabel("residual vibration V (%)")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        ax2.set_xlabel("time from the joystick press (s)")
+        ax2.set_yticks([])
+        ax2.set_ylabel("drive ON/OFF")
+        ax2.legend(fontsize=8, loc="lower right")
+        p = self.path("fig_commands.png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        self.results["files"].append(self.rel(p))
+        return p
+
+    # ------------------------------------------------------------------------------------
+    # Step 3
+    # ------------------------------------------------------------------------------------
+    def step_maneuvers(self, s: Section) -> dict:
+        cfg = self.cfg
+        if not self.commands:
+            raise StepUnavailable("no commands (step 2 did not run)")
+        run_parallel, configurations = _need("envelope", "run_parallel", "configurations")
+        _need("multibody", "maneuver_residual")
+        configs = configurations(cfg.crane(), self.lengths_m, self.offsets_m)
+        dist, speed, settle = (cfg["maneuver.distance_m"], cfg["maneuver.trolley_speed_m_s"],
+                               cfg["maneuver.settle_s"])
+        # One pool for every maneuver (unshaped and each command), so both cores stay busy.
+        shapes = [("unshaped", None, None)] + [(n, t.tolist(), a.tolist()) for n, (t, a, _) in self.commands.items()]
+        tasks = [(c, t, a, dist, speed, settle) for _, t, a in shapes for c in configs]
+        res = run_parallel(_maneuver_task, tasks, label="demo maneuvers", progress=False)
+        n = len(configs)
+        rows = []
+        for k, c in enumerate(configs):
+            row = {"length_m": c.hoisting_length_m, "offset_m": c.offset_m, "unshaped_pp_m": res[k]}
+            for j, (name, _, _) in enumerate(shapes[1:], start=1):
+                pp = res[j * n + k]
+                row[f"{name}_pp_m"] = pp
+                row[f"{name}_reduction_pct"] = 100.0 * (1.0 - pp / res[k]) if res[k] > 0 else None
+            rows.append(row)
+        _write_csv(self.path("maneuvers.csv"), rows)
+        self.results["files"].append("maneuvers.csv")
+        summary = {"unshaped": {"min_pp_m": min(r["unshaped_pp_m"] for r in rows),
+                                "max_pp_m": max(r["unshaped_pp_m"] for r in rows)}}
+        for name in self.commands:
+            red = [r[f"{name}_reduction_pct"] for r in rows if r[f"{name}_reduction_pct"] is not None]
+            summary[name] = {"min_pp_m": min(r[f"{name}_pp_m"] for r in rows),
+                             "max_pp_m": max(r[f"{name}_pp_m"] for r in rows),
+                             "min_reduction_pct": min(red) if red else None,
+                             "median_reduction_pct": float(np.median(red)) if red else None}
+        out = {"distance_m": dist, "speed_m_s": speed, "settle_s": settle, "rows": rows, "summary": summary}
+
+        s.paragraph(f"Nonlinear multibody model, {dist:g} m at {speed:g} m/s (the joystick held "
+                    f"{dist / speed:g} s), both the press and the release shaped; the figure is the "
+                    f"peak-to-peak horizontal sway of the container's centre of mass relative to the "
+                    f"trolley over the {settle:g} s after the trolley stops.")
+        names = list(self.commands)
+        table = []
+        for i, r in enumerate(rows):
+            p = f"/steps/maneuvers/rows/{i}"
+            table.append([Num(r["length_m"], "g", f"{p}/length_m"), Num(r["offset_m"], "g", f"{p}/offset_m"),
+                          Num(r["unshaped_pp_m"], ".4g", f"{p}/unshaped_pp_m")]
+                         + [x for nm in names for x in (Num(r[f"{nm}_pp_m"], ".4g", f"{p}/{nm}_pp_m"),
+                                                        Num(r[f"{nm}_reduction_pct"], ".1f", f"{p}/{nm}_reduction_pct"))])
+        cols = ["ℓ (m)", "R (m)", "unshaped p-p (m)"] + [x for nm in names for x in
+                                                          (f"{nm} p-p (m)", f"{nm} reduction (%)")]
+        s.table(cols, table, caption="Residual sway per configuration", table_id="maneuvers")
+        srows = [[nm] + [Num(summary[nm][k], f, f"/steps/maneuvers/summary/{nm}/{k}") if k in summary[nm] else "—"
+                         for k, f in (("min_pp_m", ".4g"), ("max_pp_m", ".4g"), ("min_reduction_pct", ".1f"),
+                                      ("median_reduction_pct", ".1f"))]
+                 for nm in ["unshaped"] + names]
+        s.table(["command", "min p-p (m)", "max p-p (m)", "worst reduction (%)", "median reduction (%)"],
+                srows, caption="Summary over the envelope", table_id="maneuver-summary")
+        s.figure(self._plot_maneuvers(rows), "Residual peak-to-peak sway vs hoisting length, one colour per R: "
+                 "unshaped (solid), " + ", ".join(f"{nm} ({ls})" for nm, ls in zip(names, ("dashed", "dotted"))))
+        return out
+
+    def _plot_maneuvers(self, rows) -> Path:
+        plt = _plt()
+        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+        offsets = sorted({r["offset_m"] for r in rows})
+        colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
+        for c, R in zip(colors, offsets):
+            sel = sorted((r for r in rows if r["offset_m"] == R), key=lambda r: r["length_m"])
+            L = [r["length_m"] for r in sel]
+            ax.semilogy(L, [r["unshaped_pp_m"] for r in sel], "-o", color=c, ms=3, label=f"R = {R:.3g} m")
+            for nm, ls in zip(self.commands, ("--", ":")):
+                ax.semilogy(L, [max(r[f"{nm}_pp_m"], 1e-6) for r in sel], ls, color=c)
+                ax2.plot(L, [r[f"{nm}_reduction_pct"] for r in sel], ls + "o", color=c, ms=3)
+        ax.set_xlabel("hoisting length ℓ (m)")
+        ax.set_ylabel("residual sway p-p (m)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+        ax2.set_xlabel("hoisting length ℓ (m)")
+        ax2.set_ylabel("reduction (%)")
+        ax2.set_title(" / ".join(f"{nm} {ls}" for nm, ls in zip(self.commands, ("dashed", "dotted"))), fontsize=9)
+        ax2.grid(alpha=0.3)
+        p = self.path("fig_maneuvers.png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        self.results["files"].append(self.rel(p))
+        return p
+
+    # ------------------------------------------------------------------------------------
+    # Step 4
+    # ------------------------------------------------------------------------------------
+    def step_firmware(self, s: Section) -> dict:
+        raise StepUnavailable("waiting for shapegen.firmware.render / build")
+
+    # ------------------------------------------------------------------------------------
+    # Step 5
+    # ------------------------------------------------------------------------------------
+    def step_emulation(self, s: Section) -> dict:
+        raise StepUnavailable("waiting for the emulator (emulator.run, emulator.montecarlo)")
+
+    # ------------------------------------------------------------------------------------
+    def _files_section(self) -> None:
+        s = self.report.section("Files written")
+        files = sorted(set(self.results["files"]) | {"results.json", "report.html"})
+        self.results["files"] = files
+        s.paragraph("Next to this report in " + str(self.out.name) + "/: " + ", ".join(files) + ".")
+
+
+def _maneuver_task(params, times, amps, distance_m, speed_m_s, settle_s) -> float:
+    """One maneuver on the nonlinear model (module level: picklable for the process pool)."""
+    from .multibody import maneuver_residual
+    return maneuver_residual(params, times, amps, distance_m, speed_m_s, settle_s)
+
+
+def _bands(rows: list[dict]) -> dict:
+    return {k: [min(r[k] for r in rows), max(r[k] for r in rows)] for k in ("f1_hz", "f2_hz")}
+
+
+def _as_pair(x):
+    """A shaper as (times, amps): accepts a tuple or anything with .times_s/.amplitudes."""
+    if isinstance(x, tuple) and len(x) >= 2:
+        return np.asarray(x[0], float), np.asarray(x[1], float)
+    if isinstance(x, dict) and "impulses" in x:
+        return (np.array([i["time_s"] for i in x["impulses"]]), np.array([i["amplitude"] for i in x["impulses"]]))
+    return np.asarray(x.times_s, float), np.asarray(x.amplitudes, float)
+
+
+def prepare_out_dir(out: Path) -> None:
+    """Refuse to replace a directory that is not a previous demo output (it is replaced whole)."""
+    if out.exists():
+        if not out.is_dir():
+            raise UserError(f"--out: {out} exists and is not a directory")
+        entries = [e for e in out.iterdir()]
+        marker = out / "results.json"
+        if entries and not (marker.is_file() and RESULTS_FORMAT in marker.read_text(errors="replace")[:400]):
+            raise UserError(f"--out: {out} exists and is not a shapegen demo output; "
+                            f"choose a new directory (it would be replaced as a whole)")
+
+
+def run_demo(cfg: Config, out: str | os.PathLike, quick: bool = False,
+             progress: Callable[[str], None] | None = None) -> dict:
+    """Run the pipeline into ``out`` atomically (a failed run leaves no half-written directory)."""
+    out = Path(out)
+    prepare_out_dir(out)
+    progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    with atomic_directory(out, option="--out") as tmp:
+        demo = Demo(cfg, Path(tmp), quick, progress)
+        results = demo.run()
+    results["timing_s"]["total"] = round(time.perf_counter() - t0, 3)
+    # Final timing is known only now; rewrite results.json in place (the directory is complete).
+    write_json_atomic(out / "results.json", _jsonable(results))
+    return results
+
+
+def summary_lines(results: dict, out: str | os.PathLike) -> list[str]:
+    """The human summary on stdout: one or two lines per step, the report's headline numbers."""
+    st = results["steps"]
+    lines = [f"shapegen demo ({'quick' if results['quick'] else 'full'}) -> {Path(out) / 'report.html'}"]
+
+    def status(key: str) -> str | None:
+        s = st.get(key, {})
+        return None if s.get("status") == "ok" else f"{s.get('status', 'not run')}: {s.get('reason', '')}"
+
+    m = st.get("modes", {})
+    if status("modes"):
+        lines.append(f"1 modes      {status('modes')}")
+    else:
+        for model in ("linear", "multibody"):
+            b = m.get(model, {}).get("bands")
+            if b:
+                lines.append(f"1 modes      {model:9s} f1 {b['f1_hz'][0]:.4f}-{b['f1_hz'][1]:.4f} Hz, "
+                             f"f2 {b['f2_hz'][0]:.4f}-{b['f2_hz'][1]:.4f} Hz")
+    if status("shapers"):
+        lines.append(f"2 commands   {status('shapers')}")
+    else:
+        for name, c in st["shapers"]["commands"].items():
+            if c.get("status") == "unavailable":
+                lines.append(f"2 commands   {name:9s} unavailable: {c['reason']}")
+                continue
+            lines.append(f"2 commands   {name:9s} {c['toggles']:3d} toggles, {c['duration_s']:.3f} s, "
+                         f"min interval {c['min_interval_s']:.3f} s, worst V per band "
+                         + " / ".join(f"{100 * v:.1f} %" for v in c["worst_v_per_band_quantized"]))
+    mv = st.get("maneuvers", {})
+    if status("maneuvers"):
+        lines.append(f"3 maneuvers  {status('maneuvers')}")
+    else:
+        for name, sm in mv.get("summary", {}).items():
+            lines.append(f"3 maneuvers  {name:9s} residual {sm['min_pp_m']:.3g}-{sm['max_pp_m']:.3g} m p-p, "
+                         f"reduction ≥ {sm['min_reduction_pct']:.1f} %" if sm.get("min_reduction_pct") is not None
+                         else f"3 maneuvers  {name:9s} residual {sm['min_pp_m']:.3g}-{sm['max_pp_m']:.3g} m p-p")
+    fw = st.get("firmware", {})
+    if status("firmware"):
+        lines.append(f"4 firmware   {status('firmware')}")
+    else:
+        for line in fw.get("summary_lines", []):
+            lines.append(f"4 firmware   {line}")
+    em = st.get("emulation", {})
+    if status("emulation"):
+        lines.append(f"5 emulation  {status('emulation')}")
+    else:
+        for line in em.get("summary_lines", []):
+            lines.append(f"5 emulation  {line}")
+    lines.append(f"6 report     {len(results['files'])} files, {results['timing_s'].get('total', 0):.1f} s")
+    return lines
