@@ -13,6 +13,46 @@
  * sg_core_tick() does O(1) work per call whatever the table length: the table must hold
  * distinct ticks (at most one toggle per cursor per tick), which the generator guarantees.
  * Tick arithmetic is wrap-safe: (int32_t)(a - b) < 0 means "a before b".
+ *
+ * Operator semantics (one sg_core_tick() call per timer tick; "the tick" = c->now after the
+ * increment):
+ *  - Joystick decoding: exactly one of joy_fwd / joy_rev = that direction; none or BOTH =
+ *    neutral (a shorted or broken joystick fails safe to "released").
+ *  - Press (from standstill): the direction relay closes and the press transition starts on
+ *    the tick the press is seen; p flips at press + t_i, so run goes ON on that very tick
+ *    (t_0 = 0). The mode input is latched here: shaped, or unshaped (run = joystick
+ *    directly, release = run OFF on the release tick).
+ *  - Release (joystick leaves the maneuver's direction: neutral, both, or the other
+ *    direction): the release transition starts at release_tick; r flips at release + t_i;
+ *    run = p XOR r (== p - r, the exact superposition, in the safe region).
+ *  - Early release: a release seen before press + min_safe_hold_ticks is DEFERRED to
+ *    release_tick = press + min_safe_hold_ticks (the command keeps following the press
+ *    transition meanwhile). Every hold >= min_safe_hold_ticks keeps p - r in {0,1}, so the
+ *    command never asks for reverse motion and never leaves {0,1}.
+ *  - Standstill: when the last release toggle has been executed (r reached 1, p is 1) the
+ *    direction relay opens on that tick and the state becomes SG_DEAD_TIME.
+ *  - Direction interlock: the opposite direction is only accepted from standstill and only
+ *    once dead_time_ticks have elapsed since the standstill tick (SG_DEAD_TIME); a press in
+ *    the same direction as the last maneuver is accepted at once. A reversal attempt
+ *    mid-maneuver is therefore simply the release of the current direction; the other
+ *    direction follows after standstill + dead time if the joystick is still held there.
+ *    A press is level-triggered: a joystick held through a standstill starts a new maneuver.
+ *  - Safety relay (safety_ok false): run, dir_fwd and dir_rev are OFF on that very tick and
+ *    the state is SG_LOCKOUT until a tick with safety_ok true AND the joystick neutral, which
+ *    enters SG_DEAD_TIME (outputs still off on that tick). sg_core_abort() does the same.
+ *  - Learned hold (paper sec. 4.3): every completed SHAPED maneuver (ended by its release
+ *    transition, not by E-stop/abort) contributes its effective hold h = release_tick -
+ *    press_tick. Estimator: the running mean of the first SG_LEARN_WINDOW holds, then an
+ *    exponentially weighted mean L <- L + (h - L) / SG_LEARN_WINDOW (weight 1/4 for the
+ *    newest hold: it follows an operator's drift within a few maneuvers while one odd
+ *    maneuver moves the estimate by only a quarter of its deviation). Integer arithmetic.
+ *    The estimate is reset when the table is swapped.
+ *  - Table swap: only when no maneuver is in progress (sg_core_idle()), and only for a table
+ *    that passes sg_table_valid() and whose crc matches sg_table_crc().
+ *
+ * Concurrency: sg_core_tick() runs in the tick ISR. Any other call on the same core from the
+ * main loop (abort, set_table, the getters of multi-field state) must be made with the tick
+ * interrupt masked (PSoC: CyEnterCriticalSection / CyExitCriticalSection).
  */
 #ifndef SHAPER_CORE_H
 #define SHAPER_CORE_H
@@ -20,10 +60,16 @@
 #include <stdint.h>
 #include <stdbool.h>
 
+/* Largest table the target accepts (generated tables and bench uploads). */
+#define SG_TABLE_CAPACITY 128u
+
+/* Learned-hold estimator window (see above). */
+#define SG_LEARN_WINDOW 4u
+
 /* A toggle table: instants relative to the transition start, strictly increasing, t[0] == 0. */
 typedef struct {
     const uint32_t *toggle_ticks;
-    uint16_t count;              /* odd, >= 1 */
+    uint16_t count;              /* odd, >= 1, <= SG_TABLE_CAPACITY */
     uint32_t min_safe_hold_ticks;/* every hold >= this keeps p - r in {0,1} (computed offline) */
     uint16_t crc;                /* CRC-16/CCITT-FALSE over count(u16 LE) + ticks(u32 LE) */
 } sg_table_t;
@@ -48,7 +94,7 @@ typedef enum {
     SG_IDLE = 0,       /* standstill, direction relays off */
     SG_DEAD_TIME,      /* standstill, waiting out the direction-change dead time */
     SG_PRESSED,        /* press transition running or done, joystick held */
-    SG_RELEASING,      /* release transition running */
+    SG_RELEASING,      /* release requested; release transition pending or running */
     SG_LOCKOUT         /* E-stop seen: run off until safety ok and joystick neutral */
 } sg_state_t;
 
@@ -61,13 +107,13 @@ typedef struct {
     /* maneuver */
     sg_state_t state;
     bool shaped_maneuver;        /* mode latched at press */
-    bool dir_is_fwd;
+    bool dir_is_fwd;             /* direction of the current (or last) maneuver */
     uint32_t press_tick;
     uint32_t release_tick;       /* effective release start (after early-release deferral) */
     uint16_t press_idx;          /* next press-transition toggle */
     uint16_t release_idx;        /* next release-transition toggle */
     bool p_bit, r_bit;           /* p(t) and r(t) */
-    bool release_requested;
+    bool release_requested;      /* the operator released (release_tick may lie ahead) */
     uint32_t standstill_tick;    /* when the last maneuver ended (for the dead time) */
     /* learned maneuver timing (paper §4.3) */
     uint32_t learned_hold_ticks; /* 0 = nothing learned yet */
@@ -75,14 +121,21 @@ typedef struct {
     uint32_t last_hold_ticks;
 } sg_core_t;
 
+/* Starts idle at now = 0 with the dead time already elapsed. table must be valid. */
 void sg_core_init(sg_core_t *c, const sg_table_t *table, uint32_t dead_time_ticks);
 
 /* One call per timer tick: advances the clock by one tick, then evaluates the inputs. */
 sg_outputs_t sg_core_tick(sg_core_t *c, sg_inputs_t in);
 
-/* Swap the active table; refused (returns false) unless the core is idle. */
+/* The outputs the core commands now (what the last tick returned, or all off after
+ * sg_core_abort()); lets a caller outside the ISR drive the pins at once. */
+sg_outputs_t sg_core_outputs(const sg_core_t *c);
+
+/* Swap the active table; refused (returns false) unless the core is idle and the table is
+ * valid with a matching CRC. Resets the learned hold. */
 bool sg_core_set_table(sg_core_t *c, const sg_table_t *table);
 
+/* True when no maneuver is in progress (IDLE, DEAD_TIME or LOCKOUT). */
 bool sg_core_idle(const sg_core_t *c);
 
 /* Abort (bench link / HMI): run off on this call, then as an E-stop: locked out until the
@@ -97,7 +150,8 @@ uint32_t sg_core_remaining_to_release_ticks(const sg_core_t *c);
 /* Table integrity: CRC-16/CCITT-FALSE over count (u16 LE) then each instant (u32 LE). */
 uint16_t sg_table_crc(const uint32_t *toggle_ticks, uint16_t count);
 
-/* Checks a table's shape (count odd, t[0]==0, strictly increasing). */
+/* Checks a table's shape (count odd, <= SG_TABLE_CAPACITY, t[0]==0, strictly increasing,
+ * last instant < 2^31 so that wrap-safe comparisons hold). */
 bool sg_table_valid(const uint32_t *toggle_ticks, uint16_t count);
 
 #endif /* SHAPER_CORE_H */

@@ -1,0 +1,29 @@
+"""Firmware generation: toggle tables, the PSoC 5LP C tree and the S7-200 listing, and
+building/measuring the generated C (host and Cortex-M3).
+
+``table``      the quantised toggle table and its quantisation report
+``render``     ``shapegen render``: dispatch to a target into an atomic output directory
+``psoc5lp``    the PSoC 5LP tree from firmware_templates/psoc5lp
+``hostbuild``  the strict host build of a rendered tree as a cached shared library (ctypes)
+``cortexm3``   the Cortex-M3 build, size report, and instruction counts executed in unicorn
+``build``      ``shapegen build``: both builds and the measured figures
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def templates_root() -> Path:
+    """The firmware_templates directory (installed package data, or the source checkout)."""
+    try:
+        import shapegen.firmware_templates as pkg  # installed: package-dir mapping
+        root = Path(pkg.__file__).resolve().parent
+        if (root / "psoc5lp").is_dir():
+            return root
+    except ImportError:
+        pass
+    root = Path(__file__).resolve().parents[2] / "firmware_templates"
+    if (root / "psoc5lp").is_dir():
+        return root
+    raise RuntimeError("firmware_templates not found (broken installation)")

@@ -1,0 +1,217 @@
+"""The PSoC 5LP (Cortex-M3) firmware tree, rendered from firmware_templates/psoc5lp.
+
+Static files (the C core, the FIR comparison, the bench link) are copied; ``*.j2`` files are
+rendered with the table and the schematic's parameters (component instance names, timer
+width and clock). The tick timer's period register must hold the tick: a tick the timer
+cannot count is a UserError, as is a table longer than the core's SG_TABLE_CAPACITY.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jinja2
+
+from ..errors import UserError
+from . import templates_root
+from .table import ToggleTable
+
+TARGET = "psoc5lp"
+
+# Role -> PSoC Creator pin component instance (the API prefix: Pin_Run_Write(), ...).
+DEFAULT_PINS = {
+    "joy_fwd": "Pin_JoyFwd", "joy_rev": "Pin_JoyRev", "mode": "Pin_Mode", "safety": "Pin_Safety",
+    "run": "Pin_Run", "dir_fwd": "Pin_DirFwd", "dir_rev": "Pin_DirRev",
+}
+TIMER_WIDTHS = (8, 16, 24, 32)
+_PERIOD_TYPE = {8: "uint8", 16: "uint16", 24: "uint32", 32: "uint32"}
+_C_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+# Files of the build harness (not part of a rendered tree).
+_HARNESS_DIRS = ("cm3",)
+
+
+def template_dir() -> Path:
+    return templates_root() / TARGET
+
+
+def table_capacity() -> int:
+    """SG_TABLE_CAPACITY, read from the C contract so that there is one source of truth."""
+    text = (template_dir() / "shaper_core.h").read_text(encoding="utf-8")
+    m = re.search(r"#define\s+SG_TABLE_CAPACITY\s+(\d+)u?", text)
+    if not m:
+        raise RuntimeError("shaper_core.h does not define SG_TABLE_CAPACITY")
+    return int(m.group(1))
+
+
+@dataclass(frozen=True)
+class PsocOptions:
+    """Schematic parameters of the PSoC Creator project the tree is generated for.
+
+    Attributes
+    ----------
+    isr_name, timer_name : str
+        Instance suffixes: the interrupt is ``isr_<isr_name>``, the timer ``Timer_<timer_name>``.
+    timer_width : int
+        Timer resolution in bits (8, 16, 24 or 32; PSoC 5LP UDB/fixed-function timers).
+    timer_clock_hz : int
+        Clock feeding the timer.
+    dead_time_ms : float
+        Direction-change dead time after standstill.
+    pins : dict
+        Role -> pin component instance name.
+    """
+
+    isr_name: str = "Tick"
+    timer_name: str = "Tick"
+    timer_width: int = 16
+    timer_clock_hz: int = 1_000_000
+    dead_time_ms: float = 200.0
+    pins: dict = field(default_factory=lambda: dict(DEFAULT_PINS))
+
+    def validate(self) -> None:
+        for option, name in (("--isr-name", self.isr_name), ("--timer-name", self.timer_name)):
+            if not _C_IDENT.match(name):
+                raise UserError(f"{option}: {name!r} is not a valid PSoC Creator instance name")
+        for role, name in self.pins.items():
+            if role not in DEFAULT_PINS:
+                raise UserError(f"--pin: unknown role {role!r} (roles: {', '.join(DEFAULT_PINS)})")
+            if not _C_IDENT.match(name):
+                raise UserError(f"--pin: {name!r} is not a valid PSoC Creator instance name")
+        if len(set(self.pins.values())) != len(self.pins):
+            raise UserError("--pin: two roles share one pin instance")
+        if self.timer_width not in TIMER_WIDTHS:
+            raise UserError(f"--timer-width: must be one of {TIMER_WIDTHS}, got {self.timer_width}")
+        if not (isinstance(self.timer_clock_hz, int) and 0 < self.timer_clock_hz <= 80_000_000):
+            raise UserError(f"--timer-clock-hz: must be a whole number of Hz in 1..80000000 "
+                            f"(PSoC 5LP BUS_CLK max), got {self.timer_clock_hz!r}")
+        if not (math.isfinite(self.dead_time_ms) and self.dead_time_ms >= 0):
+            raise UserError(f"--dead-time-ms: must be a non-negative number, got {self.dead_time_ms!r}")
+
+
+def timer_period(tick_us: int, opts: PsocOptions) -> int:
+    """The period register value (counts − 1) for one tick; a UserError if it does not fit."""
+    counts_exact = tick_us * opts.timer_clock_hz / 1e6
+    counts = int(round(counts_exact))
+    if abs(counts - counts_exact) > 1e-9:
+        raise UserError(f"--tick-us: {tick_us} us is not a whole number of periods of the "
+                        f"{opts.timer_clock_hz} Hz timer clock")
+    if counts < 2:
+        raise UserError(f"--tick-us: {tick_us} us is below two counts of the {opts.timer_clock_hz} Hz "
+                        f"timer clock")
+    if counts - 1 > 2 ** opts.timer_width - 1:
+        raise UserError(f"--tick-us: {tick_us} us needs {counts} counts at {opts.timer_clock_hz} Hz, "
+                        f"beyond the {opts.timer_width}-bit timer's {2 ** opts.timer_width}; use a "
+                        f"wider timer (--timer-width) or a slower clock (--timer-clock-hz)")
+    return counts - 1
+
+
+def render_context(table: ToggleTable, opts: PsocOptions) -> dict:
+    """Everything the templates see (also recorded in the manifest)."""
+    ticks = list(table.toggle_ticks)
+    per_line = 8
+    lines = [", ".join(f"{k}u" for k in ticks[i:i + per_line]) for i in range(0, len(ticks), per_line)]
+    lines = [ln + ("," if i < len(lines) - 1 else "") for i, ln in enumerate(lines)]
+    fir_log2 = max(3, math.ceil(math.log2(ticks[-1] + 1)))
+    dead_ticks = int(math.ceil(opts.dead_time_ms * 1e3 / table.tick_us - 1e-9))
+    return {
+        "prov": table.provenance,
+        "report": table.report,
+        "tick_us": table.tick_us,
+        "count": table.count,
+        "ticks": ticks,
+        "tick_lines": lines,
+        "amplitudes_csv": ", ".join("1" if i % 2 == 0 else "-1" for i in range(table.count)),
+        "crc": table.crc,
+        "min_safe_hold_ticks": table.min_safe_hold_ticks,
+        "dead_time_ticks": dead_ticks,
+        "fir_history_log2": fir_log2,
+        "isr": f"isr_{opts.isr_name}",
+        "timer": f"Timer_{opts.timer_name}",
+        "timer_width": opts.timer_width,
+        "timer_clock_hz": opts.timer_clock_hz,
+        "timer_period": timer_period(table.tick_us, opts),
+        "timer_period_type": _PERIOD_TYPE[opts.timer_width],
+        "pins": dict(opts.pins),
+    }
+
+
+def _environment(root: Path) -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(root)), undefined=jinja2.StrictUndefined,
+                              keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
+                              autoescape=False)
+
+
+def render_template(rel: str, context: dict, root: Path | None = None) -> str:
+    root = root or template_dir()
+    return _environment(root).get_template(rel).render(**context)
+
+
+# Stand-ins for the bench link's files, used only while they are not in the template tree
+# (the bench link is developed in parallel; its real files replace these as they land).
+_FALLBACK_BENCH_C = """\
+/* bench_link.c - STAND-IN (the bench link is not in this shapegen installation): no link. */
+#include "bench_link.h"
+
+void bench_link_init(sg_core_t *core) { (void)core; }
+void bench_link_poll(sg_core_t *core) { (void)core; }
+sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical) { (void)core; return physical; }
+void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out) { (void)core; (void)out; }
+uint16_t bench_link_frame_errors(void) { return 0u; }
+uint8_t bench_link_flags(void) { return 0u; }
+"""
+_FALLBACK_BENCH_H = """\
+/* bench_link.h - STAND-IN (the bench link is not in this shapegen installation). */
+#ifndef BENCH_LINK_H
+#define BENCH_LINK_H
+#include <stdint.h>
+#include <stdbool.h>
+#include "shaper_core.h"
+void bench_link_init(sg_core_t *core);
+void bench_link_poll(sg_core_t *core);
+sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical);
+void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out);
+uint16_t bench_link_frame_errors(void);
+uint8_t bench_link_flags(void);
+#endif
+"""
+_FALLBACK_HOST_UART_H = """\
+/* host_uart.h - STAND-IN (the bench link's host UART is not in this installation). */
+#ifndef HOST_UART_H
+#define HOST_UART_H
+#endif
+"""
+
+
+def render_psoc5lp(out_dir: Path, table: ToggleTable, opts: PsocOptions) -> dict:
+    """Write the PSoC 5LP tree into the (empty, existing) ``out_dir``; returns the context."""
+    opts.validate()
+    if table.count > table_capacity():
+        raise UserError(f"SHAPER: {table.count} toggles exceed the PSoC 5LP core's table capacity "
+                        f"of {table_capacity()} (SG_TABLE_CAPACITY)")
+    context = render_context(table, opts)
+    root = template_dir()
+    written = []
+    for src in sorted(root.rglob("*")):
+        rel = src.relative_to(root)
+        if src.is_dir() or rel.parts[0] in _HARNESS_DIRS or "__pycache__" in rel.parts:
+            continue
+        dst = out_dir / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.suffix == ".j2":
+            dst = dst.with_suffix("")
+            dst.write_text(render_template(rel.as_posix(), context, root), encoding="utf-8")
+        else:
+            shutil.copyfile(src, dst)
+        written.append(dst.relative_to(out_dir).as_posix())
+    for rel, text in (("bench_link.h", _FALLBACK_BENCH_H), ("bench_link.c", _FALLBACK_BENCH_C),
+                      ("host/host_uart.h", _FALLBACK_HOST_UART_H)):
+        if not (out_dir / rel).exists():
+            (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+            (out_dir / rel).write_text(text, encoding="utf-8")
+            written.append(rel)
+    context["files"] = sorted(written)
+    return context

@@ -1,0 +1,99 @@
+"""``shapegen render``: a shaper -> the firmware tree of a target, written atomically.
+
+Every target gets the same two JSON files next to its sources:
+
+``shapegen_project.json``     the manifest (format ``shapegen.project/1``): target, tick,
+                              toggle ticks, CRC, minimum safe hold, provenance, quantisation
+                              report, target parameters. The emulator recognises a rendered
+                              directory by it.
+``quantization_report.json``  the quantisation report alone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import UserError
+from ..fileio import atomic_directory
+from . import psoc5lp
+from .table import ToggleTable, build_table
+
+TARGETS = ("psoc5lp", "s7-200")
+MANIFEST = "shapegen_project.json"
+REPORT = "quantization_report.json"
+MANIFEST_FORMAT = "shapegen.project/1"
+
+
+def check_target(target: str, option: str = "--target") -> str:
+    if target not in TARGETS:
+        raise UserError(f"{option}: unknown target {target!r} (choose from {', '.join(TARGETS)})")
+    return target
+
+
+def _manifest(target: str, table: ToggleTable, extra: dict) -> dict:
+    return {
+        "format": MANIFEST_FORMAT,
+        "target": target,
+        "tick_us": table.tick_us,
+        "toggle_ticks": list(table.toggle_ticks),
+        "count": table.count,
+        "crc": table.crc,
+        "min_safe_hold_ticks": table.min_safe_hold_ticks,
+        "provenance": table.provenance,
+        "quantization": table.report,
+        **extra,
+    }
+
+
+def _dump(obj) -> str:
+    return json.dumps(obj, indent=2, allow_nan=False) + "\n"
+
+
+def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out: Path | str,
+                psoc_options: psoc5lp.PsocOptions | None = None) -> dict:
+    """Quantise the shaper, render ``target`` into ``out`` (all or nothing); returns the manifest."""
+    check_target(target)
+    capacity = psoc5lp.table_capacity() if target == "psoc5lp" else None
+    table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity)
+    out = Path(out)
+    try:
+        with atomic_directory(out, "--out") as tmp:
+            if target == "psoc5lp":
+                opts = psoc_options or psoc5lp.PsocOptions()
+                ctx = psoc5lp.render_psoc5lp(tmp, table, opts)
+                extra = {"dead_time_ticks": ctx["dead_time_ticks"],
+                         "psoc5lp": {"isr": ctx["isr"], "timer": ctx["timer"],
+                                     "timer_width": ctx["timer_width"],
+                                     "timer_clock_hz": ctx["timer_clock_hz"],
+                                     "timer_period": ctx["timer_period"],
+                                     "fir_history_log2": ctx["fir_history_log2"],
+                                     "pins": ctx["pins"]}}
+            else:
+                from .s7200 import render_s7200  # the S7-200 listing (its own module)
+                render_s7200(tmp, list(table.toggle_ticks), table.tick_us, dict(table.provenance))
+                extra = {}
+            files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
+            manifest = _manifest(target, table, {**extra, "files": sorted(set(files) | {MANIFEST, REPORT})})
+            (tmp / REPORT).write_text(_dump(table.report), encoding="utf-8")
+            (tmp / MANIFEST).write_text(_dump(manifest), encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"--out: cannot write {out} ({exc.strerror or exc.__class__.__name__})") from None
+    return manifest
+
+
+def load_manifest(directory: Path | str, option: str = "DIR") -> dict:
+    """The manifest of a rendered directory; a UserError if ``directory`` is not one."""
+    d = Path(directory)
+    path = d / MANIFEST
+    if not d.is_dir():
+        raise UserError(f"{option}: {d} is not a directory")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{option}: {d} is not a rendered firmware directory (no {MANIFEST})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{option}: {path} is unreadable ({exc.__class__.__name__})") from None
+    if not isinstance(doc, dict) or doc.get("format") != MANIFEST_FORMAT:
+        raise UserError(f"{option}: {path} is not a {MANIFEST_FORMAT} manifest")
+    return doc

@@ -1,0 +1,212 @@
+"""The toggle table a controller stores: a unity-magnitude shaper quantised to the timer grid.
+
+The paper's implementation (§3, §5) keeps only the switching instants t_i of the press
+transition; the controller toggles its run output when press + t_i (and, for the release,
+release + t_i) is reached. On a timer of period Δ the instants become integer ticks
+k_i = round(t_i / Δ), so the executed command is the shaper with impulses at k_i Δ. This
+module builds that table (ticks, CRC, minimum safe hold) and the quantisation report: the
+rounding error of each toggle and the residual vibration V that the *quantised* command
+leaves, next to the ideal one, at the frequencies the shaper was designed for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import __version__
+from ..crc import table_crc
+from ..errors import UserError
+from ..sensitivity import residual_vibration, worst_in_band
+from ..ticks import min_safe_hold, quantize_to_ticks
+
+# The paper's identified modal bands, eq. (21) (global pendular sway) and eq. (22)
+# (spreader–container ringing), over L = 10–30 m and R = 1.295–3.295 m.
+PAPER_BANDS_HZ = ((0.085449, 0.146484), (0.458620, 0.555420))
+
+# Wrap-safe tick comparisons ((int32_t)(a - b) < 0) hold for spans below 2^31 ticks.
+MAX_SPAN_TICKS = 2**31 - 1
+
+# Metadata keys a shaper document may use for its design basis (first match wins).
+_FREQ_KEYS = ("design_frequencies_hz", "frequencies_hz", "freqs_hz", "freq_hz", "f_hz")
+_BAND_KEYS = ("bands_hz", "design_bands_hz", "bands", "band_hz")
+_KIND_KEYS = ("kind", "shaper", "shaper_kind", "method")
+
+
+@dataclass(frozen=True)
+class ToggleTable:
+    """A quantised unity-magnitude table, ready to render.
+
+    Attributes
+    ----------
+    toggle_ticks : tuple of int
+        Press-transition toggle instants in ticks, ``toggle_ticks[0] == 0``, strictly increasing.
+    tick_us : int
+        Timer tick period in microseconds.
+    crc : int
+        CRC-16/CCITT-FALSE of the table image (:func:`shapegen.crc.table_crc`).
+    min_safe_hold_ticks : int
+        Every hold of at least this many ticks keeps the maneuver command in {0, 1}.
+    provenance : dict
+        Shaper kind, design basis, source, shapegen version.
+    report : dict
+        The quantisation report (see :func:`quantisation_report`).
+    """
+
+    toggle_ticks: tuple
+    tick_us: int
+    crc: int
+    min_safe_hold_ticks: int
+    provenance: dict = field(default_factory=dict)
+    report: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return len(self.toggle_ticks)
+
+    @property
+    def tick_s(self) -> float:
+        return self.tick_us * 1e-6
+
+    @property
+    def amplitudes(self) -> np.ndarray:
+        """+1, −1, +1, ...: the impulses of a unity-magnitude table."""
+        return np.where(np.arange(self.count) % 2 == 0, 1.0, -1.0)
+
+
+def parse_tick_us(value, option: str = "--tick-us") -> int:
+    """A positive whole number of microseconds (the generated C carries it as an integer)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise UserError(f"{option}: {value!r} is not a number") from None
+    if not math.isfinite(v) or v <= 0 or v != int(v):
+        raise UserError(f"{option}: must be a positive whole number of microseconds, got {value!r}")
+    return int(v)
+
+
+def _check_unity_magnitude(amplitudes: np.ndarray, where: str) -> None:
+    expected = np.where(np.arange(amplitudes.size) % 2 == 0, 1.0, -1.0)
+    if amplitudes.size % 2 == 0 or not np.allclose(amplitudes, expected, atol=1e-9):
+        raise UserError(f"{where}: not a unity-magnitude shaper (the amplitudes must alternate "
+                        f"+1, -1, ..., +1; a toggle table cannot execute other amplitudes)")
+
+
+def design_basis(meta: dict) -> dict:
+    """Where to evaluate V after quantisation: the document's design frequencies or bands,
+    else the paper's bands (eq. 21/22). Returns ``{"basis", "frequencies_hz", "bands_hz"}``."""
+    def _floats(v):
+        return [float(x) for x in (v if isinstance(v, (list, tuple)) else [v])]
+
+    freqs, bands = [], []
+    for key in _BAND_KEYS:
+        if key in meta:
+            try:
+                raw = meta[key]
+                raw = raw.values() if isinstance(raw, dict) else raw
+                bands = [tuple(_floats(b))[:2] for b in raw]
+                bands = [b for b in bands if len(b) == 2 and 0 < b[0] <= b[1]]
+            except (TypeError, ValueError):
+                bands = []
+            if bands:
+                break
+    for key in _FREQ_KEYS:
+        if key in meta:
+            try:
+                freqs = [f for f in _floats(meta[key]) if f > 0 and math.isfinite(f)]
+            except (TypeError, ValueError):
+                freqs = []
+            if freqs:
+                break
+    if bands or freqs:
+        return {"basis": "shaper document", "frequencies_hz": freqs, "bands_hz": bands}
+    return {"basis": "paper bands eq. (21)/(22) (the shaper document names no design basis)",
+            "frequencies_hz": [], "bands_hz": [list(b) for b in PAPER_BANDS_HZ]}
+
+
+def quantisation_report(times_s, ticks, tick_s: float, basis: dict, damping: float = 0.0) -> dict:
+    """Rounding error per toggle and V of the ideal vs the quantised command on ``basis``."""
+    t = np.asarray(times_s, float)
+    tq = np.asarray(ticks, float) * tick_s
+    a = np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0)
+    err = tq - t
+    out = {
+        "tick_s": tick_s,
+        "toggle_error_s": [float(e) for e in err],
+        "max_abs_error_s": float(np.max(np.abs(err))),
+        "rms_error_s": float(np.sqrt(np.mean(err ** 2))),
+        "basis": basis["basis"],
+        "frequencies": [],
+        "bands": [],
+    }
+    if basis["frequencies_hz"]:
+        f = np.asarray(basis["frequencies_hz"], float)
+        v_ideal = residual_vibration(t, a, f, damping)
+        v_q = residual_vibration(tq, a, f, damping)
+        out["frequencies"] = [{"f_hz": float(fi), "v_ideal": float(vi), "v_quantised": float(vq)}
+                              for fi, vi, vq in zip(f, v_ideal, v_q)]
+    for lo, hi in basis["bands_hz"]:
+        out["bands"].append({"band_hz": [float(lo), float(hi)],
+                             "v_max_ideal": worst_in_band(t, a, (lo, hi), damping),
+                             "v_max_quantised": worst_in_band(tq, a, (lo, hi), damping)})
+    v_all = [r["v_quantised"] for r in out["frequencies"]] + [r["v_max_quantised"] for r in out["bands"]]
+    out["v_max_quantised"] = float(max(v_all)) if v_all else None
+    return out
+
+
+def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
+                capacity: int | None = None, where: str = "SHAPER",
+                option: str = "--tick-us") -> ToggleTable:
+    """Quantise a unity-magnitude shaper to the tick grid and describe the result.
+
+    Parameters
+    ----------
+    times_s, amplitudes : array_like
+        The shaper's impulses (sorted, first at 0).
+    meta : dict or None
+        The shaper document's other fields (kind, design frequencies/bands, source).
+    tick_us : int
+        Timer tick period in µs.
+    capacity : int, optional
+        Largest number of toggles the target stores; a longer table is a UserError.
+
+    Raises
+    ------
+    UserError
+        Not unity-magnitude, two toggles on one tick, longer than ``capacity``, or a table
+        spanning more ticks than wrap-safe arithmetic allows.
+    """
+    meta = dict(meta or {})
+    t = np.asarray(times_s, float)
+    a = np.asarray(amplitudes, float)
+    _check_unity_magnitude(a, where)
+    if capacity is not None and t.size > capacity:
+        raise UserError(f"{where}: {t.size} toggles exceed the target's table capacity of "
+                        f"{capacity}")
+    tick_s = tick_us * 1e-6
+    ticks = quantize_to_ticks(t, tick_s, option)
+    hold = int(round(min_safe_hold(ticks)))
+    if ticks[-1] + hold > MAX_SPAN_TICKS:
+        raise UserError(f"{option}: at {tick_us} us the table spans {int(ticks[-1])} ticks "
+                        f"(plus a {hold}-tick safe hold), beyond the 2^31-tick range of wrap-safe "
+                        f"tick arithmetic; use a coarser tick")
+    basis = design_basis(meta)
+    damping = float(meta.get("damping", 0.0) or 0.0) if isinstance(meta.get("damping", 0.0),
+                                                                   (int, float)) else 0.0
+    report = quantisation_report(t, ticks, tick_s, basis, damping)
+    kind = next((str(meta[k]) for k in _KIND_KEYS if k in meta and meta[k]), "unity-magnitude")
+    provenance = {
+        "shaper_kind": kind,
+        "source": str(meta.get("source", "")) or None,
+        "design_basis": basis["basis"],
+        "frequencies_hz": basis["frequencies_hz"],
+        "bands_hz": [list(b) for b in basis["bands_hz"]],
+        "v_max_quantised": report["v_max_quantised"],
+        "duration_s": float(t[-1]),
+        "shapegen_version": __version__,
+    }
+    return ToggleTable(toggle_ticks=tuple(int(k) for k in ticks), tick_us=int(tick_us),
+                       crc=table_crc(ticks), min_safe_hold_ticks=hold,
+                       provenance=provenance, report=report)
