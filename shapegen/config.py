@@ -43,6 +43,8 @@ S7_TIMINGS = ("scan", "interrupt")
 RIG_KINDS = ("crane", "lab")
 IO_SIGNALS = ("joystick_forward", "joystick_reverse", "mode_shaped", "safety_relay",
               "run_output", "direction_forward", "direction_reverse")
+# The PSoC target's pin roles (shapegen.firmware.psoc5lp.DEFAULT_PINS) for each signal.
+PSOC_PIN_ROLES = dict(zip(IO_SIGNALS, ("joy_fwd", "joy_rev", "mode", "safety", "run", "dir_fwd", "dir_rev")))
 
 
 # --------------------------------------------------------------------------------------------
@@ -54,7 +56,8 @@ class Key:
     """One configuration key: its type, its physical constraint and its Panamax default.
 
     kind: ``float`` | ``int`` | ``str`` | ``range`` (two floats, lo < hi) | ``floats`` (a list)
-    | ``bands`` (a list of [lo, hi]) | ``address`` (a PLC/pin name string).
+    | ``bands`` (a list of [lo, hi]) | ``address`` (an S7-200 bit address, e.g. ``I0.0``)
+    | ``ident`` (a C identifier: a PSoC Creator component instance).
     """
 
     section: str
@@ -141,13 +144,28 @@ SCHEMA: tuple[Key, ...] = (
     Key("disturbances", "seed", "int", 20260514, "random seed (reproducible)", minimum=0,
         strict=False),
 
-    Key("io", "joystick_forward", "address", "I0.0", "input: joystick forward"),
-    Key("io", "joystick_reverse", "address", "I0.1", "input: joystick reverse"),
-    Key("io", "mode_shaped", "address", "I0.2", "input: shaped (1) / unshaped (0) mode"),
-    Key("io", "safety_relay", "address", "I0.3", "input: safety relay closed = 1"),
-    Key("io", "run_output", "address", "Q0.0", "output: drive run (the shaped command)"),
-    Key("io", "direction_forward", "address", "Q0.1", "output: direction relay forward"),
-    Key("io", "direction_reverse", "address", "Q0.2", "output: direction relay reverse"),
+    Key("controller", "dead_time_ms", "float", 200.0,
+        "direction-change dead time after standstill (interlock)", minimum=0.0, strict=False),
+
+    # The I/O map: S7-200 addresses, and the PSoC Creator pin instances of the same signals.
+    *(Key("io_s7200", sig, "address", addr, doc) for sig, addr, doc in (
+        ("joystick_forward", "I0.0", "input: joystick forward"),
+        ("joystick_reverse", "I0.1", "input: joystick reverse"),
+        ("mode_shaped", "I0.2", "input: shaped (1) / unshaped (0) mode"),
+        ("safety_relay", "I0.3", "input: safety relay closed = 1"),
+        ("run_output", "Q0.0", "output: drive run (the shaped command)"),
+        ("direction_forward", "Q0.1", "output: direction relay forward"),
+        ("direction_reverse", "Q0.2", "output: direction relay reverse"))),
+    *(Key("io_psoc5lp", sig, "ident", inst, f"pin component instance ({role})")
+      for sig, (role, inst) in (
+        ("joystick_forward", ("joy_fwd", "Pin_JoyFwd")), ("joystick_reverse", ("joy_rev", "Pin_JoyRev")),
+        ("mode_shaped", ("mode", "Pin_Mode")), ("safety_relay", ("safety", "Pin_Safety")),
+        ("run_output", ("run", "Pin_Run")), ("direction_forward", ("dir_fwd", "Pin_DirFwd")),
+        ("direction_reverse", ("dir_rev", "Pin_DirRev")))),
+    Key("psoc5lp", "isr_name", "ident", "Tick", "interrupt component instance isr_NAME"),
+    Key("psoc5lp", "timer_name", "ident", "Tick", "timer component instance Timer_NAME"),
+    Key("psoc5lp", "timer_width_bits", "int", 16, "8 | 16 | 24 | 32", minimum=8, strict=False),
+    Key("psoc5lp", "timer_clock_hz", "int", 1_000_000, "timer input clock", minimum=0),
 )
 
 SCHEMA_BY_SECTION: dict[str, dict[str, Key]] = {}
@@ -289,7 +307,8 @@ def _check_number(key: Key, v: Any, where: str, integer: bool = False) -> float 
     return int(v) if integer else float(v)
 
 
-_ADDRESS_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[0-9]+)?$|^[IQMV][0-9]+\.[0-7]$")
+_ADDRESS_RE = re.compile(r"^(I|Q|M|V|SM)[0-9]+\.[0-7]$")
+_IDENT_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 
 def _coerce(key: Key, v: Any, where: str) -> Any:
@@ -298,13 +317,15 @@ def _coerce(key: Key, v: Any, where: str) -> Any:
         return _check_number(key, v, where)
     if key.kind == "int":
         return _check_number(key, v, where, integer=True)
-    if key.kind in ("str", "address"):
+    if key.kind in ("str", "address", "ident"):
         if not isinstance(v, str):
             raise UserError(f"{where}: expected a string, got {_fmt_value(v)}")
         if key.choices and v not in key.choices:
             raise UserError(f"{where}: must be one of {', '.join(key.choices)}; got {v!r}")
         if key.kind == "address" and not _ADDRESS_RE.match(v):
-            raise UserError(f"{where}: {v!r} is not an I/O address (e.g. I0.0, Q0.1) or pin name")
+            raise UserError(f"{where}: {v!r} is not an S7-200 bit address (e.g. I0.0, Q0.1, M1.7)")
+        if key.kind == "ident" and not _IDENT_RE.match(v):
+            raise UserError(f"{where}: {v!r} is not a C identifier (a PSoC Creator instance name)")
         return v
     if key.kind == "range":
         if not isinstance(v, list) or len(v) != 2:
@@ -499,9 +520,15 @@ CLI_MAP: tuple[CliMap, ...] = (
     CliMap("--runs", ("disturbances.monte_carlo_runs",), lambda c: str(c["disturbances.monte_carlo_runs"])),
     CliMap("--seed", ("disturbances.seed",), lambda c: str(c["disturbances.seed"])),
     CliMap("--plant", ("rig.kind",), lambda c: c["rig.kind"], ("emulate",)),
-) + tuple(
-    CliMap(f"--io-{sig.replace('_', '-')}", (f"io.{sig}",), (lambda s: lambda c: c[f"io.{s}"])(sig))
-    for sig in IO_SIGNALS
+    CliMap("--dead-time-ms", ("controller.dead_time_ms",), lambda c: _g(c["controller.dead_time_ms"])),
+    CliMap("--isr-name", ("psoc5lp.isr_name",), lambda c: c["psoc5lp.isr_name"]),
+    CliMap("--timer-name", ("psoc5lp.timer_name",), lambda c: c["psoc5lp.timer_name"]),
+    CliMap("--timer-width", ("psoc5lp.timer_width_bits",), lambda c: str(c["psoc5lp.timer_width_bits"])),
+    CliMap("--timer-clock-hz", ("psoc5lp.timer_clock_hz",), lambda c: str(c["psoc5lp.timer_clock_hz"])),
+    CliMap("--pin", tuple(f"io_psoc5lp.{sig}" for sig in IO_SIGNALS),
+           lambda c: [f"{PSOC_PIN_ROLES[sig]}={c['io_psoc5lp.' + sig]}" for sig in IO_SIGNALS]),
+    CliMap("--io", tuple(f"io_s7200.{sig}" for sig in IO_SIGNALS),
+           lambda c: [f"{sig}={c['io_s7200.' + sig]}" for sig in IO_SIGNALS]),
 )
 
 

@@ -252,8 +252,9 @@ class Demo:
                 continue
             rows.append([name] + [Num(b[m][j], ".5f", f"/steps/modes/{key}/bands/{m}/{j}")
                                   for m in ("f1_hz", "f2_hz") for j in (0, 1)])
-        rows.append(["design (" + source + ")"] + [Num(self.bands_hz[i][j], ".5f", f"/steps/modes/design_bands_hz/{i}/{j}")
-                                                    for i in (0, 1) for j in (0, 1)])
+        rows.append(["design (" + source + ")"]
+                    + [Num(self.bands_hz[i][j], ".5f", f"/steps/modes/design_bands_hz/{i}/{j}")
+                       if i < len(self.bands_hz) else "— (not targeted)" for i in (0, 1) for j in (0, 1)])
         s.table(["model", "f1 min (Hz)", "f1 max (Hz)", "f2 min (Hz)", "f2 max (Hz)"], rows,
                 caption="Mode bands over the envelope", table_id="bands")
         for i, ok in enumerate(covered):
@@ -270,8 +271,9 @@ class Demo:
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
         offsets = sorted({r["offset_m"] for r in lin_rows})
         colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
-        for ax, key, band in zip(axes, ("f1_hz", "f2_hz"), self.bands_hz):
-            ax.axhspan(band[0], band[1], color="tab:orange", alpha=0.15, label="design band")
+        for i, (ax, key) in enumerate(zip(axes, ("f1_hz", "f2_hz"))):
+            if i < len(self.bands_hz):
+                ax.axhspan(*self.bands_hz[i], color="tab:orange", alpha=0.15, label="design band")
             for c, r in zip(colors, offsets):
                 pts = sorted((x["length_m"], x[key]) for x in lin_rows if x["offset_m"] == r)
                 ax.plot(*zip(*pts), color=c, label=f"R = {r:.3g} m")
