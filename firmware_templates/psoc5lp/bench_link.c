@@ -1,0 +1,928 @@
+/*
+ * bench_link.c - the bench serial link, controller side (protocol v1, docs/protocol.md).
+ *
+ * Block: LEN SEQ PAYLOAD CRC16(hi,lo) SYNC, LEN = whole block (5..64), SEQ = 0x10 | seq,
+ * CRC-16/CCITT-FALSE over LEN SEQ PAYLOAD, SYNC = 0x7E (Klipper's MCU framing).
+ * See bench_link.h for the split between the UART ISR, the main loop and the tick ISR.
+ */
+#include "bench_link.h"
+
+#include "project.h"       /* PSoC component APIs: UART, EEPROM (host: the host stubs) */
+#include "shaper_table.h"  /* SG_TICK_US and the firmware's identity */
+
+/* ---- component API names from the instance names ----------------------------------- */
+#define BENCH_CAT_(a, b) a##_##b
+#define BENCH_CAT(a, b) BENCH_CAT_(a, b)
+#define BENCH_UART(fn) BENCH_CAT(BENCH_UART_INSTANCE, fn)
+#define BENCH_EEPROM(fn) BENCH_CAT(BENCH_EEPROM_INSTANCE, fn)
+
+#ifndef BENCH_TICK_US
+#ifdef SG_TICK_US
+#define BENCH_TICK_US SG_TICK_US
+#else
+#error "bench_link.c: the tick period (SG_TICK_US in shaper_table.h) is not defined"
+#endif
+#endif
+
+#ifndef BENCH_FW_MAJOR
+#define BENCH_FW_MAJOR 0u
+#define BENCH_FW_MINOR 1u
+#define BENCH_FW_PATCH 0u
+#endif
+#ifndef BENCH_FW_NAME
+#define BENCH_FW_NAME "shapegen psoc5lp"
+#endif
+
+#define BENCH_SYNC 0x7Eu
+#define BENCH_SEQ_MARK 0x10u
+#define BENCH_MIN_BLOCK 5u
+#define BENCH_RESPONSE 0x80u
+#define BENCH_NAK 0xFFu
+#define BENCH_EEPROM_ROW_SIZE 16u
+
+enum {
+    OP_IDENTIFY = 0x01, OP_STATUS = 0x02,
+    OP_UPLOAD_BEGIN = 0x10, OP_UPLOAD_CHUNK = 0x11, OP_COMMIT = 0x12, OP_TABLE_CRC = 0x13,
+    OP_TABLE_READ = 0x14,
+    OP_ARM = 0x20, OP_PRESS = 0x21, OP_RELEASE = 0x22, OP_ABORT = 0x23,
+    OP_TRACE_INFO = 0x30, OP_TRACE_READ = 0x31
+};
+
+enum {
+    R_OK = 0, R_UNKNOWN_OPCODE = 1, R_BAD_LENGTH = 2, R_BAD_ARGUMENT = 3, R_TOO_LONG = 4,
+    R_BAD_OFFSET = 5, R_INCOMPLETE = 6, R_CRC_MISMATCH = 7, R_INVALID_TABLE = 8,
+    R_NOT_IDLE = 9, R_NOT_ARMED = 10, R_JOYSTICK_ACTIVE = 11, R_LOCKED_OUT = 12,
+    R_STORE_FAILED = 13
+};
+
+enum { NAK_FRAME = 1, NAK_SEQUENCE = 2 };
+
+/* Requests the main loop hands to the tick ISR (one at a time). */
+enum { REQ_NONE = 0, REQ_SNAPSHOT, REQ_COMMIT, REQ_ARM, REQ_DISARM, REQ_PRESS_FWD,
+       REQ_PRESS_REV, REQ_RELEASE, REQ_ABORT };
+
+#define TRACE_CHUNK 10u
+#define TABLE_CHUNK 13u
+
+/* ---- state ------------------------------------------------------------------------- */
+
+/* Receiver (main loop only). */
+static uint8_t rx_block[BENCH_MAX_BLOCK];
+static uint8_t rx_len;            /* bytes of the current block so far; 0 = between blocks */
+static bool rx_hunting;           /* after an error: skip to the next SYNC */
+static uint32_t rx_last_tick;
+static uint8_t expected_seq;
+static bool nak_sent;             /* one NAK per error burst */
+static uint16_t frame_errors;
+static uint16_t rx_overflows;
+static bool rx_overflow_flag;
+
+/* The last reply, re-sent unchanged for a duplicate of its command. */
+static uint8_t tx_block[BENCH_MAX_BLOCK];
+static uint8_t tx_len;
+static bool reply_cached;
+static uint8_t cached_op;
+
+/* A command waiting for the tick ISR. */
+static uint8_t pending_op;        /* 0 = none */
+
+/* Tables: the compiled-in one (const, in flash) plus two RAM buffers; the one that is not
+ * active receives uploads. */
+static uint32_t table_ticks[2][SG_TABLE_CAPACITY];
+static sg_table_t table_desc[2];
+static int8_t active_buf = -1;    /* -1: the compiled-in table is active */
+static uint16_t stage_count;
+static uint16_t stage_filled;
+static uint16_t stage_crc;
+static bool stage_open;
+static uint8_t table_flags;       /* BENCH_FLAG_TABLE_* and STORE_CORRUPT */
+
+/* Mailbox main loop -> tick ISR. The main loop writes the arguments, then req; the ISR
+ * executes and sets done; the main loop reads the result and clears req, then done. */
+static volatile uint8_t mbox_req;
+static volatile uint8_t mbox_done;
+static volatile uint8_t mbox_result;
+static const sg_table_t *volatile mbox_table;
+
+/* Bench stand-ins for the joystick and the arm switch: written by the tick ISR only. */
+static volatile bool bench_fwd;
+static volatile bool bench_rev;
+static volatile bool armed;
+
+/* Status snapshot, taken by the tick ISR on REQ_SNAPSHOT. */
+static volatile struct {
+    uint8_t state;
+    uint8_t outputs;
+    uint32_t now;
+    uint32_t learned_hold;
+    uint16_t maneuvers_learned;
+    uint32_t last_hold;
+    uint32_t remaining;
+} snap;
+
+/* Trace ring of the last maneuver: written by the tick ISR, read by the main loop. */
+typedef struct {
+    uint32_t tick;   /* relative to the maneuver's press tick */
+    uint8_t bits;    /* run | dir_fwd << 1 | dir_rev << 2 */
+} bench_edge_t;
+static volatile bench_edge_t trace[BENCH_TRACE_CAPACITY];
+static volatile uint16_t trace_count;
+static volatile uint16_t trace_dropped;
+static volatile uint16_t trace_gen;
+static volatile uint32_t trace_press_tick;
+static volatile uint32_t trace_release_tick;
+static volatile uint8_t trace_mflags;   /* bit0: pressed, bit1: release seen */
+static uint8_t trace_prev_bits;
+static uint8_t trace_prev_state;
+
+/* ---- little helpers ---------------------------------------------------------------- */
+
+static uint16_t crc16_update(uint16_t crc, uint8_t byte)
+{
+    uint8_t bit;
+    crc ^= (uint16_t)((uint16_t)byte << 8);
+    for (bit = 0u; bit < 8u; bit++) {
+        crc = ((crc & 0x8000u) != 0u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u)
+                                      : (uint16_t)(crc << 1);
+    }
+    return crc;
+}
+
+static uint16_t crc16(const uint8_t *p, uint16_t n)
+{
+    uint16_t crc = 0xFFFFu;
+    uint16_t i;
+    for (i = 0u; i < n; i++) {
+        crc = crc16_update(crc, p[i]);
+    }
+    return crc;
+}
+
+static uint16_t get_u16(const uint8_t *p)
+{
+    return (uint16_t)((uint16_t)p[0] | (uint16_t)((uint16_t)p[1] << 8));
+}
+
+static uint32_t get_u32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+}
+
+static uint8_t output_bits(sg_outputs_t o)
+{
+    return (uint8_t)((o.run ? 1u : 0u) | (o.dir_fwd ? 2u : 0u) | (o.dir_rev ? 4u : 0u));
+}
+
+static const sg_table_t *stage_desc(void)
+{
+    return &table_desc[(active_buf == 0) ? 1 : 0];
+}
+
+static uint32_t *stage_ticks(void)
+{
+    return table_ticks[(active_buf == 0) ? 1 : 0];
+}
+
+/* The shortest hold T0 with s(t) - s(t - T0) in {0,1} for every hold >= T0: an ON interval
+ * [a,b) shifted by T0 overlaps an OFF interval [c,d) iff c - b < T0 < d - a (docs/protocol.md).
+ * O(n^2), main loop only; the generator computes the same for the compiled-in table. */
+static uint32_t min_safe_hold_ticks(const uint32_t *t, uint16_t n)
+{
+    uint32_t worst = 0u;
+    uint16_t i, j;
+    for (i = 0u; (uint16_t)(i + 1u) < n; i = (uint16_t)(i + 2u)) {          /* ON [t_i, t_i+1) */
+        for (j = 1u; (uint16_t)(j + 1u) < n; j = (uint16_t)(j + 2u)) {      /* OFF [t_j, t_j+1) */
+            int32_t lo = (int32_t)t[j] - (int32_t)t[i + 1u];
+            int32_t hi = (int32_t)t[j + 1u] - (int32_t)t[i];
+            if (hi > ((lo > 0) ? lo : 0) && (uint32_t)hi > worst) {
+                worst = (uint32_t)hi;
+            }
+        }
+    }
+    return worst;
+}
+
+/* ---- replies ----------------------------------------------------------------------- */
+
+static uint8_t reply_begin(uint8_t op, uint8_t result)
+{
+    tx_block[2] = (uint8_t)(op | BENCH_RESPONSE);
+    tx_block[3] = result;
+    return 4u;
+}
+
+static uint8_t put_u8(uint8_t pos, uint8_t v)
+{
+    tx_block[pos] = v;
+    return (uint8_t)(pos + 1u);
+}
+
+static uint8_t put_u16(uint8_t pos, uint16_t v)
+{
+    tx_block[pos] = (uint8_t)(v & 0xFFu);
+    tx_block[pos + 1u] = (uint8_t)(v >> 8);
+    return (uint8_t)(pos + 2u);
+}
+
+static uint8_t put_u32(uint8_t pos, uint32_t v)
+{
+    pos = put_u16(pos, (uint16_t)(v & 0xFFFFu));
+    return put_u16(pos, (uint16_t)(v >> 16));
+}
+
+/* Frames tx_block[2 .. end) with the current expected sequence number and sends it. */
+static void send_block(uint8_t end)
+{
+    uint16_t crc;
+    tx_len = (uint8_t)(end + 3u);
+    tx_block[0] = tx_len;
+    tx_block[1] = (uint8_t)(BENCH_SEQ_MARK | expected_seq);
+    crc = crc16(tx_block, end);
+    tx_block[end] = (uint8_t)(crc >> 8);
+    tx_block[end + 1u] = (uint8_t)(crc & 0xFFu);
+    tx_block[end + 2u] = BENCH_SYNC;
+    BENCH_UART(PutArray)(tx_block, tx_len);
+}
+
+static void send_reply(uint8_t op, uint8_t end)
+{
+    send_block(end);
+    reply_cached = true;
+    cached_op = op;
+}
+
+static void send_nak(uint8_t reason)
+{
+    /* A NAK is not cached: the cache keeps the last real reply for duplicates. */
+    uint8_t saved[BENCH_MAX_BLOCK];
+    uint8_t saved_len = tx_len;
+    uint8_t i;
+    for (i = 0u; i < saved_len; i++) {
+        saved[i] = tx_block[i];
+    }
+    tx_block[2] = BENCH_NAK;
+    tx_block[3] = reason;
+    send_block(4u);
+    for (i = 0u; i < saved_len; i++) {
+        tx_block[i] = saved[i];
+    }
+    tx_len = saved_len;
+    nak_sent = true;
+}
+
+/* ---- commands (main loop) ---------------------------------------------------------- */
+
+static void post(uint8_t op, uint8_t req)
+{
+    pending_op = op;
+    mbox_req = req;
+}
+
+static void cmd_identify(const sg_core_t *core)
+{
+    const char *name = BENCH_FW_NAME;
+    uint8_t pos = reply_begin(OP_IDENTIFY, R_OK);
+    pos = put_u8(pos, BENCH_PROTOCOL_MAJOR);
+    pos = put_u8(pos, BENCH_PROTOCOL_MINOR);
+    pos = put_u8(pos, BENCH_FW_MAJOR);
+    pos = put_u8(pos, BENCH_FW_MINOR);
+    pos = put_u8(pos, BENCH_FW_PATCH);
+    pos = put_u32(pos, (uint32_t)BENCH_TICK_US);
+    pos = put_u16(pos, SG_TABLE_CAPACITY);
+    pos = put_u16(pos, BENCH_TRACE_CAPACITY);
+    pos = put_u8(pos, BENCH_MAX_BLOCK);
+    pos = put_u8(pos, bench_link_flags());
+    /* core->table changes only by a REQ_COMMIT this loop posted: stable here. */
+    pos = put_u16(pos, core->table->count);
+    pos = put_u16(pos, core->table->crc);
+    while ((*name != '\0') && (pos < (uint8_t)(BENCH_MAX_BLOCK - 3u))) {
+        pos = put_u8(pos, (uint8_t)*name);
+        name++;
+    }
+    send_reply(OP_IDENTIFY, pos);
+}
+
+static void cmd_upload_begin(const uint8_t *arg, uint8_t n)
+{
+    uint8_t result = R_OK;
+    if (n != 4u) {
+        result = R_BAD_LENGTH;
+    } else if (get_u16(arg) == 0u) {
+        result = R_BAD_ARGUMENT;
+    } else if (get_u16(arg) > SG_TABLE_CAPACITY) {
+        result = R_TOO_LONG;
+    } else {
+        stage_count = get_u16(arg);
+        stage_crc = get_u16(arg + 2);
+        stage_filled = 0u;
+        stage_open = true;
+    }
+    send_reply(OP_UPLOAD_BEGIN, put_u16(reply_begin(OP_UPLOAD_BEGIN, result), SG_TABLE_CAPACITY));
+}
+
+static void cmd_upload_chunk(const uint8_t *arg, uint8_t n)
+{
+    uint8_t result = R_OK;
+    uint16_t index, k, i;
+    uint32_t *dst = stage_ticks();
+    if ((n < 6u) || (((uint8_t)(n - 2u) & 3u) != 0u)) {
+        result = R_BAD_LENGTH;
+    } else if (!stage_open || (get_u16(arg) != stage_filled)) {
+        result = R_BAD_OFFSET;
+    } else {
+        index = get_u16(arg);
+        k = (uint16_t)((uint8_t)(n - 2u) >> 2);
+        if ((uint16_t)(index + k) > stage_count) {
+            result = R_BAD_ARGUMENT;
+        } else {
+            for (i = 0u; i < k; i++) {
+                dst[index + i] = get_u32(arg + 2u + 4u * i);
+            }
+            stage_filled = (uint16_t)(index + k);
+        }
+    }
+    send_reply(OP_UPLOAD_CHUNK, put_u16(reply_begin(OP_UPLOAD_CHUNK, result), stage_filled));
+}
+
+static void cmd_commit(void)
+{
+    uint8_t result = R_OK;
+    uint32_t *ticks = stage_ticks();
+    sg_table_t *desc = (sg_table_t *)stage_desc();
+    if (!stage_open || (stage_filled != stage_count)) {
+        result = R_INCOMPLETE;
+    } else if (sg_table_crc(ticks, stage_count) != stage_crc) {
+        result = R_CRC_MISMATCH;
+    } else if (!sg_table_valid(ticks, stage_count)) {
+        result = R_INVALID_TABLE;
+    }
+    if (result != R_OK) {
+        send_reply(OP_COMMIT, reply_begin(OP_COMMIT, result));
+        return;
+    }
+    desc->toggle_ticks = ticks;
+    desc->count = stage_count;
+    desc->crc = stage_crc;
+    desc->min_safe_hold_ticks = min_safe_hold_ticks(ticks, stage_count);
+    mbox_table = desc;
+    post(OP_COMMIT, REQ_COMMIT);
+}
+
+static void cmd_table_crc(const sg_core_t *core)
+{
+    const sg_table_t *t = core->table;
+    uint8_t pos = reply_begin(OP_TABLE_CRC, R_OK);
+    pos = put_u16(pos, t->count);
+    pos = put_u16(pos, t->crc);
+    pos = put_u16(pos, sg_table_crc(t->toggle_ticks, t->count));   /* what is in memory now */
+    pos = put_u8(pos, bench_link_flags());
+    send_reply(OP_TABLE_CRC, pos);
+}
+
+static void cmd_table_read(const sg_core_t *core, const uint8_t *arg, uint8_t n)
+{
+    const sg_table_t *t = core->table;
+    uint16_t index, k = 0u, i;
+    uint8_t pos;
+    if (n != 2u) {
+        send_reply(OP_TABLE_READ, reply_begin(OP_TABLE_READ, R_BAD_LENGTH));
+        return;
+    }
+    index = get_u16(arg);
+    if (index < t->count) {
+        k = (uint16_t)(t->count - index);
+        k = (k > TABLE_CHUNK) ? (uint16_t)TABLE_CHUNK : k;
+    }
+    pos = reply_begin(OP_TABLE_READ, (index <= t->count) ? (uint8_t)R_OK : (uint8_t)R_BAD_ARGUMENT);
+    pos = put_u16(pos, index);
+    pos = put_u8(pos, (uint8_t)k);
+    for (i = 0u; i < k; i++) {
+        pos = put_u32(pos, t->toggle_ticks[index + i]);
+    }
+    send_reply(OP_TABLE_READ, pos);
+}
+
+static void cmd_trace_info(void)
+{
+    uint8_t pos = reply_begin(OP_TRACE_INFO, R_OK);
+    uint16_t gen;
+    uint16_t count, dropped;
+    uint32_t press, release;
+    uint8_t mflags;
+    do {   /* a consistent view: the ISR may start a new maneuver meanwhile */
+        gen = trace_gen;
+        count = trace_count;
+        dropped = trace_dropped;
+        press = trace_press_tick;
+        release = trace_release_tick;
+        mflags = trace_mflags;
+    } while (gen != trace_gen);
+    pos = put_u16(pos, gen);
+    pos = put_u16(pos, count);
+    pos = put_u16(pos, dropped);
+    pos = put_u32(pos, press);
+    pos = put_u32(pos, release);
+    pos = put_u8(pos, mflags);
+    send_reply(OP_TRACE_INFO, pos);
+}
+
+static void cmd_trace_read(const uint8_t *arg, uint8_t n)
+{
+    uint16_t gen = trace_gen;
+    uint16_t count = trace_count;   /* entries below count are complete (written first) */
+    uint16_t index, k = 0u, i;
+    uint8_t pos;
+    if (n != 2u) {
+        send_reply(OP_TRACE_READ, reply_begin(OP_TRACE_READ, R_BAD_LENGTH));
+        return;
+    }
+    index = get_u16(arg);
+    if (index < count) {
+        k = (uint16_t)(count - index);
+        k = (k > TRACE_CHUNK) ? (uint16_t)TRACE_CHUNK : k;
+    }
+    pos = reply_begin(OP_TRACE_READ, (index <= count) ? (uint8_t)R_OK : (uint8_t)R_BAD_ARGUMENT);
+    pos = put_u16(pos, gen);
+    pos = put_u16(pos, index);
+    pos = put_u8(pos, (uint8_t)k);
+    for (i = 0u; i < k; i++) {
+        pos = put_u32(pos, trace[index + i].tick);
+        pos = put_u8(pos, trace[index + i].bits);
+    }
+    if (gen != trace_gen) {
+        /* A new maneuver began while reading: report the new generation with no entries;
+         * the host restarts the read. */
+        pos = reply_begin(OP_TRACE_READ, R_OK);
+        pos = put_u16(pos, trace_gen);
+        pos = put_u16(pos, index);
+        pos = put_u8(pos, 0u);
+    }
+    send_reply(OP_TRACE_READ, pos);
+}
+
+static void store_table(const sg_table_t *t);
+
+/* The tick ISR finished the posted request: answer it. */
+static void finish_pending(void)
+{
+    uint8_t op = pending_op;
+    uint8_t result = mbox_result;
+    uint8_t pos;
+    mbox_req = REQ_NONE;
+    mbox_done = 0u;
+    pending_op = 0u;
+    if (op == OP_STATUS) {
+        pos = reply_begin(OP_STATUS, R_OK);
+        pos = put_u8(pos, snap.state);
+        pos = put_u8(pos, snap.outputs);
+        pos = put_u8(pos, bench_link_flags());
+        pos = put_u32(pos, snap.now);
+        pos = put_u32(pos, snap.learned_hold);
+        pos = put_u16(pos, snap.maneuvers_learned);
+        pos = put_u32(pos, snap.last_hold);
+        pos = put_u32(pos, snap.remaining);
+        pos = put_u16(pos, frame_errors);
+        pos = put_u16(pos, rx_overflows);
+        rx_overflow_flag = false;
+        send_reply(OP_STATUS, pos);
+        return;
+    }
+    if (op == OP_COMMIT) {
+        const sg_table_t *t = mbox_table;
+        if (result == R_OK) {
+            active_buf = (int8_t)((t == &table_desc[0]) ? 0 : 1);
+            stage_open = false;
+            table_flags = BENCH_FLAG_TABLE_STORED;
+            store_table(t);
+            if ((table_flags & BENCH_FLAG_TABLE_STORED) == 0u) {
+                result = R_STORE_FAILED;
+            }
+        }
+        pos = reply_begin(OP_COMMIT, result);
+        pos = put_u16(pos, t->count);
+        pos = put_u16(pos, t->crc);
+        pos = put_u32(pos, t->min_safe_hold_ticks);
+        send_reply(OP_COMMIT, pos);
+        return;
+    }
+    send_reply(op, put_u8(reply_begin(op, result), bench_link_flags()));
+}
+
+static void execute(sg_core_t *core, uint8_t op, const uint8_t *arg, uint8_t n)
+{
+    switch (op) {
+    case OP_IDENTIFY:
+        cmd_identify(core);
+        break;
+    case OP_STATUS:
+        post(OP_STATUS, REQ_SNAPSHOT);
+        break;
+    case OP_UPLOAD_BEGIN:
+        cmd_upload_begin(arg, n);
+        break;
+    case OP_UPLOAD_CHUNK:
+        cmd_upload_chunk(arg, n);
+        break;
+    case OP_COMMIT:
+        cmd_commit();
+        break;
+    case OP_TABLE_CRC:
+        cmd_table_crc(core);
+        break;
+    case OP_TABLE_READ:
+        cmd_table_read(core, arg, n);
+        break;
+    case OP_ARM:
+        if ((n != 1u) || (arg[0] > 1u)) {
+            send_reply(op, reply_begin(op, (n != 1u) ? (uint8_t)R_BAD_LENGTH : (uint8_t)R_BAD_ARGUMENT));
+        } else {
+            post(op, (arg[0] != 0u) ? (uint8_t)REQ_ARM : (uint8_t)REQ_DISARM);
+        }
+        break;
+    case OP_PRESS:
+        if ((n != 1u) || (arg[0] > 1u)) {
+            send_reply(op, reply_begin(op, (n != 1u) ? (uint8_t)R_BAD_LENGTH : (uint8_t)R_BAD_ARGUMENT));
+        } else {
+            post(op, (arg[0] == 0u) ? (uint8_t)REQ_PRESS_FWD : (uint8_t)REQ_PRESS_REV);
+        }
+        break;
+    case OP_RELEASE:
+        post(op, REQ_RELEASE);
+        break;
+    case OP_ABORT:
+        post(op, REQ_ABORT);
+        break;
+    case OP_TRACE_INFO:
+        cmd_trace_info();
+        break;
+    case OP_TRACE_READ:
+        cmd_trace_read(arg, n);
+        break;
+    default:
+        send_reply(op, reply_begin(op, R_UNKNOWN_OPCODE));
+        break;
+    }
+}
+
+/* ---- receiver ---------------------------------------------------------------------- */
+
+static void frame_error(void)
+{
+    frame_errors++;
+    if (!nak_sent) {
+        send_nak(NAK_FRAME);
+    }
+}
+
+/* A complete, CRC-checked block: sequence logic, then the command. */
+static void on_frame(sg_core_t *core, uint8_t seq, const uint8_t *payload, uint8_t n)
+{
+    uint8_t op;
+    nak_sent = false;
+    if (n == 0u) {
+        return;                        /* an empty block (host keep-alive): nothing to do */
+    }
+    op = payload[0];
+    if (op == OP_IDENTIFY) {
+        /* Opens a session whatever the sequence number: identify is idempotent. */
+        expected_seq = (uint8_t)((seq + 1u) & 0x0Fu);
+        execute(core, op, payload + 1, (uint8_t)(n - 1u));
+    } else if (seq == expected_seq) {
+        expected_seq = (uint8_t)((seq + 1u) & 0x0Fu);
+        execute(core, op, payload + 1, (uint8_t)(n - 1u));
+    } else if ((seq == ((expected_seq + 15u) & 0x0Fu)) && reply_cached && (op == cached_op)) {
+        /* The host did not get our reply and sent the command again: answer, don't redo. */
+        BENCH_UART(PutArray)(tx_block, tx_len);
+    } else {
+        send_nak(NAK_SEQUENCE);
+    }
+}
+
+/* One received byte through the framing state machine (docs/protocol.md, "Receiver"). */
+static void rx_byte(sg_core_t *core, uint8_t b)
+{
+    if (rx_hunting) {
+        if (b == BENCH_SYNC) {
+            rx_hunting = false;
+        }
+        return;
+    }
+    if (rx_len == 0u) {
+        if (b == BENCH_SYNC) {
+            return;                    /* between blocks: SYNC bytes are padding */
+        }
+        if ((b < BENCH_MIN_BLOCK) || (b > BENCH_MAX_BLOCK)) {
+            rx_hunting = true;
+            frame_error();
+            return;
+        }
+    }
+    rx_block[rx_len] = b;
+    rx_len++;
+    if (rx_len == rx_block[0]) {
+        uint8_t n = rx_len;
+        rx_len = 0u;
+        if ((b != BENCH_SYNC) || ((rx_block[1] & 0xF0u) != BENCH_SEQ_MARK)
+            || (crc16(rx_block, (uint16_t)(n - 3u))
+                != (uint16_t)(((uint16_t)rx_block[n - 3u] << 8) | rx_block[n - 2u]))) {
+            rx_hunting = (b != BENCH_SYNC);   /* a bad block ending on SYNC is aligned */
+            frame_error();
+            return;
+        }
+        on_frame(core, (uint8_t)(rx_block[1] & 0x0Fu), &rx_block[2], (uint8_t)(n - BENCH_MIN_BLOCK));
+    }
+}
+
+void bench_link_poll(sg_core_t *core)
+{
+    uint8_t budget = BENCH_POLL_MAX_BYTES;
+    uint8_t status;
+    if (pending_op != 0u) {
+        if (mbox_done == 0u) {
+            return;                    /* the tick ISR has not taken the request yet */
+        }
+        finish_pending();
+    }
+    status = BENCH_UART(ReadRxStatus)();
+    if ((status & (BENCH_UART(RX_STS_SOFT_BUFF_OVER) | BENCH_UART(RX_STS_OVERRUN))) != 0u) {
+        rx_overflows++;
+        rx_overflow_flag = true;
+    }
+    if ((rx_len != 0u) && ((uint32_t)(core->now - rx_last_tick) > BENCH_RX_TIMEOUT_TICKS)) {
+        rx_len = 0u;                   /* the rest of this block never came */
+        frame_error();
+    }
+    while ((budget > 0u) && (pending_op == 0u) && (BENCH_UART(GetRxBufferSize)() > 0u)) {
+        /* ReadRxData, not GetChar: 0x00 is a data byte here, not "nothing received". */
+        rx_byte(core, BENCH_UART(ReadRxData)());
+        rx_last_tick = core->now;
+        budget--;
+    }
+}
+
+/* ---- tick ISR hooks: O(1) ---------------------------------------------------------- */
+
+static uint8_t isr_execute(sg_core_t *core, sg_inputs_t physical, uint8_t req)
+{
+    bool deflected = (physical.joy_fwd != physical.joy_rev);
+    switch (req) {
+    case REQ_SNAPSHOT:
+        snap.state = (uint8_t)core->state;
+        snap.outputs = output_bits(sg_core_outputs(core));
+        snap.now = core->now;
+        snap.learned_hold = sg_core_learned_hold_ticks(core);
+        snap.maneuvers_learned = core->maneuvers_learned;
+        snap.last_hold = core->last_hold_ticks;
+        snap.remaining = sg_core_remaining_to_release_ticks(core);
+        return R_OK;
+    case REQ_COMMIT:
+        /* Refused in O(1) unless idle; when idle no toggle is due, so the table check in
+         * sg_core_set_table (O(n), <= SG_TABLE_CAPACITY) cannot delay one. */
+        if (!sg_core_idle(core)) {
+            return R_NOT_IDLE;
+        }
+        return sg_core_set_table(core, mbox_table) ? (uint8_t)R_OK : (uint8_t)R_INVALID_TABLE;
+    case REQ_ARM:
+        armed = true;
+        return R_OK;
+    case REQ_DISARM:
+        armed = false;
+        bench_fwd = false;             /* a bench press ends as a release, not an abort */
+        bench_rev = false;
+        return R_OK;
+    case REQ_PRESS_FWD:
+    case REQ_PRESS_REV:
+        if (!armed) {
+            return R_NOT_ARMED;
+        }
+        if (deflected) {
+            return R_JOYSTICK_ACTIVE;
+        }
+        if (core->state == SG_LOCKOUT) {
+            return R_LOCKED_OUT;
+        }
+        bench_fwd = (req == REQ_PRESS_FWD);
+        bench_rev = (req == REQ_PRESS_REV);
+        return R_OK;
+    case REQ_RELEASE:
+        bench_fwd = false;
+        bench_rev = false;
+        return R_OK;
+    case REQ_ABORT:
+        sg_core_abort(core);           /* run off on this tick; locked out until neutral */
+        bench_fwd = false;
+        bench_rev = false;
+        armed = false;
+        return R_OK;
+    default:
+        return R_UNKNOWN_OPCODE;
+    }
+}
+
+sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical)
+{
+    uint8_t req = mbox_req;
+    sg_inputs_t in = physical;
+    if ((req != REQ_NONE) && (mbox_done == 0u)) {
+        mbox_result = isr_execute(core, physical, req);
+        mbox_done = 1u;
+    }
+    in.joy_fwd = physical.joy_fwd || bench_fwd;
+    in.joy_rev = physical.joy_rev || bench_rev;
+    return in;
+}
+
+void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out)
+{
+    uint8_t bits = output_bits(out);
+    uint8_t state = (uint8_t)core->state;
+    bool moving_before = (trace_prev_state == (uint8_t)SG_PRESSED)
+                         || (trace_prev_state == (uint8_t)SG_RELEASING);
+    if ((state == (uint8_t)SG_PRESSED) && !moving_before) {
+        /* A new maneuver: the ring restarts (O(1)); readers see the new generation. */
+        trace_gen = (uint16_t)(trace_gen + 1u);
+        trace_count = 0u;
+        trace_dropped = 0u;
+        trace_press_tick = core->press_tick;
+        trace_release_tick = 0u;
+        trace_mflags = 1u;
+    }
+    if ((state == (uint8_t)SG_RELEASING) && ((trace_mflags & 2u) == 0u)) {
+        trace_release_tick = core->release_tick - trace_press_tick;
+        trace_mflags = (uint8_t)(trace_mflags | 2u);
+    }
+    if (bits != trace_prev_bits) {
+        uint16_t i = trace_count;
+        if (i < BENCH_TRACE_CAPACITY) {
+            trace[i].tick = core->now - trace_press_tick;
+            trace[i].bits = bits;
+            trace_count = (uint16_t)(i + 1u);   /* after the entry: readers see it whole */
+        } else {
+            trace_dropped = (uint16_t)(trace_dropped + 1u);
+        }
+        trace_prev_bits = bits;
+    }
+    trace_prev_state = state;
+}
+
+/* ---- persistence: the committed table in EEPROM -------------------------------------
+ * Image at row BENCH_EEPROM_ROW0: "SGT1", count (u16 LE), table crc (u16 LE), the instants
+ * (u32 LE each), image crc (CRC-16/CCITT-FALSE over everything before it, u16 LE). */
+
+#define IMAGE_HEAD 8u
+#define IMAGE_MAX (IMAGE_HEAD + 4u * SG_TABLE_CAPACITY + 2u)
+
+static uint16_t eeprom_base(void)
+{
+    return (uint16_t)(BENCH_EEPROM_ROW0 * BENCH_EEPROM_ROW_SIZE);
+}
+
+static uint8_t image_byte(const sg_table_t *t, uint16_t i, uint16_t image_crc)
+{
+    static const uint8_t magic[4] = { 'S', 'G', 'T', '1' };
+    uint16_t body = (uint16_t)(IMAGE_HEAD + 4u * t->count);
+    if (i < 4u) {
+        return magic[i];
+    }
+    if (i < 6u) {
+        return (uint8_t)((i == 4u) ? (t->count & 0xFFu) : (t->count >> 8));
+    }
+    if (i < IMAGE_HEAD) {
+        return (uint8_t)((i == 6u) ? (t->crc & 0xFFu) : (t->crc >> 8));
+    }
+    if (i < body) {
+        uint16_t k = (uint16_t)(i - IMAGE_HEAD);
+        return (uint8_t)(t->toggle_ticks[k >> 2] >> (8u * (k & 3u)));
+    }
+    return (uint8_t)((i == body) ? (image_crc & 0xFFu) : (image_crc >> 8));
+}
+
+static void store_table(const sg_table_t *t)
+{
+    uint16_t body = (uint16_t)(IMAGE_HEAD + 4u * t->count);
+    uint16_t total = (uint16_t)(body + 2u);
+    uint16_t crc = 0xFFFFu;
+    uint16_t i;
+    uint8_t row[BENCH_EEPROM_ROW_SIZE];
+    uint8_t r;
+    for (i = 0u; i < body; i++) {
+        crc = crc16_update(crc, image_byte(t, i, 0u));
+    }
+    (void)BENCH_EEPROM(UpdateTemperature)();
+    for (r = 0u; (uint16_t)(r * BENCH_EEPROM_ROW_SIZE) < total; r++) {
+        for (i = 0u; i < BENCH_EEPROM_ROW_SIZE; i++) {
+            uint16_t k = (uint16_t)(r * BENCH_EEPROM_ROW_SIZE + i);
+            row[i] = (k < total) ? image_byte(t, k, crc) : 0u;
+        }
+        if (BENCH_EEPROM(Write)(row, (uint8_t)(BENCH_EEPROM_ROW0 + r)) != CYRET_SUCCESS) {
+            table_flags = (uint8_t)(table_flags & (uint8_t)~BENCH_FLAG_TABLE_STORED);
+            return;
+        }
+    }
+}
+
+/* Loads a stored image into RAM buffer 0; returns false (and says why in table_flags). */
+static bool load_table(sg_core_t *core)
+{
+    uint16_t base = eeprom_base();
+    uint8_t head[IMAGE_HEAD];
+    uint16_t i, count, crc, body;
+    uint16_t image_crc = 0xFFFFu;
+    bool blank0 = true, blank1 = true;
+    for (i = 0u; i < IMAGE_HEAD; i++) {
+        head[i] = BENCH_EEPROM(ReadByte)((uint16_t)(base + i));
+        image_crc = crc16_update(image_crc, head[i]);
+        blank0 = blank0 && (head[i] == 0x00u);
+        blank1 = blank1 && (head[i] == 0xFFu);
+    }
+    if (blank0 || blank1) {
+        return false;                  /* nothing stored yet: the compiled-in table, no alarm */
+    }
+    count = get_u16(&head[4]);
+    crc = get_u16(&head[6]);
+    if ((head[0] != 'S') || (head[1] != 'G') || (head[2] != 'T') || (head[3] != '1')
+        || (count == 0u) || (count > SG_TABLE_CAPACITY)) {
+        table_flags = (uint8_t)(table_flags | BENCH_FLAG_STORE_CORRUPT);
+        return false;
+    }
+    body = (uint16_t)(IMAGE_HEAD + 4u * count);
+    for (i = IMAGE_HEAD; i < body; i++) {
+        uint8_t b = BENCH_EEPROM(ReadByte)((uint16_t)(base + i));
+        uint16_t k = (uint16_t)(i - IMAGE_HEAD);
+        image_crc = crc16_update(image_crc, b);
+        if ((k & 3u) == 0u) {
+            table_ticks[0][k >> 2] = 0u;
+        }
+        table_ticks[0][k >> 2] |= (uint32_t)b << (8u * (k & 3u));
+    }
+    {
+        uint8_t lo = BENCH_EEPROM(ReadByte)((uint16_t)(base + body));
+        uint8_t hi = BENCH_EEPROM(ReadByte)((uint16_t)(base + body + 1u));
+        if (image_crc != (uint16_t)((uint16_t)lo | (uint16_t)((uint16_t)hi << 8))) {
+            table_flags = (uint8_t)(table_flags | BENCH_FLAG_STORE_CORRUPT);
+            return false;
+        }
+    }
+    table_desc[0].toggle_ticks = table_ticks[0];
+    table_desc[0].count = count;
+    table_desc[0].crc = crc;
+    table_desc[0].min_safe_hold_ticks = min_safe_hold_ticks(table_ticks[0], count);
+    /* The tick ISR does not run yet: the core may be called directly. set_table verifies
+     * shape and CRC once more. */
+    if (!sg_core_set_table(core, &table_desc[0])) {
+        table_flags = (uint8_t)(table_flags | BENCH_FLAG_STORE_CORRUPT);
+        return false;
+    }
+    active_buf = 0;
+    return true;
+}
+
+void bench_link_init(sg_core_t *core)
+{
+    rx_len = 0u;
+    rx_hunting = false;
+    expected_seq = 0u;
+    nak_sent = false;
+    frame_errors = 0u;
+    rx_overflows = 0u;
+    rx_overflow_flag = false;
+    reply_cached = false;
+    tx_len = 0u;
+    pending_op = 0u;
+    active_buf = -1;
+    stage_open = false;
+    mbox_req = REQ_NONE;
+    mbox_done = 0u;
+    bench_fwd = false;
+    bench_rev = false;
+    armed = false;
+    trace_count = 0u;
+    trace_dropped = 0u;
+    trace_gen = 0u;
+    trace_mflags = 0u;
+    trace_prev_bits = 0u;
+    trace_prev_state = (uint8_t)core->state;
+    table_flags = 0u;
+    BENCH_UART(Start)();
+    BENCH_EEPROM(Start)();
+    if (load_table(core)) {
+        table_flags = (uint8_t)(table_flags | BENCH_FLAG_TABLE_STORED);
+    } else {
+        table_flags = (uint8_t)(table_flags | BENCH_FLAG_TABLE_DEFAULT);
+    }
+}
+
+uint16_t bench_link_frame_errors(void)
+{
+    return frame_errors;
+}
+
+uint8_t bench_link_flags(void)
+{
+    uint8_t f = table_flags;
+    f = (uint8_t)(f | (armed ? BENCH_FLAG_ARMED : 0u));
+    f = (uint8_t)(f | (bench_fwd ? BENCH_FLAG_BENCH_FWD : 0u));
+    f = (uint8_t)(f | (bench_rev ? BENCH_FLAG_BENCH_REV : 0u));
+    f = (uint8_t)(f | (rx_overflow_flag ? BENCH_FLAG_RX_OVERFLOW : 0u));
+    return f;
+}

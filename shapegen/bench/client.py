@@ -1,0 +1,302 @@
+"""Host end of the bench link: one request/response transaction at a time over pyserial.
+
+``port`` is anything :func:`serial.serial_for_url` opens: a device path (``/dev/ttyUSB0``,
+the virtual controller's ``/dev/pts/N``) or a URL — ``socket://host:port`` (a serial server),
+``spy://PORT?file=log.txt`` (a hex log of every byte, for debugging), ``loop://`` (the
+port echoes what is written: framing self-tests; a client there sees only its own frames
+and says so).
+
+Reliability (docs/protocol.md): each command carries a 4-bit sequence number. The host
+waits ``timeout_s`` for the response, retransmits the same block (same sequence number)
+on a timeout or a NAK, at most ``retries`` times. The controller answers a retransmission
+of a command it already executed with its cached reply, so a lost reply never executes a
+command twice (an upload chunk, a press). Every failure is a :class:`BenchError`, a
+:class:`UserError` with one line naming the port.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from dataclasses import dataclass
+
+import serial
+
+from ..errors import UserError
+from . import protocol as P
+
+
+class BenchError(UserError):
+    """A bench-link failure (exit status 2, one line)."""
+
+
+class NoAnswer(BenchError):
+    pass
+
+
+class NakError(BenchError):
+    pass
+
+
+class CrcError(BenchError):
+    pass
+
+
+class VersionMismatch(BenchError):
+    pass
+
+
+class Refused(BenchError):
+    """The controller executed the command and refused it (a result code other than OK)."""
+
+    def __init__(self, message: str, result: int):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclass
+class LinkStats:
+    frames_sent: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    retransmissions: int = 0
+    naks: int = 0
+    bad_frames: int = 0
+
+
+def open_port(port: str, baud: int = 115200, option: str = "--port") -> serial.SerialBase:
+    """Open a device path or pyserial URL; a port that cannot be opened is a UserError."""
+    try:
+        return serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=2.0)
+    except (serial.SerialException, ValueError, OSError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        raise BenchError(f"{option}: cannot open {port!r} ({reason})") from None
+
+
+class BenchClient:
+    """A session with one bench controller.
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL.
+    baud : int
+        UART rate (8N1), 115200 by default.
+    timeout_s : float
+        How long to wait for each response before retransmitting.
+    retries : int
+        Retransmissions per command before giving up.
+    """
+
+    COMMIT_TIMEOUT_S = 3.0     # commit writes the EEPROM (tens of ms per 16-byte row on the target)
+
+    def __init__(self, port: str, baud: int = 115200, timeout_s: float = 0.25, retries: int = 4,
+                 serial_port: serial.SerialBase | None = None):
+        self.port_name = port
+        self.baud = baud
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.ser = serial_port if serial_port is not None else open_port(port, baud)
+        self.seq = 0
+        self.decoder = P.FrameDecoder()
+        self.stats = LinkStats()
+        self.identity: P.Identity | None = None
+
+    # -- plumbing -----------------------------------------------------------------------
+
+    def close(self) -> None:
+        try:
+            self.ser.close()
+        except Exception:  # noqa: BLE001 - closing a dead port must not mask the real error
+            pass
+
+    def __enter__(self) -> "BenchClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _write(self, data: bytes) -> None:
+        try:
+            self.ser.write(data)
+            self.ser.flush()
+        except (serial.SerialException, OSError) as exc:
+            raise BenchError(f"--port: writing to {self.port_name!r} failed ({exc})") from None
+        self.stats.bytes_sent += len(data)
+        self.stats.frames_sent += 1
+
+    def _read_frames(self, deadline: float) -> list[P.Frame]:
+        """Whatever complete frames arrive before ``deadline`` (returns as soon as any do)."""
+        while True:
+            try:
+                waiting = self.ser.in_waiting
+                data = self.ser.read(waiting) if waiting else b""
+            except (serial.SerialException, OSError) as exc:
+                raise BenchError(f"--port: reading from {self.port_name!r} failed ({exc})") from None
+            if data:
+                self.stats.bytes_received += len(data)
+                errors_before = self.decoder.errors
+                frames = self.decoder.feed(data)
+                self.stats.bad_frames += self.decoder.errors - errors_before
+                if frames:
+                    return frames
+            now = time.monotonic()
+            if now >= deadline:
+                return []
+            time.sleep(min(0.0005, deadline - now))
+
+    def transact(self, op: int, args: bytes = b"", timeout_s: float | None = None) -> tuple[int, bytes]:
+        """Send one command and return ``(result, data)`` of its response."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        name = P.Op(op).name.lower() if op in P.Op._value2member_map_ else f"0x{op:02x}"
+        try:
+            self.ser.reset_input_buffer()
+        except (serial.SerialException, OSError):
+            pass
+        self.decoder.reset()
+        naks = echoes = 0
+        last_nak = None
+        bad_before = self.stats.bad_frames
+        for attempt in range(self.retries + 1):
+            block = P.encode_command(self.seq, op, args)
+            if attempt:
+                self.stats.retransmissions += 1
+            self._write(block)
+            deadline = time.monotonic() + timeout_s
+            resend = False
+            while not resend:
+                frames = self._read_frames(deadline)
+                if not frames:
+                    break                                   # timeout: retransmit
+                for f in frames:
+                    if f.is_response and f.payload[0] == (op | P.RESPONSE_BIT) \
+                            and f.seq == ((self.seq + 1) & P.SEQ_MASK):
+                        self.seq = (self.seq + 1) & P.SEQ_MASK
+                        return f.payload[1], f.payload[2:]
+                    if f.is_nak:
+                        naks += 1
+                        self.stats.naks += 1
+                        last_nak = f
+                        # The controller expects f.seq. seq + 1 means it executed this command
+                        # already (the reply was lost): resend unchanged and get the cached
+                        # reply. Anything else: it did not, so adopt its number.
+                        if f.seq != ((self.seq + 1) & P.SEQ_MASK):
+                            self.seq = f.seq
+                        resend = True
+                        break
+                    if f.payload[:1] == bytes([op]) and f.payload == bytes([op]) + args:
+                        echoes += 1                          # our own block came back
+                    # anything else: a stale reply to an earlier attempt; ignore it
+        if echoes and not naks:
+            raise NoAnswer(f"--port: {self.port_name!r} echoes the host's own frames back "
+                           f"(a loopback such as loop://?); no bench controller answered {name}")
+        if naks:
+            reason = "bad frame" if last_nak is not None and last_nak.payload[1:2] == bytes(
+                [P.NakReason.FRAME]) else "unexpected sequence number"
+            raise NakError(f"--port: the controller on {self.port_name!r} NAKed {name} "
+                           f"{naks} times ({reason}); the link is noisy or another host is talking")
+        if self.stats.bad_frames > bad_before:
+            raise CrcError(f"--port: replies from {self.port_name!r} fail their CRC "
+                           f"({self.stats.bad_frames - bad_before} corrupt frames): check the baud "
+                           f"rate ({self.baud}) and the wiring")
+        raise NoAnswer(f"--port: no answer from {self.port_name!r} to {name} after "
+                       f"{self.retries + 1} attempts of {timeout_s:g} s (is the controller "
+                       f"powered and running the bench firmware, at {self.baud} baud?)")
+
+    def command(self, op: int, args: bytes = b"", timeout_s: float | None = None,
+                allow: tuple[int, ...] = (P.Result.OK,)) -> bytes:
+        """:meth:`transact`, then a refusal (result not in ``allow``) is a :class:`Refused`."""
+        result, data = self.transact(op, args, timeout_s)
+        if result not in allow:
+            text = P.RESULT_TEXT.get(result, f"result code {result}")
+            raise Refused(f"{P.Op(op).name.lower()}: refused by the controller: {text}", result)
+        return data
+
+    # -- commands -----------------------------------------------------------------------
+
+    def identify(self) -> P.Identity:
+        ident = P.Identity.unpack(self.command(P.Op.IDENTIFY))
+        if ident.protocol[0] != P.PROTOCOL_MAJOR:
+            raise VersionMismatch(
+                f"--port: the controller speaks bench protocol {ident.protocol[0]}.{ident.protocol[1]}, "
+                f"this shapegen speaks {P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}: render and flash "
+                f"matching firmware")
+        self.identity = ident
+        return ident
+
+    def status(self) -> P.Status:
+        return P.Status.unpack(self.command(P.Op.STATUS))
+
+    def upload(self, ticks, commit: bool = True) -> dict:
+        """Stage the table in chunks and (by default) commit it; returns the commit figures."""
+        ticks = [int(t) for t in ticks]
+        from ..crc import table_crc
+        crc = table_crc(ticks)
+        self.command(P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), crc))
+        for i in range(0, len(ticks), P.CHUNK_TICKS):
+            data = self.command(P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS]))
+            (filled,) = struct.unpack_from("<H", data)
+            if filled != min(i + P.CHUNK_TICKS, len(ticks)):
+                raise BenchError(f"upload: the controller holds {filled} instants after chunk {i}")
+        out = {"count": len(ticks), "crc": crc}
+        if commit:
+            data = self.command(P.Op.COMMIT, timeout_s=max(self.COMMIT_TIMEOUT_S, self.timeout_s))
+            count, active_crc, hold = P.COMMIT_REPLY.unpack_from(data)
+            out.update(active_count=count, active_crc=active_crc, min_safe_hold_ticks=hold)
+        return out
+
+    def commit(self) -> dict:
+        data = self.command(P.Op.COMMIT, timeout_s=max(self.COMMIT_TIMEOUT_S, self.timeout_s))
+        count, crc, hold = P.COMMIT_REPLY.unpack_from(data)
+        return {"active_count": count, "active_crc": crc, "min_safe_hold_ticks": hold}
+
+    def table_crc(self) -> dict:
+        count, stored, computed, flags = P.TABLE_CRC_REPLY.unpack_from(self.command(P.Op.TABLE_CRC))
+        return {"count": count, "crc": stored, "computed_crc": computed, "flags": flags}
+
+    def read_table(self) -> list[int]:
+        out: list[int] = []
+        while True:
+            data = self.command(P.Op.TABLE_READ, struct.pack("<H", len(out)))
+            index, n = struct.unpack_from("<HB", data)
+            if index != len(out):
+                raise BenchError(f"verify: table read answered index {index} for {len(out)}")
+            out += list(struct.unpack_from(f"<{n}I", data, 3))
+            if n == 0:
+                return out
+
+    def arm(self, on: bool = True) -> int:
+        return self.command(P.Op.ARM, bytes([1 if on else 0]))[0]
+
+    def press(self, direction: str = "fwd") -> int:
+        return self.command(P.Op.PRESS, bytes([P.DIRECTIONS[direction]]))[0]
+
+    def release(self) -> int:
+        return self.command(P.Op.RELEASE)[0]
+
+    def abort(self) -> int:
+        return self.command(P.Op.ABORT)[0]
+
+    def trace(self, attempts: int = 3) -> dict:
+        """The edges of the last maneuver: ``{"generation", "press_tick", "hold_ticks",
+        "pressed", "dropped", "edges": [(ticks_from_press, bits), ...]}``; ``hold_ticks`` is
+        the effective release instant from the press (None before a release)."""
+        for _ in range(attempts):
+            gen, count, dropped, press, release, mflags = P.TRACE_INFO_REPLY.unpack_from(
+                self.command(P.Op.TRACE_INFO))
+            edges: list[tuple[int, int]] = []
+            consistent = True
+            while len(edges) < count:
+                data = self.command(P.Op.TRACE_READ, struct.pack("<H", len(edges)))
+                rgen, index, n = P.TRACE_READ_HEAD.unpack_from(data)
+                if rgen != gen or index != len(edges) or n == 0:
+                    consistent = False     # a new maneuver started while reading
+                    break
+                for k in range(n):
+                    edges.append(P.TRACE_ENTRY.unpack_from(data, P.TRACE_READ_HEAD.size + k * 5))
+            if consistent:
+                return {"generation": gen, "press_tick": press,
+                        "hold_ticks": release if mflags & 2 else None,
+                        "pressed": bool(mflags & 1), "dropped": dropped, "edges": edges}
+        raise BenchError("trace: the trace kept changing while it was read (a maneuver is "
+                         "starting repeatedly); read it when the controller is idle")
