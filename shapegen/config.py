@@ -45,6 +45,8 @@ IO_SIGNALS = ("joystick_forward", "joystick_reverse", "mode_shaped", "safety_rel
               "run_output", "direction_forward", "direction_reverse")
 # The PSoC target's pin roles (shapegen.firmware.psoc5lp.DEFAULT_PINS) for each signal.
 PSOC_PIN_ROLES = dict(zip(IO_SIGNALS, ("joy_fwd", "joy_rev", "mode", "safety", "run", "dir_fwd", "dir_rev")))
+# ... and the S7-200 listing's signal names (shapegen.firmware.s7200.IO_DEFAULTS).
+S7_IO_ROLES = dict(zip(IO_SIGNALS, ("joy_fwd", "joy_rev", "shaped", "safety_ok", "run", "dir_fwd", "dir_rev")))
 
 
 # --------------------------------------------------------------------------------------------
@@ -270,6 +272,19 @@ class Config:
             container_height_m=self["payload.container_height_m"],
             container_width_m=self["payload.container_width_m"],
             g=self["payload.g_m_s2"])
+
+    def psoc_options(self):
+        """The PSoC 5LP schematic options (:class:`shapegen.firmware.psoc5lp.PsocOptions`)."""
+        from .firmware.psoc5lp import PsocOptions
+        return PsocOptions(isr_name=self["psoc5lp.isr_name"], timer_name=self["psoc5lp.timer_name"],
+                           timer_width=self["psoc5lp.timer_width_bits"],
+                           timer_clock_hz=self["psoc5lp.timer_clock_hz"],
+                           dead_time_ms=self["controller.dead_time_ms"],
+                           pins={PSOC_PIN_ROLES[s]: self[f"io_psoc5lp.{s}"] for s in IO_SIGNALS})
+
+    def s7_io_map(self) -> dict[str, str]:
+        """The S7-200 I/O map keyed by the listing's signal names."""
+        return {S7_IO_ROLES[s]: self[f"io_s7200.{s}"] for s in IO_SIGNALS}
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}
@@ -528,7 +543,7 @@ CLI_MAP: tuple[CliMap, ...] = (
     CliMap("--pin", tuple(f"io_psoc5lp.{sig}" for sig in IO_SIGNALS),
            lambda c: [f"{PSOC_PIN_ROLES[sig]}={c['io_psoc5lp.' + sig]}" for sig in IO_SIGNALS]),
     CliMap("--io", tuple(f"io_s7200.{sig}" for sig in IO_SIGNALS),
-           lambda c: [f"{sig}={c['io_s7200.' + sig]}" for sig in IO_SIGNALS]),
+           lambda c: [f"{S7_IO_ROLES[sig]}={c['io_s7200.' + sig]}" for sig in IO_SIGNALS]),
 )
 
 

@@ -522,7 +522,75 @@ class Demo:
     # Step 4
     # ------------------------------------------------------------------------------------
     def step_firmware(self, s: Section) -> dict:
-        raise StepUnavailable("waiting for shapegen.firmware.render / build")
+        cfg = self.cfg
+        if not self.commands:
+            raise StepUnavailable("no commands (step 2 did not run)")
+        render_tree = _need("firmware.render", "render_tree")
+        tick_us = cfg["controller.tick_us"]
+        opts = cfg.psoc_options()
+        opts.validate()
+        out: dict = {"tick_us": tick_us, "trees": {}, "builds": {}}
+        rows = []
+        for name, (t, a, label) in self.commands.items():
+            for target in ("psoc5lp", "s7-200"):
+                rel = f"firmware/{name}/{target}"
+                meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": self.bands_hz,
+                        "damping": cfg["shaper.damping"], "io_map": cfg.s7_io_map()}
+                dest = self.path(*rel.split("/"))
+                manifest = render_tree(t, a, meta, target, tick_us, dest, opts if target == "psoc5lp" else None)
+                files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
+                q = _read_json(dest / "quantization_report.json")
+                out["trees"][f"{name}/{target}"] = {
+                    "dir": rel, "files": files, "count": manifest.get("count"),
+                    "crc": manifest.get("crc"), "toggle_ticks": manifest.get("toggle_ticks"),
+                    "min_safe_hold_ticks": manifest.get("min_safe_hold_ticks"),
+                    "v_max_quantised": q.get("v_max_quantised") if q else None}
+                self.results["files"].append(rel + "/")
+                rows.append((name, target, rel, manifest))
+        table = []
+        for name, target, rel, m in rows:
+            p = f"/steps/firmware/trees/{name}~1{target}"
+            tr = out["trees"][f"{name}/{target}"]
+            table.append([name, target, rel + "/", Num(tr["count"], "d", f"{p}/count"),
+                          f"0x{tr['crc']:04X}" if isinstance(tr["crc"], int) else "—",
+                          Num(tr["min_safe_hold_ticks"], "d", f"{p}/min_safe_hold_ticks"),
+                          Num(tr["v_max_quantised"], ".4f", f"{p}/v_max_quantised"),
+                          ", ".join(tr["files"][:6]) + (" …" if len(tr["files"]) > 6 else "")])
+        s.paragraph(f"Both commands rendered for both targets at a {tick_us} µs tick. The toggle "
+                    "instants appear in the sources as decimal tick counts; the table carries a "
+                    "CRC-16/CCITT-FALSE.")
+        s.table(["command", "target", "directory", "toggles", "CRC", "min safe hold (ticks)",
+                 "V max after quantisation", "files"], table, caption="Rendered firmware trees",
+                table_id="firmware-trees")
+
+        # Build the PSoC trees (host + Cortex-M3) and measure the tick ISR against an FIR.
+        try:
+            build_project = _need("firmware.build", "build_project")
+        except StepUnavailable as exc:
+            s.unavailable("Building the PSoC project", str(exc))
+            out["builds"] = {"status": "unavailable", "reason": str(exc)}
+            out["summary_lines"] = [f"rendered {len(rows)} trees; build unavailable: {exc}"]
+            return out
+        brow = []
+        for name in self.commands:
+            rel = f"firmware/{name}/psoc5lp"
+            b = _jsonable({k: v for k, v in build_project(self.out / rel).items() if not k.startswith("_")})
+            out["builds"][name] = b
+            p = f"/steps/firmware/builds/{name}"
+            brow.append([name, b.get("host_ok"), b.get("cortex_m3_ok"),
+                         Num(b.get("text_bytes"), "d", f"{p}/text_bytes"),
+                         Num(b.get("data_bytes"), "d", f"{p}/data_bytes"),
+                         Num(b.get("bss_bytes"), "d", f"{p}/bss_bytes"),
+                         Num(b.get("tick_isr_worst_instructions"), "d", f"{p}/tick_isr_worst_instructions"),
+                         Num(b.get("fir_isr_worst_instructions"), "d", f"{p}/fir_isr_worst_instructions")])
+        s.table(["command", "host build", "Cortex-M3 build", ".text (B)", ".data (B)", ".bss (B)",
+                 "toggle ISR worst (instr.)", "FIR ISR worst (instr.)"], brow,
+                caption="PSoC 5LP build: sizes and tick-handler cost measured by executing the Cortex-M3 code",
+                table_id="firmware-builds")
+        out["summary_lines"] = [
+            f"{name:9s} psoc5lp .text {b.get('text_bytes')} B, toggle ISR ≤ {b.get('tick_isr_worst_instructions')} "
+            f"instr. vs FIR {b.get('fir_isr_worst_instructions')}" for name, b in out["builds"].items()]
+        return out
 
     # ------------------------------------------------------------------------------------
     # Step 5
@@ -536,6 +604,13 @@ class Demo:
         files = sorted(set(self.results["files"]) | {"results.json", "report.html"})
         self.results["files"] = files
         s.paragraph("Next to this report in " + str(self.out.name) + "/: " + ", ".join(files) + ".")
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
 
 
 def _maneuver_task(params, times, amps, distance_m, speed_m_s, settle_s) -> float:
@@ -555,6 +630,17 @@ def _as_pair(x):
     if isinstance(x, dict) and "impulses" in x:
         return (np.array([i["time_s"] for i in x["impulses"]]), np.array([i["amplitude"] for i in x["impulses"]]))
     return np.asarray(x.times_s, float), np.asarray(x.amplitudes, float)
+
+
+def _normal_permissions(root: Path) -> None:
+    """Temporary files and directories are private (0600/0700); the demo's output is not."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in [root, *root.rglob("*")]:
+        if p.is_symlink():
+            continue
+        executable = p.is_dir() or bool(p.stat().st_mode & 0o100)
+        os.chmod(p, (0o777 if executable else 0o666) & ~mask)
 
 
 def prepare_out_dir(out: Path) -> None:
@@ -579,6 +665,7 @@ def run_demo(cfg: Config, out: str | os.PathLike, quick: bool = False,
     with atomic_directory(out, option="--out") as tmp:
         demo = Demo(cfg, Path(tmp), quick, progress)
         results = demo.run()
+        _normal_permissions(Path(tmp))
     results["timing_s"]["total"] = round(time.perf_counter() - t0, 3)
     # Final timing is known only now; rewrite results.json in place (the directory is complete).
     write_json_atomic(out / "results.json", _jsonable(results))

@@ -1,0 +1,182 @@
+"""`shapegen demo --quick`: the report agrees with results.json, renders in Chromium, is reproducible.
+
+One quick demo runs per session (module fixture); the install test (test_demo_install.py) runs a
+second one from a fresh venv with the `init` template and compares it with this one.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def shared_reference() -> Path | None:
+    cand = REPO.parent / "shared" / "reference"
+    if cand.is_dir():
+        return cand
+    for parent in REPO.parents:
+        if (parent / "shared" / "reference").is_dir():
+            return parent / "shared" / "reference"
+    return None
+
+
+@pytest.fixture(scope="session")
+def quick_demo(tmp_path_factory):
+    """Run the quick demo once (the default crane): (out dir, stdout JSON, stderr)."""
+    out = tmp_path_factory.mktemp("demo") / "out"
+    proc = subprocess.run([sys.executable, "-m", "shapegen", "demo", "--quick", "--json", "--out", str(out)],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, json.loads(proc.stdout), proc.stderr
+
+
+class _Cells(HTMLParser):
+    """Collect <td data-json=...> cells (pointer, fmt, value, text) and every <img>."""
+
+    def __init__(self):
+        super().__init__()
+        self.cells, self.imgs, self.links = [], [], []
+        self._cur = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "td" and "data-json" in a:
+            self._cur = [a["data-json"], a.get("data-fmt", ".4g"), a.get("data-value"), ""]
+        if tag == "img":
+            self.imgs.append(a)
+        for k in ("src", "href"):
+            if k in a and tag != "img":
+                self.links.append(a[k])
+
+    def handle_data(self, data):
+        if self._cur is not None:
+            self._cur[3] += data
+
+    def handle_endtag(self, tag):
+        if tag == "td" and self._cur is not None:
+            self.cells.append(tuple(self._cur))
+            self._cur = None
+
+
+def _pointer(doc, pointer: str):
+    for part in pointer.lstrip("/").split("/"):
+        part = part.replace("~1", "/").replace("~0", "~")
+        doc = doc[int(part)] if isinstance(doc, list) else doc[part]
+    return doc
+
+
+def _results(out: Path) -> dict:
+    return json.loads((out / "results.json").read_text())
+
+
+def test_every_number_in_the_report_is_the_json_value(quick_demo):
+    out, _, _ = quick_demo
+    results = _results(out)
+    p = _Cells()
+    p.feed((out / "report.html").read_text(encoding="utf-8"))
+    assert len(p.cells) >= 40, "the report should carry its numbers as JSON-pointer cells"
+    from shapegen.report import format_number
+    for pointer, fmt, _value, text in p.cells:
+        value = _pointer(results, pointer)          # KeyError = a number not in results.json
+        assert text.strip() == format_number(value, fmt), pointer
+    pointers = {c[0] for c in p.cells}
+    # the headline figures of every step are in the report
+    for must in ("/steps/modes/linear/bands/f1_hz/0", "/steps/modes/multibody/bands/f2_hz/1",
+                 "/steps/shapers/commands/paper/toggles", "/steps/shapers/commands/paper/worst_v_per_band/0",
+                 "/steps/maneuvers/rows/0/unshaped_pp_m"):
+        assert must in pointers, must
+
+
+def test_stdout_json_is_results_json_and_steps_ran(quick_demo):
+    out, stdout_json, stderr = quick_demo
+    assert stdout_json == _results(out)
+    assert "[1/6]" in stderr and "[6/6]" in stderr            # progress went to stderr
+    steps = stdout_json["steps"]
+    assert steps["modes"]["status"] == "ok" and steps["shapers"]["status"] == "ok"
+    assert steps["maneuvers"]["status"] == "ok"
+    for key, step in steps.items():
+        assert step["status"] in ("ok", "unavailable"), (key, step.get("reason"))
+    for f in stdout_json["files"]:
+        assert (out / f).exists(), f
+
+
+def test_demo_physics_against_the_paper(quick_demo):
+    """Independent references: Table 4 (the paper's convolved command) and linear ≈ multibody."""
+    out, _, _ = quick_demo
+    st = _results(out)["steps"]
+    ref = shared_reference()
+    if ref is not None:
+        with open(ref / "table_4_convolved_command.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        t4 = np.array([float(r["time_s"]) for r in rows])
+        paper = st["shapers"]["commands"]["paper"]
+        assert paper["toggles"] == len(t4)
+        # exact UM-EI designs vs the paper's table-based ones: within 0.002 low-mode periods
+        assert np.max(np.abs(np.array(paper["times_s"]) - t4)) < 0.002 / 0.116
+        assert paper["unity_magnitude"] is True
+    lin = {(r["length_m"], r["offset_m"]): r for r in st["modes"]["linear"]["rows"]}
+    for r in st["modes"]["multibody"]["rows"]:
+        l = lin[(r["length_m"], r["offset_m"])]
+        assert r["f1_hz"] == pytest.approx(l["f1_hz"], rel=0.01)
+        assert r["f2_hz"] == pytest.approx(l["f2_hz"], rel=0.01)
+    # shaped maneuvers leave less sway than unshaped ones everywhere on the grid
+    for row in st["maneuvers"]["rows"]:
+        assert row["paper_pp_m"] < row["unshaped_pp_m"]
+
+
+def test_report_is_self_contained(quick_demo):
+    out, _, _ = quick_demo
+    text = (out / "report.html").read_text(encoding="utf-8")
+    p = _Cells()
+    p.feed(text)
+    assert p.imgs, "no figures"
+    embedded = set()
+    for img in p.imgs:
+        assert img["src"].startswith("data:image/png;base64,")
+        data = base64.b64decode(img["src"].split(",", 1)[1])
+        assert data.startswith(b"\x89PNG\r\n\x1a\n")
+        embedded.add(img.get("data-file"))
+    assert all(not l.startswith(("http:", "https:", "file:")) for l in p.links)
+    for png in out.glob("*.png"):                  # every figure written is in the report
+        assert png.name in embedded, png.name
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")
+def test_report_renders_in_headless_chromium(quick_demo, tmp_path):
+    out, _, _ = quick_demo
+    url = (out / "report.html").as_uri()
+    profile = tempfile.mkdtemp(prefix="chromium-profile-", dir=tmp_path)
+    dom = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--dump-dom", url],
+                         capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    p = _Cells()
+    p.feed(dom.stdout)
+    n = len(p.imgs)
+    assert n >= 3
+    assert f'data-figures-decoded="{n}/{n}"' in dom.stdout, "a figure did not decode in the browser"
+    assert all(img.get("data-decoded") == "yes" for img in p.imgs)
+    # and it paints: the screenshot is not blank
+    shot = tmp_path / "shot.png"
+    profile2 = tempfile.mkdtemp(prefix="chromium-profile-", dir=tmp_path)
+    proc = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile2}", f"--screenshot={shot}",
+                           "--window-size=1200,2400", url], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and shot.exists(), proc.stderr[-2000:]
+    import matplotlib.image as mpimg
+    px = mpimg.imread(shot)[..., :3]
+    assert (px.mean(axis=2) < 0.9).mean() > 0.05      # text, tables and figures, not a white page
