@@ -1,0 +1,234 @@
+"""``shapegen emulate --serve --target psoc5lp``: the virtual bench controller on a pseudo-terminal.
+
+The generated firmware (main.c's start-up and tick ISR, the core, the bench link; host
+build) runs in real time: one tick-ISR call per ``tick_us`` of wall-clock time, each
+followed by one main-loop pass (``bench_link_poll``). The UART is a pty: bytes move between
+the pty and the UART host stub at the configured baud rate (10 bits per byte, 8N1), so
+the link behaves like the real 115200-baud wire, not like an infinitely fast pipe. The
+EEPROM is a file, so a committed table survives a restart of this process (a "controller
+reset").
+
+The first line on stdout is ``PORT <path>``; ``shapegen bench --port <path> ...`` (or any
+serial terminal) then talks to it exactly as to hardware. It runs until interrupted.
+
+After every maneuver the output edges go, if the emulator's relay and lab-rig models are
+available (:mod:`emulator.relay`, :mod:`emulator.plant_lab`), through the relay stage and
+the rig in a worker process, and one line on stderr reports relay operations and the
+residual swing: the same C, the same plant as ``shapegen emulate``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import signal
+import sys
+import tempfile
+import time
+import tty
+from pathlib import Path
+
+from shapegen.errors import UserError
+
+from .virtual_bench import VirtualController, check_tree
+
+MAX_CATCH_UP_TICKS = 200      # behind by more (a stalled host): skip ahead, count an overrun
+
+
+def _log(msg: str) -> None:
+    sys.stderr.write(f"shapegen emulate --serve: {msg}\n")
+    sys.stderr.flush()
+
+
+def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
+    """The rendered tree to run: ``--firmware DIR`` as it is, or SHAPER rendered now."""
+    firmware = getattr(args, "firmware", None)
+    if firmware:
+        check_tree(Path(firmware), "--firmware")
+        return Path(firmware)
+    shaper = getattr(args, "shaper", None)
+    if not shaper:
+        raise UserError("--serve: give a SHAPER file or --firmware DIR")
+    from shapegen.firmware.render import render_tree
+    from shapegen.shaperdoc import load_shaper
+    times, amps, meta = load_shaper(shaper)
+    tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
+    render_tree(times, amps, meta, "psoc5lp", int(getattr(args, "tick_us", None) or 1000),
+                tmp / "fw")
+    return tmp / "fw"
+
+
+def _eeprom_path(args, fw_dir: Path) -> Path:
+    explicit = getattr(args, "eeprom", None)
+    if explicit:
+        p = Path(explicit)
+        if not p.resolve().parent.is_dir():
+            raise UserError(f"--eeprom: directory {p.resolve().parent} does not exist")
+        return p
+    if getattr(args, "firmware", None) and os.access(fw_dir, os.W_OK):
+        return fw_dir / "bench_eeprom.bin"
+    base = os.environ.get("SHAPEGEN_CACHE") or os.path.join(tempfile.gettempdir(),
+                                                           f"shapegen-cache-{os.getuid()}")
+    os.makedirs(base, exist_ok=True)
+    return Path(base) / "bench_eeprom.bin"
+
+
+class _PlantMonitor:
+    """Collects output edges per maneuver and hands each finished one to the relay + rig models."""
+
+    def __init__(self, tick_s: float, args):
+        self.tick_s = tick_s
+        self.edges: list[tuple[int, int]] = []
+        self.start = None
+        self.count = 0
+        self.pool = None
+        self.futures = []
+        try:
+            from . import plant_lab, relay  # noqa: F401 - optional attachment
+        except ImportError:
+            return
+        from concurrent.futures import ProcessPoolExecutor
+        self.relay_ms = (float(getattr(args, "relay_operate_ms", 0.0) or 0.0),
+                         float(getattr(args, "relay_release_ms", 0.0) or 0.0))
+        self.pool = ProcessPoolExecutor(max_workers=1)
+
+    def on_tick(self, tick: int, bits: int, prev: int) -> None:
+        """A maneuver runs from the first output leaving all-off to all-off again (the run
+        output toggles under a closed direction relay, so all-off means standstill or abort)."""
+        if bits == prev:
+            return
+        if prev == 0:
+            self.start = tick
+            self.edges = []
+        self.edges.append((tick - self.start, bits))
+        if bits == 0:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.count += 1
+        edges, self.start = self.edges, None
+        if self.pool is not None and len(edges) >= 2:
+            self.futures.append((self.count, self.pool.submit(_evaluate, edges, self.tick_s,
+                                                              self.relay_ms)))
+
+    def report(self) -> None:
+        for item in list(self.futures):
+            n, fut = item
+            if fut.done():
+                self.futures.remove(item)
+                try:
+                    _log(f"maneuver {n}: {fut.result()}")
+                except Exception as exc:  # noqa: BLE001 - the plant is an optional add-on
+                    _log(f"maneuver {n}: plant evaluation failed ({exc.__class__.__name__}: {exc})")
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _evaluate(edges, tick_s: float, relay_ms) -> str:
+    """Worker: controller edges -> relay contacts -> lab rig; a one-line summary."""
+    import numpy as np
+
+    from . import plant_lab, relay
+    t = np.array([e[0] for e in edges], float) * tick_s
+    bits = np.array([e[1] for e in edges], int)
+    model = relay.RelayModel(operate_s=relay_ms[0] * 1e-3, release_s=relay_ms[1] * 1e-3)
+    commands = {name: (t, (bits >> k) & 1) for k, name in enumerate(("run", "dir_fwd", "dir_rev"))}
+    traces = relay.simulate_relays(commands, {n: model for n in commands}, np.random.default_rng(0),
+                                   interlock=("dir_fwd", "dir_rev"))
+    times, levels = relay.drive_level(traces)
+    rig = plant_lab.LabRig()
+    t_end = float(t[-1]) + 10.0
+    resp = plant_lab.simulate_rig(rig, times, levels, t_end)
+    ops = sum(tr.operations for tr in traces.values())
+    return (f"{len(edges)} output edges over {t[-1]:.3f} s; relay operations {ops}; lab rig "
+            f"residual swing {resp.residual_pp_m(float(t[-1])) * 1e3:.1f} mm p-p over the 10 s after "
+            f"standstill")
+
+
+def serve(args) -> int:
+    """Run the virtual bench controller until interrupted (SIGINT/SIGTERM); returns 0."""
+    target = getattr(args, "target", "psoc5lp")
+    if target != "psoc5lp":
+        raise UserError(f"--target: the virtual bench controller runs psoc5lp firmware, not {target!r}")
+    baud = int(getattr(args, "baud", None) or 115200)
+    if baud <= 0:
+        raise UserError(f"--baud: must be a positive number of bit/s, got {baud}")
+    with contextlib.ExitStack() as stack:
+        fw_dir = _firmware_dir(args, stack)
+        eeprom = _eeprom_path(args, fw_dir)
+        vc = VirtualController(fw_dir, eeprom_path=eeprom)
+        stack.callback(vc.close)
+        tick_s = vc.tick_us * 1e-6
+        master, slave = os.openpty()
+        stack.callback(os.close, master)
+        stack.callback(os.close, slave)      # kept open: the pty survives clients closing it
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        path = os.ttyname(slave)
+        sys.stdout.write(f"PORT {path}\n")
+        sys.stdout.flush()
+        _log(f"firmware {fw_dir}, tick {vc.tick_us} us, {baud} baud, EEPROM file {eeprom}")
+
+        def _stop(_signum, _frame):
+            raise KeyboardInterrupt
+        for sig in (signal.SIGTERM, signal.SIGINT):   # SIGINT too: a background job ignores it
+            stack.callback(signal.signal, sig, signal.signal(sig, _stop))
+        monitor = _PlantMonitor(tick_s, args)
+        stack.callback(monitor.close)
+        try:
+            _run(vc, master, tick_s, baud, monitor)
+        except KeyboardInterrupt:
+            _log("stopped")
+    return 0
+
+
+def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: _PlantMonitor) -> None:
+    bytes_per_tick = baud / 10.0 * tick_s
+    rx_pending = bytearray()
+    tx_pending = bytearray()
+    rx_credit = tx_credit = 0.0
+    t0 = time.perf_counter()
+    n = 0
+    prev_bits = vc.output_bits()
+    overruns = 0
+    while True:
+        due = int((time.perf_counter() - t0) / tick_s)
+        if due - n > MAX_CATCH_UP_TICKS:
+            overruns += 1
+            t0 += (due - n - 1) * tick_s          # real time slipped; the controller's ticks do not
+            due = n + 1
+        while n < due:
+            try:
+                rx_pending += os.read(master, 4096)
+            except BlockingIOError:
+                pass
+            except OSError as exc:
+                if exc.errno != errno.EIO:         # EIO: no client has the pty open
+                    raise
+            rx_credit = min(rx_credit + bytes_per_tick, 64.0)
+            take = min(int(rx_credit), len(rx_pending), vc.rx_room())
+            if take:
+                vc.receive(bytes(rx_pending[:take]))
+                del rx_pending[:take]
+                rx_credit -= take
+            vc.tick(1)
+            n += 1
+            bits = vc.output_bits()
+            monitor.on_tick(n, bits, prev_bits)
+            prev_bits = bits
+            tx_pending += vc.transmit()
+            tx_credit = min(tx_credit + bytes_per_tick, 64.0) if tx_pending else 0.0
+            give = min(int(tx_credit), len(tx_pending))
+            if give:
+                try:
+                    written = os.write(master, bytes(tx_pending[:give]))
+                except BlockingIOError:
+                    written = 0
+                del tx_pending[:written]
+                tx_credit -= written
+        if n % 500 == 0:
+            monitor.report()
+        time.sleep(max(0.0, t0 + (n + 1) * tick_s - time.perf_counter()))
