@@ -1,0 +1,314 @@
+"""The S7-200 CPU: compiled blocks, the scan cycle and timed interrupts.
+
+Scan cycle (S7-200 System Manual, "How the S7-200 executes your control logic"): read the
+inputs into the process image → execute the program (OB1 and what it calls) → process
+communication requests → self-diagnostics → write the process-image outputs. The duration of a
+scan is ``max(drawn scan time, program execution time)`` plus the time spent in interrupt
+routines during it; the drawn part stands for communications and diagnostics.
+
+Timed interrupts (events 10/11, periods SMB34/SMB35 = 1–255 ms captured at ATCH) fire on the
+CPU's 1 ms time base and preempt OB1 at the next instruction boundary, or run in the
+communications/diagnostics part of the scan; they are not nested, and a routine still
+running when the next event is due delays it (a queue of 8 per event; further events are
+lost and counted, as SM4.2 would flag). On entry the logic stack and AC0–AC3 are saved and
+restored on exit.
+
+Times are integer nanoseconds. Each executed instruction costs ``instruction_ns`` (0 = the
+ideal CPU: with it the emulation reproduces the tick grid exactly).
+
+Idle work is skipped only when provably unobservable: a block execution that changed nothing
+(``dirty`` unchanged) and read nothing time-dependent (running timers, clock bits) is a fixed
+point, so the next execution with the same memory and inputs is skipped — its time is still
+charged.
+"""
+
+from __future__ import annotations
+
+from .instructions import REGISTRY, KNOWN_UNSUPPORTED, RETURN
+from .memory import AREA_SIZES, err
+from .timers import Counter, Timer
+
+MS_NS = 1_000_000
+INT_QUEUE_DEPTH = 8
+
+
+class _Event:
+    __slots__ = ("event", "int_no", "period_ns", "next_ns", "quiet_key", "quiet_count")
+
+    def __init__(self, event, int_no, period_ns, next_ns):
+        self.event, self.int_no, self.period_ns, self.next_ns = event, int_no, period_ns, next_ns
+        self.quiet_key = None
+        self.quiet_count = 0
+
+
+class CPU:
+    SUPPORTED_EVENTS = {10: 34, 11: 35}      # event -> SMB holding its period in ms
+
+    def __init__(self, listing, instruction_ns: int = 0, input_events=(), watch_outputs=()):
+        self.mem = {a: bytearray(n) for a, n in AREA_SIZES.items()}
+        self.mem["PI"] = bytearray(AREA_SIZES["I"])
+        self.mem["PQ"] = bytearray(AREA_SIZES["Q"])
+        self.ac = [0, 0, 0, 0]
+        self.timers = [Timer(n) for n in range(256)]
+        self.counters = [Counter() for _ in range(256)]
+        self.s = 0
+        self.t = 0
+        self.dirty = 0
+        self.timevar = False
+        self.edge_mem = {}
+        self.timer_kinds_used = set()
+        self.pending_calls, self.pending_ints = [], []
+        self.call_depth = 0
+        self.scan_no = 0
+        self.prev_scan_start = 0
+        self.instruction_ns = int(instruction_ns)
+        self.executed = 0
+        self.events: dict[int, _Event] = {}
+        self.int_enabled = False
+        self.in_interrupt = False
+        self.interrupts_run = 0
+        self.interrupts_lost = 0
+        self.scans = 0
+        self.ob1_quiet_key = None
+        self.ob1_quiet_count = 0
+        # input events: sorted (t_ns, byte, mask, level)
+        self._ev = sorted(input_events)
+        self._ev_i = 0
+        self._ev_next = self._ev[0][0] if self._ev else None
+        self.input_version = 0
+        self.edges = []                     # (t_ns, byte, mask, level) of the physical outputs
+        self._watch = {(b, m) for b, m in watch_outputs}
+        self._compile(listing)
+
+    # -- compilation -----------------------------------------------------------------------
+    def _compile_block(self, block):
+        labels = {}
+        for i, st in enumerate(block.statements):
+            if st.mnemonic == "LBL":
+                if len(st.operands) != 1 or not st.operands[0].isdigit():
+                    raise err(st.line, "LBL needs a label number 0..255")
+                n = int(st.operands[0])
+                if n in labels:
+                    raise err(st.line, f"LBL {n} defined twice in {block.name}")
+                labels[n] = i
+        code = []
+        for st in block.statements:
+            fn = REGISTRY.get(st.mnemonic)
+            if fn is None:
+                if st.mnemonic in KNOWN_UNSUPPORTED:
+                    raise err(st.line, f"unsupported instruction {st.mnemonic!r} (an S7-200 "
+                                       f"instruction outside the emulator's subset)")
+                raise err(st.line, f"unsupported instruction {st.mnemonic!r} (not an S7-200 "
+                                   f"STL instruction)")
+            if block.kind != "INT" and st.mnemonic in ("RETI", "CRETI"):
+                raise err(st.line, f"{st.mnemonic} only in an interrupt routine")
+            code.append(fn(self, st, labels))
+        return code
+
+    def _compile(self, listing):
+        self.ob1_code = self._compile_block(listing.block("OB", 1))
+        self.sbr_code = {b.number: self._compile_block(b) for b in listing.blocks if b.kind == "SBR"}
+        self.int_code = {b.number: self._compile_block(b) for b in listing.blocks if b.kind == "INT"}
+        for line, n in self.pending_calls:
+            if n not in self.sbr_code:
+                raise err(line, f"CALL SBR_{n}: no such subroutine in the listing")
+        for line, n in self.pending_ints:
+            if n not in self.int_code:
+                raise err(line, f"ATCH INT_{n}: no such interrupt routine in the listing")
+
+    # -- inputs and outputs ------------------------------------------------------------------
+    def sync_inputs(self) -> None:
+        """Apply the input events up to now to the physical inputs."""
+        nxt = self._ev_next
+        if nxt is None or nxt > self.t:
+            return
+        pi = self.mem["PI"]
+        ev, i = self._ev, self._ev_i
+        while i < len(ev) and ev[i][0] <= self.t:
+            _, byte, mask, level = ev[i]
+            new = (pi[byte] | mask) if level else (pi[byte] & ~mask)
+            if new != pi[byte]:
+                pi[byte] = new
+                self.input_version += 1
+            i += 1
+        self._ev_i = i
+        self._ev_next = ev[i][0] if i < len(ev) else None
+
+    def write_q_immediate(self, byte: int, mask: int, level) -> None:
+        pq = self.mem["PQ"]
+        old = pq[byte]
+        new = (old | mask) if level else (old & ~mask)
+        if new != old:
+            pq[byte] = new
+            if (byte, mask) in self._watch:
+                self.edges.append((self.t, byte, mask, bool(level)))
+
+    def _write_outputs(self) -> None:
+        q, pq = self.mem["Q"], self.mem["PQ"]
+        if q == pq:
+            return
+        for byte in range(len(q)):
+            diff = q[byte] ^ pq[byte]
+            if diff:
+                for bit in range(8):
+                    mask = 1 << bit
+                    if diff & mask and (byte, mask) in self._watch:
+                        self.edges.append((self.t, byte, mask, bool(q[byte] & mask)))
+        pq[:] = q
+
+    # -- interrupts --------------------------------------------------------------------------
+    def attach(self, event: int, int_no: int) -> None:
+        period_ms = self.mem["SM"][self.SUPPORTED_EVENTS[event]]
+        if period_ms == 0:          # SMB34/35 = 0: the timed interrupt is not running
+            self.events.pop(event, None)
+            return
+        first = -(-self.t // MS_NS) * MS_NS + period_ms * MS_NS
+        self.events[event] = _Event(event, int_no, period_ms * MS_NS, first)
+        self.dirty += 1
+
+    def detach(self, event: int) -> None:
+        if self.events.pop(event, None) is not None:
+            self.dirty += 1
+
+    def enable_interrupts(self, on: bool) -> None:
+        if self.int_enabled != on:
+            self.int_enabled = on
+            self.dirty += 1
+
+    def next_interrupt_ns(self):
+        if not self.int_enabled or not self.events:
+            return None
+        return min(e.next_ns for e in self.events.values())
+
+    def service_interrupts(self, until_ns: int) -> None:
+        """Run every interrupt due at or before ``until_ns`` (and those they delay)."""
+        if self.in_interrupt or not self.int_enabled:
+            return
+        events = self.events
+        while events:
+            ev = min(events.values(), key=lambda e: e.next_ns)
+            if ev.next_ns > until_ns or not self.int_enabled:
+                return
+            if ev.next_ns > self.t:
+                self.t = ev.next_ns
+            self._run_interrupt(ev)
+            ev.next_ns += ev.period_ns
+            late = (self.t - ev.next_ns) // ev.period_ns
+            if late >= INT_QUEUE_DEPTH:
+                lost = late - INT_QUEUE_DEPTH + 1
+                ev.next_ns += lost * ev.period_ns
+                self.interrupts_lost += lost
+                self.mem["SM"][4] |= 0x04     # SM4.2: timed interrupt queue overflow
+            until_ns = max(until_ns, self.t)
+
+    def _run_interrupt(self, ev: _Event) -> None:
+        self.in_interrupt = True
+        self.interrupts_run += 1
+        saved_s, saved_ac = self.s, self.ac[:]
+        self.s = 0
+        self.sync_inputs()
+        key = (self.dirty, self.input_version)
+        if ev.quiet_key == key:
+            self.t += ev.quiet_count * self.instruction_ns
+        else:
+            d0, n0 = self.dirty, self.executed
+            self.timevar = False
+            self._exec(self.int_code[ev.int_no], preempt=False)
+            ev.quiet_key = (self.dirty, self.input_version) if (self.dirty == d0 and not self.timevar) else None
+            ev.quiet_count = self.executed - n0
+        self.s = saved_s
+        if self.ac != saved_ac:
+            self.ac[:] = saved_ac
+        self.in_interrupt = False
+
+    # -- execution ---------------------------------------------------------------------------
+    def run_block(self, code) -> None:
+        self._exec(code, preempt=not self.in_interrupt)
+
+    def _exec(self, code, preempt: bool) -> None:
+        pc, n = 0, len(code)
+        cost = self.instruction_ns
+        if cost == 0:
+            self.executed_fast(code)
+            return
+        while pc < n:
+            r = code[pc]()
+            self.executed += 1
+            self.t += cost
+            if preempt and self.int_enabled and self.events:
+                nxt = self.next_interrupt_ns()
+                if nxt is not None and nxt <= self.t:
+                    self.service_interrupts(self.t)
+            if r is None:
+                pc += 1
+            elif r == RETURN:
+                return
+            else:
+                pc = r
+
+    def executed_fast(self, code) -> None:
+        """The ideal CPU (no instruction time): nothing can preempt, count for the skip cost."""
+        pc, n, k = 0, len(code), 0
+        while pc < n:
+            r = code[pc]()
+            k += 1
+            if r is None:
+                pc += 1
+            elif r == RETURN:
+                break
+            else:
+                pc = r
+        self.executed += k
+
+    def scan(self, drawn_ns: int) -> None:
+        """One scan cycle starting at ``self.t``."""
+        self.service_interrupts(self.t)
+        start = self.t
+        self.scan_no += 1
+        self.scans += 1
+        self.sync_inputs()
+        i_img, pi = self.mem["I"], self.mem["PI"]
+        if i_img != pi:
+            i_img[:] = pi
+            self.dirty += 1
+        for n in self.timer_kinds_used:
+            tm = self.timers[n]
+            if tm.res_ms == 10 and tm.running:
+                tm.scan_start(self)
+        sm = self.mem["SM"]
+        first = self.scans == 1
+        sm[0] = 0x01 | (0x02 if first else 0)   # SM0.0 always on, SM0.1 first scan
+        key = (self.dirty, self.input_version)
+        if not first and self.ob1_quiet_key == key and not self.events_due_within(start):
+            self.t += self.ob1_quiet_count * self.instruction_ns
+        else:
+            d0, n0 = self.dirty, self.executed
+            self.timevar = False
+            self.s = 0
+            self._exec(self.ob1_code, preempt=True)
+            quiet = self.dirty == d0 and not self.timevar
+            self.ob1_quiet_key = (self.dirty, self.input_version) if quiet else None
+            self.ob1_quiet_count = self.executed - n0
+        if first:
+            sm[0] = 0x01
+            self.dirty += 1
+        end = max(start + drawn_ns, self.t)
+        # communications and diagnostics: interrupts run here, each one stretches the scan
+        while self.int_enabled and self.events:
+            nxt = self.next_interrupt_ns()
+            if nxt is None or nxt >= end:
+                break
+            before = max(self.t, nxt)
+            self.t = before
+            self.service_interrupts(nxt)
+            end += self.t - before
+        self.t = end
+        self._write_outputs()
+        self.prev_scan_start = start
+
+    def events_due_within(self, start: int) -> bool:
+        """With a nonzero instruction time an interrupt may preempt a skipped OB1: execute it."""
+        if self.instruction_ns == 0:
+            return False
+        nxt = self.next_interrupt_ns()
+        return nxt is not None and nxt <= start + self.ob1_quiet_count * self.instruction_ns

@@ -1,0 +1,199 @@
+"""S7-200 STL listings of the unity-magnitude toggle shaper (STEP 7-Micro/WIN import format).
+
+The paper's laboratory controller was an S7-200 CPU 214 (§4.3): it stores the switching
+instants and toggles the run output when each is reached — no online convolution (§3, §5).
+Two timing strategies are rendered, because they behave differently on a PLC:
+
+``interrupt``
+    Timed interrupt 0 (SMB34 = tick, event 10) runs the operator logic every tick, reads the
+    joystick and safety relay with immediate instructions and writes the outputs with ``=I``:
+    the toggles land on the tick grid, independent of the scan time.
+``scan``
+    OB1 compares the instants against TON timers of the tick's resolution (T32/T96 for 1 ms);
+    a toggle reaches the output at the end of the first scan that sees it due, so the error is
+    bound by one scan.
+
+S7-200 facts that bound what can be rendered (S7-200 Programmable Controller System Manual):
+
+* TON/TONR counts stop at 32767, so every instant (and the min safe hold) must be ≤ 32767 ticks;
+* timer resolutions are 1, 10 and 100 ms (T32/T96, T33–T36/T97–T100, T37–T63/T101–T255 for TON);
+* timed interrupts have periods of 1–255 ms (SMB34/SMB35);
+* the table lives in V memory as INT words from VW100, initialised by SBR_0 on the first scan
+  (``MOVW +725, VW104``), and is walked with pointers (``&VB100``, ``*AC1``).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import jinja2
+import numpy as np
+
+from ..errors import UserError
+from ..fileio import write_json_atomic, write_text_atomic
+from ..crc import table_crc
+from ..ticks import min_safe_hold
+
+TARGET = "s7-200"
+
+#: File name of each strategy's listing in a rendered directory.
+STRATEGY_FILES = {"interrupt": "shaper_interrupt.awl", "scan": "shaper_scan.awl"}
+MANIFEST = "shapegen_project.json"
+
+#: TON/TONR current values are INTs that stop at 32767 (System Manual, timer instructions).
+TIMER_MAX_COUNT = 32767
+#: Timed interrupt periods SMB34/SMB35: 1 to 255 ms.
+TIMED_INTERRUPT_MS = (1, 255)
+#: TON timer numbers per resolution (ms): (press timer, release timer) of the scan strategy.
+TON_TIMERS = {1: ("T32", "T96"), 10: ("T33", "T97"), 100: ("T37", "T101")}
+#: First V byte of the toggle table (VB0..VB99 hold the state, see the listing's header).
+TABLE_BASE_VB = 100
+#: V memory of the CPU 214 (the paper's PLC): VB0..VB4095.
+V_MEMORY_BYTES = 4096
+#: Toggles the listing stores: each instant costs one MOVW in SBR_0; 1000 of them keep the
+#: program well inside the CPU 214's 4096-word program memory (about 3 words per MOVW).
+TABLE_CAPACITY = 1000
+#: Default direction-change dead time when the provenance names none.
+DEFAULT_DEAD_TIME_S = 0.2
+
+#: The I/O map: name -> (default address, direction, comment). Names follow sg_inputs_t /
+#: sg_outputs_t of the PSoC core.
+IO_DEFAULTS = {
+    "joy_fwd": ("I0.0", "in", "joystick forward"),
+    "joy_rev": ("I0.1", "in", "joystick reverse"),
+    "shaped": ("I0.2", "in", "mode: 1 = shaped, 0 = unshaped (latched at the press)"),
+    "safety_ok": ("I0.3", "in", "safety relay closed (0 = E-stop)"),
+    "run": ("Q0.0", "out", "run (drive enable / speed command)"),
+    "dir_fwd": ("Q0.1", "out", "direction relay forward"),
+    "dir_rev": ("Q0.2", "out", "direction relay reverse"),
+}
+
+_BIT_RE = re.compile(r"^([IQ])(\d{1,2})\.([0-7])$")
+
+
+def _templates_dir() -> Path:
+    try:
+        from .. import firmware_templates  # installed package data
+        return Path(firmware_templates.__file__).parent / "s7-200"
+    except ImportError:
+        return Path(__file__).resolve().parents[2] / "firmware_templates" / "s7-200"
+
+
+def resolve_io_map(io_map: dict | None, option: str = "io_map") -> dict:
+    """Validate a (partial) I/O map against the defaults: inputs on I, outputs on Q, distinct."""
+    io = {k: v[0] for k, v in IO_DEFAULTS.items()}
+    for key, addr in (io_map or {}).items():
+        if key not in IO_DEFAULTS:
+            raise UserError(f"{option}: unknown signal {key!r} (known: {', '.join(IO_DEFAULTS)})")
+        m = _BIT_RE.match(str(addr).strip().upper())
+        want = "I" if IO_DEFAULTS[key][1] == "in" else "Q"
+        if not m or m.group(1) != want or int(m.group(2)) > 15:
+            raise UserError(f"{option}: {key} = {addr!r} must be a {want} bit such as {want}0.3")
+        io[key] = str(addr).strip().upper()
+    if len(set(io.values())) != len(io):
+        raise UserError(f"{option}: two signals share an address: {io}")
+    return io
+
+
+def check_representable(toggle_ticks, tick_us: int) -> tuple[np.ndarray, int]:
+    """The S7-200's limits on a table; returns (ticks, tick_ms) or raises UserError."""
+    if tick_us % 1000 or tick_us // 1000 not in TON_TIMERS:
+        raise UserError(f"--tick-us: the S7-200 has 1, 10 and 100 ms timers (and timed interrupts "
+                        f"in whole ms); {tick_us} us is none of 1000, 10000, 100000")
+    tick_ms = tick_us // 1000
+    assert TIMED_INTERRUPT_MS[0] <= tick_ms <= TIMED_INTERRUPT_MS[1]
+    ticks = np.asarray(list(toggle_ticks), dtype=np.int64)
+    if ticks.size == 0 or ticks.size % 2 == 0 or ticks[0] != 0:
+        raise UserError("SHAPER: a toggle table needs an odd number of instants starting at tick 0")
+    merged = np.nonzero(np.diff(ticks) <= 0)[0]
+    if merged.size:
+        i = int(merged[0])
+        raise UserError(f"--tick-us: at {tick_ms} ms toggles {i} and {i + 1} fall on the same or "
+                        f"decreasing ticks ({ticks[i]}, {ticks[i + 1]}); use a finer tick")
+    if ticks.size > TABLE_CAPACITY:
+        raise UserError(f"SHAPER: {ticks.size} toggles exceed the S7-200 listing's capacity of "
+                        f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)")
+    if ticks[-1] > TIMER_MAX_COUNT:
+        raise UserError(f"--tick-us: the last toggle at tick {int(ticks[-1])} exceeds the S7-200 "
+                        f"timer range (TON counts stop at {TIMER_MAX_COUNT}); use a coarser tick")
+    return ticks, tick_ms
+
+
+def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy: str) -> str:
+    """One strategy's listing as text with CRLF line ends (what Micro/WIN imports)."""
+    if strategy not in STRATEGY_FILES:
+        raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
+    prov = dict(provenance or {})
+    ticks, tick_ms = check_representable(toggle_ticks, tick_us)
+    io = resolve_io_map(prov.get("io_map"))
+    msh = prov.get("min_safe_hold_ticks")
+    msh = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
+    if not 0 <= msh <= TIMER_MAX_COUNT:
+        raise UserError(f"--tick-us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}")
+    if "dead_time_ticks" in prov:
+        dead = int(prov["dead_time_ticks"])
+    else:
+        dead = int(round(float(prov.get("dead_time_s", DEFAULT_DEAD_TIME_S)) * 1e6 / tick_us))
+    if not 0 <= dead <= TIMER_MAX_COUNT:
+        raise UserError(f"dead time: {dead} ticks is outside 0..{TIMER_MAX_COUNT}")
+    symbols = [{"name": k.upper(), "address": io[k], "comment": f"{v[1]}: {v[2]}"}
+               for k, v in IO_DEFAULTS.items()]
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(_templates_dir())),
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
+                             autoescape=False)
+    timer_p, timer_r = TON_TIMERS[tick_ms]
+    v_max = prov.get("v_max_quantised")
+    text = env.get_template("shaper.awl.j2").render(
+        strategy=strategy, io=io, symbols=symbols, table=[int(t) for t in ticks],
+        count=int(ticks.size), last_tick=int(ticks[-1]), tick_ms=tick_ms,
+        crc=table_crc(ticks), min_safe_hold=msh, dead_time=dead, table_base=TABLE_BASE_VB,
+        timer_p=timer_p, timer_r=timer_r,
+        shaper_kind=str(prov.get("shaper_kind", "unity-magnitude")),
+        design_basis=str(prov.get("design_basis", "-")),
+        v_max=float(v_max) if isinstance(v_max, (int, float)) else None,
+        version=str(prov.get("shapegen_version", "")))
+    return "\r\n".join(_number_networks(text.splitlines())) + "\r\n"
+
+
+def _number_networks(lines):
+    """Number "Network #" 1, 2, ... within each block, as Micro/WIN does."""
+    n = 0
+    for line in lines:
+        if line.startswith(("ORGANIZATION_BLOCK", "SUBROUTINE_BLOCK", "INTERRUPT_BLOCK")):
+            n = 0
+        if line.startswith("Network #"):
+            n += 1
+            line = f"Network {n}" + line[len("Network #"):]
+        if line.strip():
+            yield line.rstrip()
+
+
+def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenance: dict) -> None:
+    """Write both strategies' listings and the manifest into the existing directory ``out_dir``.
+
+    Raises
+    ------
+    UserError
+        A tick that is no S7-200 timer resolution, two toggles on one tick, a table longer
+        than :data:`TABLE_CAPACITY`, or an instant beyond the 32767-count timer range.
+    """
+    out_dir = Path(out_dir)
+    prov = dict(provenance or {})
+    listings = {s: render_listing(toggle_ticks, tick_us, prov, s) for s in STRATEGY_FILES}
+    ticks, _ = check_representable(toggle_ticks, tick_us)
+    for strategy, text in listings.items():
+        write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "--out", newline="")
+    manifest = {
+        "format": "shapegen.project/1",
+        "target": TARGET,
+        "tick_us": int(tick_us),
+        "toggle_ticks": [int(t) for t in ticks],
+        "count": int(ticks.size),
+        "crc": table_crc(ticks),
+        "strategies": dict(STRATEGY_FILES),
+        "default_strategy": "interrupt",
+        "io_map": resolve_io_map(prov.get("io_map")),
+        "provenance": {k: v for k, v in prov.items() if k != "io_map"},
+    }
+    write_json_atomic(out_dir / MANIFEST, manifest, "--out")
