@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _demo_shared import quick_demo  # noqa: F401  (the shared session fixture)
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -34,16 +35,6 @@ def shared_reference() -> Path | None:
         if (parent / "shared" / "reference").is_dir():
             return parent / "shared" / "reference"
     return None
-
-
-@pytest.fixture(scope="session")
-def quick_demo(tmp_path_factory):
-    """Run the quick demo once (the default crane): (out dir, stdout JSON, stderr)."""
-    out = tmp_path_factory.mktemp("demo") / "out"
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "demo", "--quick", "--json", "--out", str(out)],
-                          capture_output=True, text=True, cwd=REPO, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out, json.loads(proc.stdout), proc.stderr
 
 
 class _Cells(HTMLParser):

@@ -1,0 +1,38 @@
+"""One quick demo per test session, shared by the demo tests even across xdist workers.
+
+The first worker that needs it runs ``shapegen demo --quick --json`` into a directory next to
+the session's base temp dir; the others wait on an flock and reuse it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def quick_demo(tmp_path_factory):
+    """(out dir, stdout JSON, stderr) of ``shapegen demo --quick`` on the default crane."""
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shapegen-quick-demo"
+    shared.mkdir(exist_ok=True)
+    out = shared / "out"
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = shared / "done.json"
+        if not done.exists():
+            proc = subprocess.run([sys.executable, "-m", "shapegen", "demo", "--quick", "--json",
+                                   "--out", str(out)], capture_output=True, text=True, cwd=REPO,
+                                  timeout=900)
+            record = {"rc": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr}
+            done.write_text(json.dumps(record))
+        record = json.loads(done.read_text())
+    assert record["rc"] == 0, record["stderr"][-3000:]
+    return out, json.loads(record["stdout"]), record["stderr"]

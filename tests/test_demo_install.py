@@ -1,0 +1,84 @@
+"""`pip install .` (not editable) in a fresh venv gives a working `shapegen init` + `demo --quick`,
+and the config round trip holds: init's template → demo --config reproduces the default results."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from _demo_shared import quick_demo  # noqa: F401  (the shared session fixture)
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Values that legitimately differ between two runs: wall-clock times and where the config came from.
+VOLATILE = ("timing_s", "config_file")
+
+
+def _comparable(results: dict) -> dict:
+    return {k: v for k, v in results.items() if k not in VOLATILE}
+
+
+@pytest.fixture(scope="module")
+def venv(tmp_path_factory):
+    root = tmp_path_factory.mktemp("venv")
+    env_dir = root / "env"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(env_dir)], check=True,
+                   timeout=300)
+    py = env_dir / "bin" / "python"
+    # A copy of the checkout, so the install cannot see (or leave) anything in the working tree.
+    src = root / "src"
+    import shutil
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "*.egg-info", "build", "__pycache__",
+                                                              "demo-out", ".pytest_cache"))
+    # A plain `pip install .` (isolated build); without an index to fetch the build backend
+    # from, build with the setuptools already installed instead.
+    base = [str(py), "-m", "pip", "install", "-q", "--no-deps"]
+    proc = subprocess.run(base + [str(src)], capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        proc = subprocess.run(base + ["--no-build-isolation", str(src)], capture_output=True, text=True,
+                              timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    shutil.rmtree(src)  # the installed package must not depend on the source tree
+    return env_dir
+
+
+def test_installed_package_runs_init_and_the_demo_from_its_template(venv, tmp_path, quick_demo):
+    out0, default_results, _ = quick_demo
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    work = tmp_path / "user"
+    work.mkdir()
+    bin_dir = venv / "bin"
+    where = subprocess.run([str(bin_dir / "python"), "-c",
+                            "import shapegen, shapegen.firmware_templates as t; print(shapegen.__file__); "
+                            "print(t.__file__)"], capture_output=True, text=True, cwd=work, env=env)
+    assert where.returncode == 0, where.stderr
+    for line in where.stdout.split():
+        assert str(venv) in line, f"not imported from the venv: {line}"
+    assert subprocess.run([str(bin_dir / "shapegen"), "init", "crane.toml"], cwd=work, env=env,
+                          capture_output=True, text=True).returncode == 0
+    proc = subprocess.run([str(bin_dir / "shapegen"), "demo", "--quick", "--json", "--config", "crane.toml",
+                           "--out", "out"], cwd=work, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads(proc.stdout)
+    assert (work / "out" / "report.html").is_file()
+    assert results["config_file"] == "crane.toml"
+    # the round trip: the template is the default, so every computed number is the same
+    assert _comparable(results) == _comparable(default_results)
+
+
+def test_broken_config_stops_the_demo_before_any_output(tmp_path):
+    cfg = tmp_path / "crane.toml"
+    from shapegen.config import template_text
+    text = template_text("crane").replace("vtol = 0.05", "vtol = -0.05")
+    cfg.write_text(text)
+    line = next(i for i, l in enumerate(text.splitlines(), 1) if l.startswith("vtol"))
+    proc = subprocess.run([sys.executable, "-m", "shapegen", "demo", "--quick", "--config", str(cfg),
+                           "--out", str(tmp_path / "out")], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert f"crane.toml:{line}: [shaper] vtol" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
