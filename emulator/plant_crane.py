@@ -32,11 +32,11 @@ from shapegen.crane import CraneParameters
 from shapegen.errors import UserError
 from shapegen.multibody import container_relative_x_m, payload_accelerations, velocity_jump
 
-#: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.09 at 25 ms): the
+#: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.14 at 40 ms): the
 #: RK4 phase error is ~(ωh)⁵/120 per step, < 1e-3 rad over a 40 s maneuver, and sampling the
 #: peak-to-peak on this grid costs < (π f h)²/2 ≈ 0.1 %. A test pins the agreement with the
 #: dynamics module's tight-tolerance DOP853 simulation.
-DEFAULT_MAX_STEP_S = 0.025
+DEFAULT_MAX_STEP_S = 0.040
 
 
 @dataclass(frozen=True)
@@ -227,10 +227,12 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
     out = np.zeros((K + 1, 2, R))
     t_out = np.zeros((K + 1, R))
 
-    def accel(k, c):
+    # Trolley acceleration at the RK4 stage times (start, middle, end of each step), all at once.
+    def stage(c):
         if not any_exp:
-            return A[:, k]
-        return A[:, k] + B[:, k] * np.exp(-(T0[:, k] + c * H[:, k] - TP[:, k]) * inv_tau)
+            return A
+        return A + B * np.exp(-(T0 + c * H - TP) * inv_tau[:, None])
+    acc0, acc_mid, acc_end = stage(0.0), stage(0.5), stage(1.0)
 
     def deriv(s, a):
         d = np.empty_like(s)
@@ -243,8 +245,7 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
             y = velocity_jump(params, y.T, DV[:, k]).T
         h = H[:, k]
         hh = 0.5 * h
-        a1 = accel(k, 0.0)
-        a2, a4 = (accel(k, 0.5), accel(k, 1.0)) if any_exp else (a1, a1)
+        a1, a2, a4 = acc0[:, k], acc_mid[:, k], acc_end[:, k]
         k1 = deriv(y, a1)
         k2 = deriv(y + hh * k1, a2)
         k3 = deriv(y + hh * k2, a2)

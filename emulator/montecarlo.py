@@ -1,0 +1,160 @@
+"""Monte Carlo over the disturbance distributions: many emulations, percentiles of the figures.
+
+Run i draws every random quantity (tick phase, jitter and latency samples, masked stretches,
+relay delay spreads and bounce, the PLC's scan times) from ``np.random.default_rng([seed, i])``,
+so a study is reproducible whatever the chunking or the executor. Runs are split into chunks;
+a chunk runs its controllers one by one (the compiled core or the interpreter) and then
+integrates all its crane plants in ONE vectorised batch (:func:`emulator.plant_crane.integrate_payload`).
+
+Any :class:`concurrent.futures.Executor` can run the chunks — by default a
+:class:`~concurrent.futures.ProcessPoolExecutor` over both cores; a ``dask.distributed``
+client's ``client.get_executor()`` takes a large study to a cluster unchanged. The workers
+receive only picklable descriptions (the rendered directory's path and the setup).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from shapegen.errors import UserError
+
+from . import plant_crane, plant_lab
+from .run import Setup, attach_plant, emulate_controller, ideal_command, ideal_crane_profile
+
+PERCENTILES = (5, 25, 50, 75, 95)
+DEFAULT_WORKERS = 2
+_CONTROLLERS: dict = {}
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A picklable handle on a rendered directory; :meth:`load` builds/loads it once per process."""
+
+    target: str
+    directory: str
+
+    def load(self):
+        key = (self.target, self.directory)
+        c = _CONTROLLERS.get(key)
+        if c is None:
+            if self.target == "psoc5lp":
+                from .psoc_target import PsocTarget
+                c = PsocTarget(self.directory)
+            else:
+                from .s7_target import S7Target
+                c = S7Target(self.directory)
+            _CONTROLLERS[key] = c
+        return c
+
+
+def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_residual: float | None
+              ) -> list[dict]:
+    """Emulate runs ``indices`` (controller one by one, plants in one batch); their figures."""
+    controller = spec.load()
+    ems = [emulate_controller(controller, setup, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+           for i in indices]
+    attach_plant(setup, ems, with_ideal=False, ideal_residual=ideal_residual)
+    out = []
+    for i, em in zip(indices, ems):
+        err = np.abs(em.timing_errors_s)
+        out.append({"run": int(i),
+                    "timing_error_max_s": float(err.max()) if err.size else 0.0,
+                    "timing_error_rms_s": float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0,
+                    "interval_violations": len(em.violations),
+                    "relay_operations": int(em.relay_operations),
+                    "lost_ticks": int(em.lost_ticks),
+                    "edge_count_mismatch": bool(em.edge_count_mismatch),
+                    "residual_pp_m": em.residual_pp_m})
+    return out
+
+
+def ideal_residual(spec: ControllerSpec, setup: Setup) -> float | None:
+    """The ideal-actuator residual: the same for every run (it depends on no disturbance)."""
+    if setup.plant == "none":
+        return None
+    c = spec.load()
+    t, a = ideal_command(c.reference_ticks, c.tick_s, c.min_safe_hold_ticks, setup.hold_s, setup.shaped)
+    if setup.plant == "crane":
+        prof, start = ideal_crane_profile(setup, t, a)
+        batch = plant_crane.integrate_payload(setup.crane, [prof], setup.max_step_s)
+        return float(batch.residual_pp_m(np.array([start]))[0])
+    t_stop = float(t[-1])
+    return plant_lab.simulate_ideal(setup.lab, t, a, t_stop + setup.window_s).residual_pp_m(t_stop)
+
+
+def percentiles(values) -> dict | None:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return None
+    pct = np.percentile(v, PERCENTILES)
+    out = {f"p{p}": float(x) for p, x in zip(PERCENTILES, pct)}
+    out.update({"mean": float(v.mean()), "max": float(v.max()), "min": float(v.min())})
+    return out
+
+
+@dataclass
+class MonteCarloResult:
+    runs: list[dict]
+    seed: int
+    ideal_residual_pp_m: float | None
+
+    def summary(self) -> dict:
+        r = self.runs
+        return {
+            "runs": len(r),
+            "seed": self.seed,
+            "percentiles": list(PERCENTILES),
+            "timing_error_max_s": percentiles(x["timing_error_max_s"] for x in r),
+            "timing_error_rms_s": percentiles(x["timing_error_rms_s"] for x in r),
+            "residual_pp_m": percentiles(x["residual_pp_m"] for x in r),
+            "ideal_residual_pp_m": self.ideal_residual_pp_m,
+            "relay_operations": percentiles(x["relay_operations"] for x in r),
+            "interval_violations": percentiles(x["interval_violations"] for x in r),
+            "lost_ticks": percentiles(x["lost_ticks"] for x in r),
+            "edge_count_mismatches": int(sum(x["edge_count_mismatch"] for x in r)),
+        }
+
+
+def run_monte_carlo(spec: ControllerSpec, setup: Setup, runs: int, seed: int = 0,
+                    executor: cf.Executor | None = None, chunks: int | None = None,
+                    progress=None) -> MonteCarloResult:
+    """``runs`` emulations with disturbances drawn per run; chunks go to ``executor``.
+
+    Without an executor a process pool of :data:`DEFAULT_WORKERS` is used (small studies run
+    in-process: a pool costs more than it saves below a few runs). ``progress(done, total)``
+    is called as chunks complete.
+    """
+    if not (isinstance(runs, int) and runs >= 1):
+        raise UserError(f"--runs: must be a positive integer, got {runs!r}")
+    ideal = ideal_residual(spec, setup)
+    if chunks is None:
+        workers = getattr(executor, "_max_workers", None) or DEFAULT_WORKERS
+        chunks = max(1, min(runs, int(workers)))
+    bounds = np.linspace(0, runs, chunks + 1).round().astype(int)
+    parts = [list(range(bounds[i], bounds[i + 1])) for i in range(chunks) if bounds[i + 1] > bounds[i]]
+    results: list[dict] = []
+    own = None
+    if executor is None and runs >= 8 and (os.cpu_count() or 1) > 1:
+        own = executor = cf.ProcessPoolExecutor(max_workers=DEFAULT_WORKERS)
+    try:
+        if executor is None:
+            for p in parts:
+                results += run_chunk(spec, setup, seed, p, ideal)
+                if progress:
+                    progress(len(results), runs)
+        else:
+            futures = [executor.submit(run_chunk, spec, setup, seed, p, ideal) for p in parts]
+            for f in cf.as_completed(futures):
+                results += f.result()
+                if progress:
+                    progress(len(results), runs)
+    finally:
+        if own is not None:
+            own.shutdown()
+    results.sort(key=lambda x: x["run"])
+    return MonteCarloResult(results, seed, ideal)
