@@ -134,7 +134,8 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
     if "dead_time_ticks" in prov:
         dead = int(prov["dead_time_ticks"])
     else:
-        dead = int(round(float(prov.get("dead_time_s", DEFAULT_DEAD_TIME_S)) * 1e6 / tick_us))
+        # as the PSoC renderer: the dead time rounded up to whole ticks
+        dead = int(np.ceil(float(prov.get("dead_time_s", DEFAULT_DEAD_TIME_S)) * 1e6 / tick_us - 1e-9))
     if not 0 <= dead <= TIMER_MAX_COUNT:
         raise UserError(f"dead time: {dead} ticks is outside 0..{TIMER_MAX_COUNT}")
     symbols = [{"name": k.upper(), "address": io[k], "comment": f"{v[1]}: {v[2]}"}
