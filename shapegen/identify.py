@@ -112,6 +112,14 @@ def fit_sinusoids(t_s, signal, freqs_hz):
     return list(sol.x)
 
 
+def mode_estimates_hz(params: CraneParameters, mode: int,
+                      amplitude_deg: float = 2.0) -> dict[str, float]:
+    """Both estimates of ``mode`` from one free-decay record: ``{"fft": ..., "fit": ...}`` (Hz)."""
+    t, y = free_decay(params, mode, amplitude_deg)
+    peaks = spectrum_peaks(t, y, count=2)
+    return {"fft": float(peaks[0]), "fit": float(fit_sinusoids(t, y, peaks)[0])}
+
+
 def identify_mode_hz(params: CraneParameters, mode: int, amplitude_deg: float = 2.0,
                      method: str = "fit") -> float:
     """Identified frequency of ``mode`` from its free-decay test (Hz)."""

@@ -41,8 +41,9 @@ def test_multibody_identification_matches_linear_on_table_a1(reference_dir, row)
     r = _a1_rows(reference_dir)[row]
     p = CraneParameters(float(r["l_m"]), float(r["R_m"]), spreader_mass_kg=float(r["mu"]) * 22000.0)
     f_lin = crane_frequencies_hz(p)
-    f_fit = ident.identify_modes(p, 2.0, "fit")
-    f_fft = ident.identify_modes(p, 2.0, "fft")
+    est = [ident.mode_estimates_hz(p, mode, 2.0) for mode in (1, 2)]
+    f_fit = (est[0]["fit"], est[1]["fit"])
+    f_fft = (est[0]["fft"], est[1]["fft"])
     for got in (f_fit, f_fft):
         assert got[0] == pytest.approx(f_lin[0], rel=3e-3)
         assert got[1] == pytest.approx(f_lin[1], rel=3e-3)
