@@ -194,6 +194,7 @@ def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: 
     n = 0
     prev_bits = vc.output_bits()
     overruns = 0
+    next_report = 500
     while True:
         due = int((time.perf_counter() - t0) / tick_s)
         if due - n > MAX_CATCH_UP_TICKS:
@@ -229,6 +230,29 @@ def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: 
                     written = 0
                 del tx_pending[:written]
                 tx_credit -= written
-        if n % 500 == 0:
+        if n >= next_report:
             monitor.report()
+            next_report = n + 500
         time.sleep(max(0.0, t0 + (n + 1) * tick_s - time.perf_counter()))
+
+
+def main(argv=None) -> int:
+    """``python -m emulator.serve`` (the same as ``shapegen emulate --serve --target psoc5lp``)."""
+    from shapegen.cli import OneLineParser
+    p = OneLineParser(prog="python -m emulator.serve", description="virtual bench controller on a pty")
+    p.add_argument("shaper", nargs="?", metavar="SHAPER")
+    p.add_argument("--firmware", metavar="DIR")
+    p.add_argument("--target", default="psoc5lp")
+    p.add_argument("--tick-us", type=int, default=1000)
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--eeprom", metavar="FILE", help="file backing the EEPROM")
+    args = p.parse_args(argv)
+    try:
+        return serve(args)
+    except UserError as exc:
+        sys.stderr.write(f"shapegen emulate: error: {exc}\n")
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

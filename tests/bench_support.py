@@ -1,0 +1,95 @@
+"""Shared helpers of the bench-link tests (tests/test_bench_*.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from emulator.virtual_bench import VirtualController
+from shapegen.bench import protocol as P
+from shapegen.bench.client import BenchClient
+from shapegen.firmware.render import render_tree
+from shapegen.shaperdoc import load_shaper
+from shapegen.ticks import maneuver_toggles
+
+
+def render(shaper_csv, out_dir, tick_us: int = 1000):
+    times, amps, meta = load_shaper(shaper_csv)
+    render_tree(times, amps, meta, "psoc5lp", tick_us, out_dir)
+    return out_dir
+
+
+class VCSerial:
+    """A pyserial-like port wired straight to a VirtualController's UART: every look at the
+    line advances the controller by one tick (tick ISR + main-loop pass)."""
+
+    def __init__(self, vc: VirtualController, ticks_per_read: int = 1):
+        self.vc = vc
+        self.buf = b""
+        self.ticks_per_read = ticks_per_read
+        self.drop_next_reply = 0      # fault injection: swallow the next N reply chunks
+
+    def write(self, data):
+        self.vc.receive(bytes(data))
+        return len(data)
+
+    def flush(self):
+        pass
+
+    @property
+    def in_waiting(self):
+        self.vc.tick(self.ticks_per_read)
+        out = self.vc.transmit()
+        if out and self.drop_next_reply:
+            self.drop_next_reply -= 1
+            out = b""
+        self.buf += out
+        return len(self.buf)
+
+    def read(self, n):
+        d, self.buf = self.buf[:n], self.buf[n:]
+        return d
+
+    def reset_input_buffer(self):
+        self.buf = b""
+
+    def close(self):
+        pass
+
+
+def client_for(vc: VirtualController, **kw) -> BenchClient:
+    kw.setdefault("timeout_s", 0.05)
+    return BenchClient("virtual", serial_port=VCSerial(vc), **kw)
+
+
+def run_edges(edges):
+    """(tick, run level) at each change of the run output, from trace entries (tick, bits)."""
+    out, prev = [], 0
+    for t, bits in edges:
+        r = bits & P.OUT_RUN
+        if r != prev:
+            out.append((int(t), int(r)))
+            prev = r
+    return out
+
+
+def ideal_run_edges(toggle_ticks, hold_ticks):
+    """The ideal quantised maneuver command: press transition at 0 plus the release
+    transition at ``hold_ticks`` (shapegen.ticks superposition), as (tick, level) edges."""
+    ticks = np.asarray(toggle_ticks, float)
+    amps = np.where(np.arange(ticks.size) % 2 == 0, 1.0, -1.0)
+    t, a = maneuver_toggles(ticks, amps, float(hold_ticks))
+    level = np.cumsum(a)
+    return [(int(round(x)), int(round(lv))) for x, lv in zip(t, level)]
+
+
+def command_frame(seq: int, op: int, args: bytes = b"") -> bytes:
+    return P.encode_command(seq, op, args)
+
+
+def read_frames(vc: VirtualController, ticks: int = 3):
+    dec = P.FrameDecoder()
+    frames = []
+    for _ in range(ticks):
+        vc.tick(1)
+        frames += dec.feed(vc.transmit())
+    return frames
