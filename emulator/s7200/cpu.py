@@ -72,7 +72,7 @@ class CPU:
         self.ob1_quiet_key = None
         self.ob1_quiet_count = 0
         # input events: sorted (t_ns, byte, mask, level)
-        self._ev = sorted(input_events)
+        self._ev = sorted(input_events, key=lambda e: e[0])   # stable: same-time order kept
         self._ev_i = 0
         self._ev_next = self._ev[0][0] if self._ev else None
         self.input_version = 0
