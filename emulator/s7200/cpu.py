@@ -162,7 +162,8 @@ class CPU:
         if period_ms == 0:          # SMB34/35 = 0: the timed interrupt is not running
             self.events.pop(event, None)
             return
-        first = -(-self.t // MS_NS) * MS_NS + period_ms * MS_NS
+        # counted in ticks of the 1 ms time base from the attach
+        first = (self.t // MS_NS + period_ms) * MS_NS
         self.events[event] = _Event(event, int_no, period_ms * MS_NS, first)
         self.dirty += 1
 
