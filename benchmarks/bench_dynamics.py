@@ -131,6 +131,8 @@ def main() -> int:
                             title="linear (top) and multibody relative error (bottom), ℓ = 30 m")
         vmap = linear.small_angle_validity(np.linspace(2, 100, 197), np.linspace(0.1, 0.6, 51))
         plot_validity_map(vmap, figures / "fig4_validity.png")
+        env.write_rows_csv(figures / "validity_rho_mu.csv", vmap.rows(),
+                           ("rho", "mu", "phi_max_deg", "theta_max_deg", "valid"))
         print(f"small-angle validity boundary: rho = {np.nanmin(vmap.boundary_rho()):.1f} … "
               f"{np.nanmax(vmap.boundary_rho()):.1f}")
 

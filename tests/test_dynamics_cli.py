@@ -89,13 +89,16 @@ BAD = [
 
 
 @pytest.mark.parametrize("argv,option", BAD)
-def test_bad_input_exits_2_with_one_line(cli, argv, option, tmp_path):
+def test_bad_input_exits_2_with_one_line(argv, option, tmp_path, capsys):
+    """In-process through shapegen.cli.main (the same path as the console script)."""
+    from shapegen.cli import main
     out_csv = tmp_path / "never.csv"
-    res = cli(*argv, "--json", "--csv", str(out_csv)) if argv[0] != "modes" else cli(*argv, "--json")
-    assert res.returncode == 2, (res.stdout, res.stderr)
-    assert res.stdout == ""
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in res.stderr
+    extra = [] if argv[0] == "modes" else ["--csv", str(out_csv)]
+    assert main([*argv, "--json", *extra]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in cap.err
     assert option in lines[0]
     assert not out_csv.exists()
 
@@ -106,3 +109,20 @@ def test_unreadable_shaper_file(cli, tmp_path):
     res = cli("simulate", str(bad), "--length", "10", "--offset", "1.5", "--json")
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
     assert str(bad) in res.stderr
+
+
+def test_grid_and_geometry_from_config_and_command_line_override(cli, tmp_path):
+    cfg = tmp_path / "crane.toml"
+    assert cli("init", str(cfg)).returncode == 0
+    text = cfg.read_text()
+    text = text.replace("offset_m = [1.295, 3.295]", "offset_m = [1.5, 3.0]")
+    text = text.replace("hoisting_length_points = 5", "hoisting_length_points = 2")
+    text = text.replace("offset_points = 5", "offset_points = 3")
+    cfg.write_text(text)
+    out = _json(cli, "sweep", "--config", str(cfg))
+    assert [(r["length_m"], r["offset_m"]) for r in out["rows"]] == [
+        (10.0, 1.5), (10.0, 2.25), (10.0, 3.0), (30.0, 1.5), (30.0, 2.25), (30.0, 3.0)]
+    out = _json(cli, "sweep", "--config", str(cfg), "--length", "20")
+    assert len(out["rows"]) == 3 and {r["length_m"] for r in out["rows"]} == {20.0}
+    out = _json(cli, "modes", "--config", str(cfg))          # the nominal geometry (30 m, 1.5 m)
+    assert out["f1_hz"] == pytest.approx(0.0892, rel=2.5e-3)

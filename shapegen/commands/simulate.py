@@ -3,10 +3,7 @@ on the nonlinear multibody model, unshaped and shaped."""
 
 from __future__ import annotations
 
-import sys
-
-from ._common import positive_float
-from ._common import add_crane_options, add_standard_options
+from ._common import add_crane_options, add_standard_options, positive_float
 from .sweep import grid_from_args
 
 COLUMNS = ("length_m", "offset_m", "unshaped_pp_m", "shaped_pp_m", "reduction_pct")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 from ..errors import UserError
 from ._common import add_crane_options, add_standard_options, crane_from_args, float_list
 
@@ -42,8 +40,8 @@ def grid_from_args(args):
 def run(args) -> int:
     from ..envelope import frequency_sweep
     base, lengths, offsets = grid_from_args(args)
-    sw = frequency_sweep(base, lengths, offsets, args.method, workers=args.workers,
-                         progress=not args.json or sys.stderr.isatty())
+    # Progress of the pooled multibody work goes to stderr (stdout stays one JSON document).
+    sw = frequency_sweep(base, lengths, offsets, args.method, workers=args.workers, progress=True)
     rows = sw.rows()
     result = {"rows": rows, "bands": sw.bands()}
     if args.csv:
