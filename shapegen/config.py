@@ -134,6 +134,12 @@ SCHEMA: tuple[Key, ...] = (
 
     Key("drive", "relay_operate_ms", "float", 10.0, "relay operate time", minimum=0.0, strict=False),
     Key("drive", "relay_release_ms", "float", 5.0, "relay release time", minimum=0.0, strict=False),
+    Key("drive", "relay_operate_spread_ms", "float", 1.0, "standard deviation of the operate time",
+        minimum=0.0, strict=False),
+    Key("drive", "relay_release_spread_ms", "float", 0.5, "standard deviation of the release time",
+        minimum=0.0, strict=False),
+    Key("drive", "emulator_params_file", "str", "",
+        "emulator parameter file (motor, drive, relays; relative to this file); \"\" = built-in"),
     Key("drive", "min_switching_interval_ms", "float", 80.0,
         "shortest on/off interval the relay and drive reproduce", minimum=0.0, strict=False),
 
@@ -272,6 +278,11 @@ class Config:
             container_height_m=self["payload.container_height_m"],
             container_width_m=self["payload.container_width_m"],
             g=self["payload.g_m_s2"])
+
+    def resolve_path(self, text: str) -> Path:
+        """A path written in the file, relative to the file's own directory."""
+        p = Path(text)
+        return p if p.is_absolute() or self.path is None else self.path.parent / p
 
     def psoc_options(self):
         """The PSoC 5LP schematic options (:class:`shapegen.firmware.psoc5lp.PsocOptions`)."""
@@ -432,6 +443,9 @@ def _check_consistency(cfg: Config) -> None:
         raise UserError(f"{cfg.where('disturbances', 'scan_ms')}: scan times must be > 0 ms")
     if cfg["shaper.kind"] == "band" and not cfg["shaper.bands_hz"] and cfg.path is None:
         pass  # the envelope's bands are used; nothing to check here
+    params = cfg["drive.emulator_params_file"]
+    if params and not cfg.resolve_path(params).is_file():
+        raise UserError(f"{cfg.where('drive', 'emulator_params_file')}: file {cfg.resolve_path(params)} not found")
     tick_s = cfg["controller.tick_us"] * 1e-6
     if cfg["shaper.min_interval_s"] and cfg["shaper.min_interval_s"] < tick_s:
         raise UserError(f"{cfg.where('shaper', 'min_interval_s')}: {cfg['shaper.min_interval_s']:g} s "
@@ -527,6 +541,9 @@ CLI_MAP: tuple[CliMap, ...] = (
     CliMap("--s7-timing", ("controller.s7_timing",), lambda c: c["controller.s7_timing"]),
     CliMap("--relay-operate-ms", ("drive.relay_operate_ms",), lambda c: _g(c["drive.relay_operate_ms"])),
     CliMap("--relay-release-ms", ("drive.relay_release_ms",), lambda c: _g(c["drive.relay_release_ms"])),
+    CliMap("--params", ("drive.emulator_params_file",),
+           lambda c: str(c.resolve_path(c["drive.emulator_params_file"])) if c["drive.emulator_params_file"] else None,
+           ("emulate",)),
     CliMap("--min-interval-ms", ("drive.min_switching_interval_ms",),
            lambda c: _g(c["drive.min_switching_interval_ms"])),
     CliMap("--jitter-us", ("disturbances.jitter_us",), lambda c: _g(c["disturbances.jitter_us"])),

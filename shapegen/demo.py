@@ -595,8 +595,123 @@ class Demo:
     # ------------------------------------------------------------------------------------
     # Step 5
     # ------------------------------------------------------------------------------------
+    def emulation_setup(self, strategy: str | None = None):
+        """The emulator's :class:`~emulator.run.Setup` for this machine and its disturbances."""
+        cfg = self.cfg
+        Setup = _need("emulator.run", "Setup")
+        load_params, timer_model, relay_model, speed_drive, lab_rig = _need(
+            "emulator.params", "load_params", "timer_model", "relay_model", "speed_drive", "lab_rig")
+        pfile = cfg["drive.emulator_params_file"]
+        params = load_params(cfg.resolve_path(pfile) if pfile else None)
+        from dataclasses import replace
+        relays = {}
+        for which in ("run", "direction"):
+            r = relay_model(params, which, cfg["drive.relay_operate_ms"] * 1e-3, cfg["drive.relay_release_ms"] * 1e-3)
+            relays[which] = replace(r, operate_spread_s=cfg["drive.relay_operate_spread_ms"] * 1e-3,
+                                    release_spread_s=cfg["drive.relay_release_spread_ms"] * 1e-3)
+        return Setup(hold_s=cfg.press_hold_s, shaped=True,
+                     timer=timer_model(params, self.tick_s, cfg["disturbances.jitter_us"] * 1e-6),
+                     s7_strategy=strategy or cfg["controller.s7_timing"],
+                     scan_ms=tuple(cfg["disturbances.scan_ms"]),
+                     relay_run=relays["run"], relay_dir=relays["direction"],
+                     min_interval_s=cfg["drive.min_switching_interval_ms"] * 1e-3,
+                     plant=cfg["rig.kind"], crane=cfg.crane(),
+                     drive=speed_drive(params, cfg["maneuver.trolley_speed_m_s"]), lab=lab_rig(params),
+                     window_s=cfg["maneuver.settle_s"])
+
     def step_emulation(self, s: Section) -> dict:
-        raise StepUnavailable("waiting for the emulator (emulator.run, emulator.montecarlo)")
+        cfg = self.cfg
+        fw = self.results["steps"].get("firmware", {})
+        if fw.get("status") != "ok":
+            raise StepUnavailable("no rendered firmware (step 4 did not run)")
+        emulate = _need("emulator.run", "emulate")
+        ControllerSpec, run_monte_carlo = _need("emulator.montecarlo", "ControllerSpec", "run_monte_carlo")
+        write_vcd, plot_png = _need("emulator.trace", "write_vcd", "plot_png")
+        from emulator.psoc_target import PsocTarget
+        from emulator.s7_target import S7Target
+        runs = 8 if self.quick else cfg["disturbances.monte_carlo_runs"]
+        seed = cfg["disturbances.seed"]
+        s7_main = cfg["controller.s7_timing"]
+        s7_other = "scan" if s7_main == "interrupt" else "interrupt"
+        cases = [("psoc5lp", None), ("s7-200", s7_main), ("s7-200", s7_other)]
+        out: dict = {"seed": seed, "runs": runs, "single": {}, "monte_carlo": {},
+                     "disturbances": {"jitter_us": cfg["disturbances.jitter_us"],
+                                      "scan_ms": cfg["disturbances.scan_ms"],
+                                      "relay_operate_ms": cfg["drive.relay_operate_ms"],
+                                      "relay_release_ms": cfg["drive.relay_release_ms"],
+                                      "relay_operate_spread_ms": cfg["drive.relay_operate_spread_ms"],
+                                      "relay_release_spread_ms": cfg["drive.relay_release_spread_ms"],
+                                      "min_switching_interval_ms": cfg["drive.min_switching_interval_ms"],
+                                      "plant": cfg["rig.kind"]}}
+        single_rows, mc_rows, figs = [], [], []
+        for name in self.commands:
+            for target, strategy in cases:
+                d = self.out / "firmware" / name / target
+                controller = PsocTarget(d) if target == "psoc5lp" else S7Target(d)
+                setup = self.emulation_setup(strategy)
+                em = emulate(controller, setup, seed=seed)
+                summ = em.summary()
+                case = f"{name}/{target}" + (f"/{strategy}" if strategy else "")
+                stem = case.replace("/", "_")
+                vcd = self.path("emulation", f"{stem}.vcd")
+                write_vcd(vcd, em)
+                png = self.path("emulation", f"{stem}.png")
+                plot_png(png, em, title=f"{name} command on {target}" + (f" ({strategy})" if strategy else ""))
+                self.results["files"] += [self.rel(vcd), self.rel(png)]
+                figs.append((png, case))
+                rec = {"timing_error_s": summ["timing_error_s"],
+                       "interval_violations": len(summ["interval_violations"]),
+                       "relay_operations": summ["relay_operations"],
+                       "residual_pp_m": summ["residual_pp_m"], "ideal_residual_pp_m": summ["ideal_residual_pp_m"],
+                       "edges": len(summ["edges"]), "lost_ticks": summ.get("lost_ticks"),
+                       "vcd": self.rel(vcd), "plot": self.rel(png)}
+                out["single"][case] = rec
+                p = f"/steps/emulation/single/{case.replace('/', '~1')}"
+                single_rows.append([name, target, strategy or "tick ISR", Num(rec["edges"], "d", f"{p}/edges"),
+                                    Num(1e3 * rec["timing_error_s"]["max"], ".3f", None),
+                                    Num(rec["interval_violations"], "d", f"{p}/interval_violations"),
+                                    Num(rec["relay_operations"], "d", f"{p}/relay_operations"),
+                                    Num(rec["residual_pp_m"], ".4g", f"{p}/residual_pp_m"),
+                                    Num(rec["ideal_residual_pp_m"], ".4g", f"{p}/ideal_residual_pp_m")])
+                if target == "s7-200" and strategy != s7_main:
+                    continue  # the Monte Carlo runs the configured S7-200 strategy
+                mc = run_monte_carlo(ControllerSpec(target, str(d)), setup, runs, seed=seed).summary()
+                out["monte_carlo"][case] = mc
+                p = f"/steps/emulation/monte_carlo/{case.replace('/', '~1')}"
+                res = mc.get("residual_pp_m") or {}
+                te = mc.get("timing_error_max_s") or {}
+                mc_rows.append([name, target, strategy or "tick ISR", Num(mc["runs"], "d", f"{p}/runs"),
+                                Num(1e3 * te["p50"], ".3f", None) if te else "—",
+                                Num(1e3 * te["p95"], ".3f", None) if te else "—",
+                                Num(res.get("p5"), ".4g", f"{p}/residual_pp_m/p5" if res else None),
+                                Num(res.get("p50"), ".4g", f"{p}/residual_pp_m/p50" if res else None),
+                                Num(res.get("p95"), ".4g", f"{p}/residual_pp_m/p95" if res else None),
+                                Num(mc.get("ideal_residual_pp_m"), ".4g", f"{p}/ideal_residual_pp_m")])
+        dist = out["disturbances"]
+        s.paragraph(
+            f"The generated artifacts run as they are: the PSoC core compiled for the host under a "
+            f"timer-interrupt model (jitter {dist['jitter_us']:g} µs), the S7-200 listing on the "
+            f"project's S7-200 interpreter (scan {dist['scan_ms'][0]:g}–{dist['scan_ms'][1]:g} ms; "
+            f"{s7_main} strategy configured, {s7_other} shown for contrast), relays "
+            f"{dist['relay_operate_ms']:g} ± {dist['relay_operate_spread_ms']:g} ms operate / "
+            f"{dist['relay_release_ms']:g} ± {dist['relay_release_spread_ms']:g} ms release, "
+            f"intervals below {dist['min_switching_interval_ms']:g} ms flagged, plant: {dist['plant']} "
+            f"(ℓ = {cfg['envelope.nominal_hoisting_length_m']:g} m, R = {cfg['envelope.nominal_offset_m']:g} m "
+            f"on the crane). One press held {cfg.press_hold_s:g} s, then the release; seed {seed}.")
+        s.table(["command", "target", "timing", "edges", "max timing error (ms)", "interval violations",
+                 "relay operations", "residual p-p (m)", "ideal-actuator residual (m)"], single_rows,
+                caption="One emulated maneuver per target", table_id="emulation-single")
+        s.table(["command", "target", "timing", "runs", "timing error p50 (ms)", "timing error p95 (ms)",
+                 "residual p5 (m)", "residual p50 (m)", "residual p95 (m)", "ideal residual (m)"], mc_rows,
+                caption=f"Monte Carlo over the disturbance distributions ({runs} runs each, seed {seed})",
+                table_id="emulation-mc")
+        for png, case in figs:
+            s.figure(png, f"Emulated maneuver, {case}: controller output, relay contacts, trolley and payload")
+        out["summary_lines"] = [
+            f"{case:32s} residual p50 {mc['residual_pp_m']['p50']:.3g} m (ideal {mc['ideal_residual_pp_m']:.3g} m), "
+            f"timing error p95 {1e3 * mc['timing_error_max_s']['p95']:.2f} ms"
+            for case, mc in out["monte_carlo"].items() if mc.get("residual_pp_m") and mc.get("ideal_residual_pp_m")]
+        return out
 
     # ------------------------------------------------------------------------------------
     def _files_section(self) -> None:
