@@ -47,6 +47,7 @@ class Setup:
     timer: TimerModel = field(default_factory=lambda: TimerModel(1e-3))
     s7_strategy: str = "interrupt"
     scan_ms: tuple[float, float] = (1.0, 1.0)
+    s7_instruction_us: float = 0.0
     relay_run: RelayModel = field(default_factory=RelayModel)
     relay_dir: RelayModel = field(default_factory=RelayModel)
     min_interval_s: float | None = None
@@ -187,7 +188,8 @@ def run_controller(controller, setup: Setup, script: OperatorScript, t_end_s: fl
             timer = replace(timer, phase_s=float(rng.uniform(0.0, timer.period_s)))
         return controller.run(script, t_end_s, timer, rng)
     seed = int(rng.integers(0, 2**31 - 1))
-    return controller.run(script, t_end_s, setup.s7_strategy, setup.scan_ms, seed)
+    return controller.run(script, t_end_s, setup.s7_strategy, setup.scan_ms, seed,
+                          setup.s7_instruction_us)
 
 
 def emulate_controller(controller, setup: Setup, rng: np.random.Generator,

@@ -77,13 +77,14 @@ class S7Target:
         parse(self.listing(strategy), str(self.directory / STRATEGY_FILES[strategy]))
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
-            scan_ms: tuple[float, float], seed: int) -> ControllerRun:
+            scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
         from .s7200 import run_listing
         events = [(PRE_ROLL_S + t, name, bool(lv)) for t, name, lv in script.events]
-        initial = [(0.0, name, bool(lv)) for name, lv in script.initial]
-        result = run_listing(self.listing(strategy), initial + events, PRE_ROLL_S + t_end_s,
-                             scan_ms=scan_ms, seed=seed, io_map=self.io_map)
-        edges_in = getattr(result, "edges", result)
+        result = run_listing(self.listing(strategy), events, PRE_ROLL_S + t_end_s,
+                             scan_ms=scan_ms, seed=seed, io_map=self.io_map,
+                             instruction_us=instruction_us,
+                             initial_inputs={name: bool(lv) for name, lv in script.initial})
+        edges_in = result.edges
         per = {name: ([], []) for name in OUTPUTS}
         for t, name, level in edges_in:
             if name in per:
@@ -95,4 +96,6 @@ class S7Target:
             prev = np.concatenate([[False], l_a[:-1]])
             ch = l_a != prev
             edges[name] = (t_a[ch], l_a[ch])
-        return ControllerRun(edges, 0, {"strategy": strategy})
+        return ControllerRun(edges, int(result.interrupts_lost),
+                             {"strategy": strategy, "scans": int(result.scans),
+                              "interrupts": int(result.interrupts)})

@@ -136,7 +136,9 @@ def build(args):
     lab = P.lab_rig(prm)
     return dict(target=target, runs=runs, seed=seed, params=prm, jitter_us=jitter_us,
                 setup_kw=dict(hold_s=hold_s, shaped=not args.unshaped, s7_strategy=args.s7_timing,
-                              scan_ms=scan, relay_run=relay_run, relay_dir=relay_dir,
+                              scan_ms=scan, s7_instruction_us=positive_float(
+                                  "[s7] instruction_us", prm["s7"]["instruction_us"], allow_zero=True),
+                              relay_run=relay_run, relay_dir=relay_dir,
                               min_interval_s=None if min_iv is None else min_iv * 1e-3, plant=plant,
                               crane=crane, drive=drive, lab=lab,
                               window_s=float(prm["residual"]["window_s"]),
