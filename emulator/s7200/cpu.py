@@ -41,6 +41,47 @@ class _Event:
         self.quiet_count = 0
 
 
+class _Code(list):
+    """A compiled block: the instruction callables, plus ``fast`` (see :func:`_straight_line`)."""
+    fast = None
+
+
+_FLOW = {"JMP", "CRET", "CRETI", "RET", "RETI", "END", "MEND"}
+
+
+def _straight_line(code, statements):
+    """Generate one Python function per block: its basic blocks (split at every LBL) become
+    branches of a dispatch loop, so that between jumps the instruction callables are called
+    back to back without an interpreter loop. Same semantics as :meth:`CPU._exec`."""
+    starts = sorted({0} | {i for i, st in enumerate(statements) if st.mnemonic == "LBL"})
+    bb_of = {i: k for k, i in enumerate(starts)}
+    lines = ["def run():", "    bb = 0", "    while True:"]
+    for k, i0 in enumerate(starts):
+        i1 = starts[k + 1] if k + 1 < len(starts) else len(code)
+        lines.append(f"        {'if' if k == 0 else 'elif'} bb == {k}:")
+        body = []
+        for i in range(i0, i1):
+            if statements[i].mnemonic == "LBL":
+                continue
+            if statements[i].mnemonic in _FLOW:
+                body += [f"r = f{i}()", "if r is not None:",
+                         f"    if r < 0:", "        return",
+                         f"    bb = B[r]", "    continue"]
+            else:
+                body.append(f"f{i}()")
+        if k + 1 < len(starts):
+            body += [f"bb = {k + 1}", "continue"]
+        else:
+            body.append("return")
+        lines += ["            " + b for b in body]
+    if not code:
+        lines = ["def run():", "    return"]
+    env = {f"f{i}": f for i, f in enumerate(code)}
+    env["B"] = {i: bb_of[i] for i in starts}
+    exec("\n".join(lines), env)          # noqa: S102 - our own generated code, no user text
+    return env["run"]
+
+
 class CPU:
     SUPPORTED_EVENTS = {10: 34, 11: 35}      # event -> SMB holding its period in ms
 
@@ -103,6 +144,8 @@ class CPU:
             if block.kind != "INT" and st.mnemonic in ("RETI", "CRETI"):
                 raise err(st.line, f"{st.mnemonic} only in an interrupt routine")
             code.append(fn(self, st, labels))
+        code = _Code(code)
+        code.fast = _straight_line(code, block.statements)
         return code
 
     def _compile(self, listing):
@@ -248,18 +291,9 @@ class CPU:
                 pc = r
 
     def executed_fast(self, code) -> None:
-        """The ideal CPU (no instruction time): nothing can preempt, count for the skip cost."""
-        pc, n, k = 0, len(code), 0
-        while pc < n:
-            r = code[pc]()
-            k += 1
-            if r is None:
-                pc += 1
-            elif r == RETURN:
-                break
-            else:
-                pc = r
-        self.executed += k
+        """The ideal CPU (no instruction time): nothing can preempt; run the block's generated
+        straight-line function (no per-instruction dispatch)."""
+        code.fast()
 
     def scan(self, drawn_ns: int) -> None:
         """One scan cycle starting at ``self.t``."""
