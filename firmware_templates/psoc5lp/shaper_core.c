@@ -39,118 +39,167 @@ static void sg_lockout(sg_core_t *c)
 /* Running mean of the first SG_LEARN_WINDOW holds, then L += (h - L) / SG_LEARN_WINDOW. */
 static void sg_learn(sg_core_t *c, uint32_t hold_ticks)
 {
-    int32_t weight;
+    uint16_t n = c->maneuvers_learned;
+    if (n < UINT16_MAX) {
+        n++;
+        c->maneuvers_learned = n;
+    }
+    if (n > SG_LEARN_WINDOW) {
+        n = SG_LEARN_WINDOW;
+    }
     c->last_hold_ticks = hold_ticks;
-    if (c->maneuvers_learned < UINT16_MAX) {
-        c->maneuvers_learned++;
-    }
-    weight = (c->maneuvers_learned < SG_LEARN_WINDOW) ? (int32_t)c->maneuvers_learned
-                                                      : (int32_t)SG_LEARN_WINDOW;
-    c->learned_hold_ticks += (uint32_t)((int32_t)(hold_ticks - c->learned_hold_ticks) / weight);
+    c->learned_hold_ticks += (uint32_t)((int32_t)(hold_ticks - c->learned_hold_ticks) / (int32_t)n);
 }
 
-/* The maneuver is over: relays open on this tick, dead time starts. */
-static void sg_standstill(sg_core_t *c, uint32_t now)
+/* The maneuver is over on this tick: relays open, the dead time starts. */
+static sg_state_t sg_standstill(sg_core_t *c, uint32_t now)
 {
-    c->state = SG_DEAD_TIME;
     c->standstill_tick = now;
-    if (c->shaped_maneuver) {
-        sg_learn(c, c->release_tick - c->press_tick);
-    }
+    c->learn_pending = c->shaped_maneuver;
+    return SG_DEAD_TIME;
 }
 
-static void sg_start_press(sg_core_t *c, uint32_t now, bool fwd, bool shaped)
+/* Press from standstill: the press transition's first toggle (t_0 = 0) is executed on this
+ * very tick, so run goes ON now. Unshaped: run = joystick, p = 1 until the release. */
+static void sg_core_on_press(sg_core_t *c, uint32_t now, bool fwd, bool shaped)
 {
     c->state = SG_PRESSED;
     c->dir_is_fwd = fwd;
     c->shaped_maneuver = shaped;
     c->press_tick = now;
     c->release_tick = now;
-    c->press_idx = 0u;
+    c->press_idx = 1u;
     c->release_idx = 0u;
-    c->p_bit = !shaped;        /* shaped: t_0 = 0 flips p on this tick below */
+    c->press_next_tick = (c->table->count > 1u) ? (now + c->table->toggle_ticks[1])
+                                                : (now + (uint32_t)INT32_MAX);
+    c->p_bit = true;
     c->r_bit = false;
     c->release_requested = false;
 }
 
-static void sg_request_release(sg_core_t *c, uint32_t now)
+/* The joystick left the maneuver's direction. */
+static sg_state_t sg_core_on_release(sg_core_t *c, uint32_t now)
 {
+    const sg_table_t *table = c->table;
+    const uint32_t min_hold = table->min_safe_hold_ticks;
     c->release_requested = true;
     if (!c->shaped_maneuver) {
         c->r_bit = true;       /* unshaped: run follows the joystick */
-        sg_standstill(c, now);
+        return sg_standstill(c, now);
+    }
+    if ((uint32_t)(now - c->press_tick) < min_hold) {
+        /* Early release: deferred to the shortest hold that keeps p - r in {0,1}. */
+        c->release_tick = c->press_tick + min_hold;
+        c->release_next_tick = c->release_tick;
+    } else {
+        /* The release transition's first toggle (t_0 = 0) is executed on this very tick. */
+        c->release_tick = now;
+        c->r_bit = true;
+        c->release_idx = 1u;
+        if (table->count <= 1u) {
+            return sg_standstill(c, now);
+        }
+        c->release_next_tick = now + table->toggle_ticks[1];
+    }
+    return SG_RELEASING;
+}
+
+/* Standstill states (IDLE, DEAD_TIME, LOCKOUT): learn the last hold, leave LOCKOUT on
+ * neutral, wait out the dead time, accept a press. Run and direction stay off this tick.
+ * joy: 1 = forward, 2 = reverse, 0 or 3 = neutral. */
+static void sg_core_on_standstill(sg_core_t *c, uint32_t now, uint8_t joy, bool shaped)
+{
+    const sg_state_t st = c->state;
+    if (c->learn_pending) {
+        c->learn_pending = false;
+        sg_learn(c, c->release_tick - c->press_tick);
+    }
+    if (st == SG_LOCKOUT) {
+        if ((joy == 0u) || (joy == 3u)) {
+            c->standstill_tick = now;
+            c->state = SG_DEAD_TIME;
+        }
         return;
     }
-    c->state = SG_RELEASING;
-    /* Early release: defer it to the shortest hold that keeps p - r in {0,1}. */
-    if ((uint32_t)(now - c->press_tick) < c->table->min_safe_hold_ticks) {
-        c->release_tick = c->press_tick + c->table->min_safe_hold_ticks;
-    } else {
-        c->release_tick = now;
+    if ((st == SG_DEAD_TIME) && ((uint32_t)(now - c->standstill_tick) >= c->dead_time_ticks)) {
+        c->state = SG_IDLE;
     }
+    if (((joy == 1u) || (joy == 2u))
+        && ((c->state == SG_IDLE) || ((joy == 1u) == c->dir_is_fwd))) {
+        sg_core_on_press(c, now, joy == 1u, shaped);   /* a reversal waits out the dead time */
+    }
+}
+
+/* A cursor's instant has come: p and/or r flip (both on one tick: run unchanged, as the
+ * superposition says). After its last toggle the press cursor parks 2^31 - 1 ticks ahead
+ * (re-parking if a hold ever lasts that long); the release cursor's last toggle ends the
+ * maneuver. */
+static sg_state_t sg_core_on_due(sg_core_t *c, uint32_t now, sg_state_t st)
+{
+    const sg_table_t *table = c->table;
+    if (sg_due(now, c->press_next_tick)) {
+        const uint16_t i = c->press_idx;
+        c->press_next_tick = now + (uint32_t)INT32_MAX;
+        if (i < table->count) {
+            c->p_bit = !c->p_bit;
+            c->press_idx = (uint16_t)(i + 1u);
+            if ((uint16_t)(i + 1u) < table->count) {
+                c->press_next_tick = c->press_tick + table->toggle_ticks[i + 1u];
+            }
+        }
+    }
+    if ((st == SG_RELEASING) && sg_due(now, c->release_next_tick)) {
+        const uint16_t i = (uint16_t)(c->release_idx + 1u);
+        c->r_bit = !c->r_bit;
+        c->release_idx = i;
+        if (i >= table->count) {
+            return sg_standstill(c, now);
+        }
+        c->release_next_tick = c->release_tick + table->toggle_ticks[i];
+    }
+    return st;
 }
 
 sg_outputs_t sg_core_tick(sg_core_t *c, sg_inputs_t in)
 {
-    const bool fwd = in.joy_fwd && !in.joy_rev;   /* both pressed = neutral (fail safe) */
-    const bool rev = in.joy_rev && !in.joy_fwd;
-    const uint32_t now = ++c->now;
-    const sg_table_t *table = c->table;
+    sg_outputs_t out = { false, false, false };
+    const uint32_t now = c->now + 1u;
+    /* 1 = forward, 2 = reverse, 0 or 3 = neutral (both pressed fails safe to neutral) */
+    const uint8_t joy = (uint8_t)((in.joy_fwd ? 1u : 0u) | (in.joy_rev ? 2u : 0u));
+    const sg_state_t st = c->state;
+    c->now = now;
 
     if (!in.safety_ok) {
         sg_lockout(c);
-        return sg_core_outputs(c);
+        return out;                               /* everything off on this very tick */
     }
-
-    switch (c->state) {
-    case SG_LOCKOUT:
-        if (!fwd && !rev) {
-            c->state = SG_DEAD_TIME;
-            c->standstill_tick = now;
+    if ((st == SG_PRESSED) || (st == SG_RELEASING)) {
+        /* The common case: O(1), one comparison per cursor, work only on an instant. */
+        sg_state_t next = st;
+        if ((st == SG_PRESSED) && (joy != (uint8_t)(2u - (uint8_t)c->dir_is_fwd))) {
+            next = sg_core_on_release(c, now);
         }
-        return sg_core_outputs(c);
-    case SG_DEAD_TIME:
-        if ((uint32_t)(now - c->standstill_tick) >= c->dead_time_ticks) {
-            c->state = SG_IDLE;
-        } else if (fwd != c->dir_is_fwd) {
-            return sg_core_outputs(c);   /* a reversal waits out the dead time */
-        } else {
-            /* same direction as the last maneuver: no interlock needed */
+        if (c->shaped_maneuver
+            && (sg_due(now, c->press_next_tick)
+                || ((next == SG_RELEASING) && sg_due(now, c->release_next_tick)))) {
+            next = sg_core_on_due(c, now, next);
         }
-        /* fall through */
-    case SG_IDLE:
-        if (!fwd && !rev) {
-            return sg_core_outputs(c);
-        }
-        sg_start_press(c, now, fwd, in.shaped);
-        break;
-    case SG_PRESSED:
-        if (!(c->dir_is_fwd ? fwd : rev)) {
-            sg_request_release(c, now);
-        }
-        break;
-    case SG_RELEASING:
-    default:
-        break;
-    }
-
-    if (c->shaped_maneuver && sg_moving(c)) {
-        /* At most one toggle per cursor per tick: the instants are distinct ticks. */
-        if ((c->press_idx < table->count)
-            && sg_due(now, c->press_tick + table->toggle_ticks[c->press_idx])) {
-            c->p_bit = !c->p_bit;
-            c->press_idx++;
-        }
-        if ((c->state == SG_RELEASING)
-            && sg_due(now, c->release_tick + table->toggle_ticks[c->release_idx])) {
-            c->r_bit = !c->r_bit;
-            c->release_idx++;
-            if (c->release_idx >= table->count) {
-                sg_standstill(c, now);
+        if (next != st) {
+            c->state = next;
+            if (next == SG_DEAD_TIME) {
+                return out;                       /* standstill: relays open on this tick */
             }
         }
+    } else {
+        sg_core_on_standstill(c, now, joy, in.shaped);
+        if (c->state != SG_PRESSED) {
+            return out;
+        }
     }
-    return sg_core_outputs(c);
+    out.run = (c->p_bit != c->r_bit);             /* p XOR r == p - r in the safe region */
+    out.dir_fwd = c->dir_is_fwd;
+    out.dir_rev = !c->dir_is_fwd;
+    return out;
 }
 
 void sg_core_init(sg_core_t *c, const sg_table_t *table, uint32_t dead_time_ticks)
@@ -172,6 +221,9 @@ void sg_core_init(sg_core_t *c, const sg_table_t *table, uint32_t dead_time_tick
     c->learned_hold_ticks = 0u;
     c->maneuvers_learned = 0u;
     c->last_hold_ticks = 0u;
+    c->press_next_tick = 0u;
+    c->release_next_tick = 0u;
+    c->learn_pending = false;
 }
 
 bool sg_core_idle(const sg_core_t *c)
@@ -189,6 +241,7 @@ bool sg_core_set_table(sg_core_t *c, const sg_table_t *table)
     c->learned_hold_ticks = 0u;
     c->maneuvers_learned = 0u;
     c->last_hold_ticks = 0u;
+    c->learn_pending = false;
     return true;
 }
 

@@ -46,7 +46,8 @@
  *    exponentially weighted mean L <- L + (h - L) / SG_LEARN_WINDOW (weight 1/4 for the
  *    newest hold: it follows an operator's drift within a few maneuvers while one odd
  *    maneuver moves the estimate by only a quarter of its deviation). Integer arithmetic.
- *    The estimate is reset when the table is swapped.
+ *    The estimate is reset when the table is swapped. The hold enters the estimate on the
+ *    first tick after the standstill (so the standstill tick itself stays short).
  *  - Table swap: only when no maneuver is in progress (sg_core_idle()), and only for a table
  *    that passes sg_table_valid() and whose crc matches sg_table_crc().
  *
@@ -119,6 +120,10 @@ typedef struct {
     uint32_t learned_hold_ticks; /* 0 = nothing learned yet */
     uint16_t maneuvers_learned;
     uint32_t last_hold_ticks;
+    /* tick-handler bookkeeping (appended; derived from the fields above) */
+    uint32_t press_next_tick;    /* press_tick + t[press_idx]: when p flips next */
+    uint32_t release_next_tick;  /* release_tick + t[release_idx]: when r flips next */
+    bool learn_pending;          /* a completed hold waits to enter the estimate */
 } sg_core_t;
 
 /* Starts idle at now = 0 with the dead time already elapsed. table must be valid. */
