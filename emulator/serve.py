@@ -162,6 +162,10 @@ def serve(args) -> int:
         vc = VirtualController(fw_dir, eeprom_path=eeprom)
         stack.callback(vc.close)
         tick_s = vc.tick_us * 1e-6
+        # Everything slow (the plant models import scipy) before PORT: once PORT is printed
+        # the controller answers.
+        monitor = _PlantMonitor(tick_s, args)
+        stack.callback(monitor.close)
         master, slave = os.openpty()
         stack.callback(os.close, master)
         stack.callback(os.close, slave)      # kept open: the pty survives clients closing it
@@ -176,8 +180,6 @@ def serve(args) -> int:
             raise KeyboardInterrupt
         for sig in (signal.SIGTERM, signal.SIGINT):   # SIGINT too: a background job ignores it
             stack.callback(signal.signal, sig, signal.signal(sig, _stop))
-        monitor = _PlantMonitor(tick_s, args)
-        stack.callback(monitor.close)
         try:
             _run(vc, master, tick_s, baud, monitor)
         except KeyboardInterrupt:
