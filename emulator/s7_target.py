@@ -72,9 +72,15 @@ class S7Target:
         return text
 
     def check(self, strategy: str) -> None:
-        """Parse the listing now, so that a syntax error is reported before any work."""
+        """Parse and compile the listing now, so that a syntax error or an unsupported
+        instruction is reported (with its line number) before any work."""
+        from .s7200.cpu import CPU
         from .s7200.parser import parse
-        parse(self.listing(strategy), str(self.directory / STRATEGY_FILES[strategy]))
+        path = self.directory / STRATEGY_FILES[strategy]
+        try:
+            CPU(parse(self.listing(strategy), str(path)))
+        except UserError as exc:
+            raise UserError(f"--firmware: {path}: {exc}") from None
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
