@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -65,6 +66,7 @@ class _Coefficients:
     offset_m: float
 
     @classmethod
+    @lru_cache(maxsize=256)   # CraneParameters is frozen (hashable); callers in RK4 loops reuse it
     def of(cls, p: CraneParameters) -> "_Coefficients":
         m, ms, ell, r, g = (p.container_mass_kg, p.spreader_mass_kg, p.hoisting_length_m,
                             p.offset_m, p.g)
