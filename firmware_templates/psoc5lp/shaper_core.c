@@ -226,6 +226,11 @@ void sg_core_init(sg_core_t *c, const sg_table_t *table, uint32_t dead_time_tick
     c->learn_pending = false;
 }
 
+uint32_t sg_core_sizeof(void)
+{
+    return (uint32_t)sizeof(sg_core_t);
+}
+
 bool sg_core_idle(const sg_core_t *c)
 {
     return !sg_moving(c);

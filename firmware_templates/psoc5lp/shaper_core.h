@@ -152,6 +152,9 @@ void sg_core_abort(sg_core_t *c);
 uint32_t sg_core_learned_hold_ticks(const sg_core_t *c);
 uint32_t sg_core_remaining_to_release_ticks(const sg_core_t *c);
 
+/* sizeof(sg_core_t), for hosts that mirror the structure (ctypes) to check their layout. */
+uint32_t sg_core_sizeof(void);
+
 /* Table integrity: CRC-16/CCITT-FALSE over count (u16 LE) then each instant (u32 LE). */
 uint16_t sg_table_crc(const uint32_t *toggle_ticks, uint16_t count);
 

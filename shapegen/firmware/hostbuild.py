@@ -143,15 +143,26 @@ class SgCore(ctypes.Structure):
                 ("p_bit", ctypes.c_bool), ("r_bit", ctypes.c_bool),
                 ("release_requested", ctypes.c_bool), ("standstill_tick", ctypes.c_uint32),
                 ("learned_hold_ticks", ctypes.c_uint32), ("maneuvers_learned", ctypes.c_uint16),
-                ("last_hold_ticks", ctypes.c_uint32)]
+                ("last_hold_ticks", ctypes.c_uint32),
+                ("press_next_tick", ctypes.c_uint32), ("release_next_tick", ctypes.c_uint32),
+                ("learn_pending", ctypes.c_bool)]
 
 
 SG_STATES = ("SG_IDLE", "SG_DEAD_TIME", "SG_PRESSED", "SG_RELEASING", "SG_LOCKOUT")
 
 
 def load_core(lib_path) -> ctypes.CDLL:
-    """Load a host library and declare the shaper_core.h prototypes on it."""
+    """Load a host library and declare the shaper_core.h prototypes on it.
+
+    The library must export ``sg_core_sizeof`` (shaper_core.c does) so that a stale mirror of
+    sg_core_t is caught here instead of corrupting memory.
+    """
     lib = ctypes.CDLL(str(lib_path))
+    lib.sg_core_sizeof.restype = ctypes.c_uint32
+    lib.sg_core_sizeof.argtypes = []
+    if lib.sg_core_sizeof() != ctypes.sizeof(SgCore):
+        raise RuntimeError(f"sg_core_t is {lib.sg_core_sizeof()} bytes in {lib_path}, the ctypes "
+                           f"mirror SgCore {ctypes.sizeof(SgCore)}: update shapegen/firmware/hostbuild.py")
     P = ctypes.POINTER
     lib.sg_core_init.argtypes = [P(SgCore), P(SgTable), ctypes.c_uint32]
     lib.sg_core_init.restype = None
