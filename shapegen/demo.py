@@ -46,6 +46,7 @@ from .report import Num, Report, Section
 RESULTS_FORMAT = "shapegen.demo/1"
 V_GRID_POINTS = 4001          # dense frequency grid for "worst V in the band"
 QUICK_GRID = 3                # ℓ and R points of the --quick envelope (corners and centre)
+QUICK_RUNS = 4                # Monte Carlo runs of the --quick demo (per target)
 
 
 class StepUnavailable(Exception):
@@ -629,11 +630,14 @@ class Demo:
         write_vcd, plot_png = _need("emulator.trace", "write_vcd", "plot_png")
         from emulator.psoc_target import PsocTarget
         from emulator.s7_target import S7Target
-        runs = 8 if self.quick else cfg["disturbances.monte_carlo_runs"]
+        # --quick: the configured S7-200 strategy only, and a Monte Carlo of QUICK_RUNS for
+        # shapegen's command only; the full demo adds the other strategy and both commands.
+        runs = QUICK_RUNS if self.quick else cfg["disturbances.monte_carlo_runs"]
         seed = cfg["disturbances.seed"]
         s7_main = cfg["controller.s7_timing"]
         s7_other = "scan" if s7_main == "interrupt" else "interrupt"
-        cases = [("psoc5lp", None), ("s7-200", s7_main), ("s7-200", s7_other)]
+        cases = [("psoc5lp", None), ("s7-200", s7_main)] + ([] if self.quick else [("s7-200", s7_other)])
+        mc_commands = ["shapegen"] if self.quick and "shapegen" in self.commands else list(self.commands)
         out: dict = {"seed": seed, "runs": runs, "single": {}, "monte_carlo": {},
                      "disturbances": {"jitter_us": cfg["disturbances.jitter_us"],
                                       "scan_ms": cfg["disturbances.scan_ms"],
@@ -658,7 +662,8 @@ class Demo:
                 png = self.path("emulation", f"{stem}.png")
                 plot_png(png, em, title=f"{name} command on {target}" + (f" ({strategy})" if strategy else ""))
                 self.results["files"] += [self.rel(vcd), self.rel(png)]
-                figs.append((png, case))
+                if target == "psoc5lp" or (name == "shapegen" and strategy == s7_main):
+                    figs.append((png, case))  # the others are written next to the report
                 rec = {"timing_error_s": summ["timing_error_s"],
                        "interval_violations": len(summ["interval_violations"]),
                        "relay_operations": summ["relay_operations"],
@@ -673,7 +678,7 @@ class Demo:
                                     Num(rec["relay_operations"], "d", f"{p}/relay_operations"),
                                     Num(rec["residual_pp_m"], ".4g", f"{p}/residual_pp_m"),
                                     Num(rec["ideal_residual_pp_m"], ".4g", f"{p}/ideal_residual_pp_m")])
-                if target == "s7-200" and strategy != s7_main:
+                if (target == "s7-200" and strategy != s7_main) or name not in mc_commands:
                     continue  # the Monte Carlo runs the configured S7-200 strategy
                 mc = run_monte_carlo(ControllerSpec(target, str(d)), setup, runs, seed=seed).summary()
                 out["monte_carlo"][case] = mc
@@ -703,7 +708,8 @@ class Demo:
                 caption="One emulated maneuver per target", table_id="emulation-single")
         s.table(["command", "target", "timing", "runs", "timing error p50 (ms)", "timing error p95 (ms)",
                  "residual p5 (m)", "residual p50 (m)", "residual p95 (m)", "ideal residual (m)"], mc_rows,
-                caption=f"Monte Carlo over the disturbance distributions ({runs} runs each, seed {seed})",
+                caption=f"Monte Carlo over the disturbance distributions ({runs} runs each, seed {seed}"
+                        + (", quick: shapegen's command only)" if self.quick else ")"),
                 table_id="emulation-mc")
         for png, case in figs:
             s.figure(png, f"Emulated maneuver, {case}: controller output, relay contacts, trolley and payload")
