@@ -1,0 +1,134 @@
+"""``shapegen emulate``: the interfaces.md JSON contract, traces, the paper's lab finding (§4.3)
+reproduced in kind, and bad input → exit 2 with one line."""
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from emulator.psoc_target import RenderedShaper
+from shapegen.ticks import maneuver_toggles
+
+KEYS = {"edges", "timing_error_s", "interval_violations", "relay_operations", "residual_pp_m",
+        "ideal_residual_pp_m"}
+
+LAB_RELAYS = """
+[relay.run]
+operate_ms = 10.0
+operate_spread_ms = 1.0
+release_ms = 5.0
+release_spread_ms = 1.0
+bounce_count = 3
+bounce_ms = 2.0
+[relay.direction]
+operate_ms = 10.0
+release_ms = 5.0
+"""
+
+
+def _json(cli, *args):
+    r = cli("emulate", *args, "--json")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_json_contract_and_exact_edges(cli, reference_dir, table4):
+    d = _json(cli, str(reference_dir / "table_4_convolved_command.csv"), "--target", "psoc5lp",
+              "--min-interval-ms", "80")
+    assert KEYS <= set(d)
+    assert all(set(e) == {"time_s", "level"} for e in d["edges"])
+    assert set(d["timing_error_s"]) == {"max", "rms"}
+    t, a = maneuver_toggles(np.rint(table4[0] * 1e3), table4[1], 8000)
+    assert [e["time_s"] for e in d["edges"]] == [round(x * 1e-3, 9) for x in t]
+    assert [e["level"] for e in d["edges"]] == [int(x) for x in np.cumsum(a) > 0.5]
+    assert d["timing_error_s"] == {"max": 0.0, "rms": 0.0}
+    assert len(d["interval_violations"]) == 4
+    assert all(set(v) == {"time_s", "interval_s", "limit_s"} for v in d["interval_violations"])
+    assert d["relay_operations"] == 13 * 2 - 1 + 1          # 13 makes in press, 12 in release, + direction
+    assert d["residual_pp_m"] is None and d["ideal_residual_pp_m"] is None
+
+
+def test_firmware_directory_and_traces(cli, reference_dir, table4, tmp_path):
+    with RenderedShaper(*table4, {}, "s7-200", 1000) as r:
+        shutil.copytree(r.directory, tmp_path / "s7")
+    vcd, png = tmp_path / "t.vcd", tmp_path / "t.png"
+    d = _json(cli, "--firmware", str(tmp_path / "s7"), "--plant", "crane", "--length", "20",
+              "--offset", "2.5", "--s7-timing", "interrupt", "--vcd", str(vcd), "--plot", str(png))
+    assert d["residual_pp_m"] > 0 and d["ideal_residual_pp_m"] > 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = vcd.read_text()
+    assert "$timescale 1 us $end" in text and "$scope module controller $end" in text
+    # every controller edge is in the VCD at its microsecond
+    stamps = {int(m) for m in re.findall(r"^#(\d+)$", text, re.M)}
+    assert {round(e["time_s"] * 1e6) for e in d["edges"]} <= stamps
+
+
+def test_lab_rig_unshaped_vs_um_shaped_reproduces_section_4_3(cli, reference_dir, tmp_path):
+    """The paper's lab: S7-200, relay power stage, DC motor, pendulum; residual swing cut by
+    roughly 7x or more with the UM shaper (here the paper's UM-EI at 0.507 Hz on a 0.967 m
+    pendulum, realistic relays, 8-12 ms scans)."""
+    params = tmp_path / "lab.toml"
+    params.write_text(LAB_RELAYS)
+    shaper = str(reference_dir / "um_ei_high_0.5070hz.csv")
+    common = ["--target", "s7-200", "--plant", "lab", "--hold", "3", "--scan-ms", "8:12",
+              "--params", str(params)]
+    shaped = _json(cli, shaper, *common)
+    unshaped = _json(cli, shaper, *common, "--unshaped")
+    assert unshaped["residual_pp_m"] / shaped["residual_pp_m"] >= 7.0
+    # the emulated rig is close to its ideal actuator in both cases (fast motor, short delays)
+    for d in (shaped, unshaped):
+        assert d["residual_pp_m"] == pytest.approx(d["ideal_residual_pp_m"], rel=0.1)
+
+
+def test_monte_carlo_option(cli, reference_dir):
+    d = _json(cli, str(reference_dir / "um_ei_high_0.5070hz.csv"), "--plant", "crane", "--jitter-us", "500",
+              "--runs", "6", "--seed", "3")
+    mc = d["monte_carlo"]
+    assert mc["runs"] == 6 and mc["seed"] == 3
+    # jitter U[0, 0.5 ms] plus the press falling anywhere inside a 1 ms tick
+    assert 0 <= mc["timing_error_max_s"]["p50"] <= 1.5e-3
+    assert mc["residual_pp_m"]["min"] <= mc["residual_pp_m"]["p50"] <= mc["residual_pp_m"]["max"]
+
+
+def _stl_with_error(table4, tmp_path):
+    with RenderedShaper(*table4, {}, "s7-200", 1000) as r:
+        d = tmp_path / "bad"
+        shutil.copytree(r.directory, d)
+    f = d / "shaper_interrupt.awl"
+    with open(f, encoding="utf-8", newline="") as fh:
+        lines = fh.read().split("\r\n")
+    i = next(n for n, ln in enumerate(lines) if ln.strip().startswith("LD "))
+    lines[i] = lines[i].replace("LD ", "LDQ", 1)
+    f.write_text("\r\n".join(lines), newline="")
+    return d, i + 1
+
+
+@pytest.mark.parametrize("case", ["not-um", "negative-delay", "scan-range", "not-rendered", "stl-error",
+                                  "both-inputs", "bad-plant"])
+def test_bad_input_exits_2_with_one_line(cli, case, reference_dir, table4, tmp_path):
+    t4 = str(reference_dir / "table_4_convolved_command.csv")
+    if case == "not-um":
+        f = tmp_path / "zv.csv"
+        f.write_text("amplitude,time_s\n0.5,0\n0.5,1.0\n")
+        args, want = [str(f), "--target", "psoc5lp"], "unity"
+    elif case == "negative-delay":
+        args, want = [t4, "--relay-operate-ms", "-5"], "--relay-operate-ms"
+    elif case == "scan-range":
+        args, want = [t4, "--target", "s7-200", "--scan-ms", "12:8"], "--scan-ms"
+    elif case == "not-rendered":
+        args, want = ["--firmware", str(tmp_path)], "not a rendered"
+    elif case == "stl-error":
+        d, line = _stl_with_error(table4, tmp_path)
+        args, want = ["--firmware", str(d), "--target", "s7-200"], f"line {line}"
+    elif case == "both-inputs":
+        args, want = [t4, "--firmware", str(tmp_path)], "exactly one"
+    else:
+        args, want = [t4, "--plant", "moon"], "--plant"
+    r = cli("emulate", *args)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr
+    assert want.lower() in lines[0].lower()
+    assert r.stdout == ""
