@@ -269,3 +269,28 @@ def test_run_api_validation():
         run_listing(text, [(0.1, "joy_up", 1)], 1.0)
     r = run_listing(text, [], 0.1)
     assert r.output_edges("run") == [(pytest.approx(0.001), True)]   # written at the first scan's end
+
+
+# ---- the compiled fast path against the reference callables -----------------------------------
+@pytest.mark.parametrize("strategy, scan", [("interrupt", (1.0, 1.0)), ("scan", (8.0, 12.0))])
+def test_compiled_engine_equals_reference_engine(reference_dir, strategy, scan):
+    import numpy as np
+    from shapegen.firmware.s7200 import render_listing
+    data = np.loadtxt(reference_dir / "table_4_convolved_command.csv", delimiter=",", skiprows=1)
+    text = render_listing([int(t) for t in np.rint(data[:, 1] * 1000)], 1000, {}, strategy)
+    ev = [(0.5, "joy_fwd", 1), (2.0, "joy_fwd", 0), (6.0, "safety_ok", 0), (6.1, "safety_ok", 1),
+          (11.0, "joy_rev", 1), (11.5, "joy_fwd", 1), (12.0, "joy_fwd", 0), (22.0, "joy_rev", 0),
+          (23.0, "shaped", 0), (23.5, "joy_fwd", 1), (24.0, "joy_fwd", 0)]
+    a = run_listing(text, ev, 25.0, scan_ms=scan, seed=4, engine="compiled")
+    b = run_listing(text, ev, 25.0, scan_ms=scan, seed=4, engine="reference")
+    assert a.edges == b.edges and len(a.edges) > 40
+    assert a.memory == b.memory
+
+
+@pytest.mark.parametrize("test_fn", [test_logic_stack_and_pointers, test_edge_detection_and_set_reset])
+def test_handwritten_programs_on_reference_engine(monkeypatch, test_fn):
+    import emulator.s7200.run as run_mod
+    orig = run_mod.run_listing
+    monkeypatch.setattr(__import__(__name__), "run_listing",
+                        lambda *a, **k: orig(*a, **{**k, "engine": "reference"}))
+    test_fn()

@@ -24,6 +24,7 @@ charged.
 
 from __future__ import annotations
 
+from . import codegen
 from .instructions import REGISTRY, KNOWN_UNSUPPORTED, RETURN
 from .memory import AREA_SIZES, err
 from .timers import Counter, Timer
@@ -49,7 +50,7 @@ class _Code(list):
 _FLOW = {"JMP", "CRET", "CRETI", "RET", "RETI", "END", "MEND"}
 
 
-def _straight_line(code, statements):
+def _straight_line(code, statements, inline_env):
     """Generate one Python function per block: its basic blocks (split at every LBL) become
     branches of a dispatch loop, so that between jumps the instruction callables are called
     back to back without an interpreter loop. Same semantics as :meth:`CPU._exec`."""
@@ -63,7 +64,15 @@ def _straight_line(code, statements):
         for i in range(i0, i1):
             if statements[i].mnemonic == "LBL":
                 continue
-            if statements[i].mnemonic in _FLOW:
+            if statements[i].mnemonic == "JMP" and statements[i].operands[0].isdigit():
+                target = code[i].target if hasattr(code[i], "target") else None
+                if target is not None:
+                    body += ["if c.s & 1:", f"    bb = {bb_of[target]}", "    continue"]
+                    continue
+            src = codegen.inline(statements[i])
+            if src is not None:
+                body += src
+            elif statements[i].mnemonic in _FLOW:
                 body += [f"r = f{i}()", "if r is not None:",
                          f"    if r < 0:", "        return",
                          f"    bb = B[r]", "    continue"]
@@ -76,7 +85,8 @@ def _straight_line(code, statements):
         lines += ["            " + b for b in body]
     if not code:
         lines = ["def run():", "    return"]
-    env = {f"f{i}": f for i, f in enumerate(code)}
+    env = dict(inline_env)
+    env.update({f"f{i}": f for i, f in enumerate(code)})
     env["B"] = {i: bb_of[i] for i in starts}
     exec("\n".join(lines), env)          # noqa: S102 - our own generated code, no user text
     return env["run"]
@@ -85,7 +95,8 @@ def _straight_line(code, statements):
 class CPU:
     SUPPORTED_EVENTS = {10: 34, 11: 35}      # event -> SMB holding its period in ms
 
-    def __init__(self, listing, instruction_ns: int = 0, input_events=(), watch_outputs=()):
+    def __init__(self, listing, instruction_ns: int = 0, input_events=(), watch_outputs=(),
+                 engine: str = "compiled"):
         self.mem = {a: bytearray(n) for a, n in AREA_SIZES.items()}
         self.mem["PI"] = bytearray(AREA_SIZES["I"])
         self.mem["PQ"] = bytearray(AREA_SIZES["Q"])
@@ -103,6 +114,9 @@ class CPU:
         self.scan_no = 0
         self.prev_scan_start = 0
         self.instruction_ns = int(instruction_ns)
+        # "compiled": generated straight-line functions with inlined instructions (ideal CPU);
+        # "reference": the instruction callables one by one (always used with an instruction time)
+        self.compiled = engine == "compiled"
         self.executed = 0
         self.events: dict[int, _Event] = {}
         self.int_enabled = False
@@ -145,7 +159,7 @@ class CPU:
                 raise err(st.line, f"{st.mnemonic} only in an interrupt routine")
             code.append(fn(self, st, labels))
         code = _Code(code)
-        code.fast = _straight_line(code, block.statements)
+        code.fast = _straight_line(code, block.statements, codegen.environment(self))
         return code
 
     def _compile(self, listing):
@@ -272,8 +286,8 @@ class CPU:
     def _exec(self, code, preempt: bool) -> None:
         pc, n = 0, len(code)
         cost = self.instruction_ns
-        if cost == 0:
-            self.executed_fast(code)
+        if cost == 0 and self.compiled:
+            code.fast()
             return
         while pc < n:
             r = code[pc]()
@@ -289,11 +303,6 @@ class CPU:
                 return
             else:
                 pc = r
-
-    def executed_fast(self, code) -> None:
-        """The ideal CPU (no instruction time): nothing can preempt; run the block's generated
-        straight-line function (no per-instruction dispatch)."""
-        code.fast()
 
     def scan(self, drawn_ns: int) -> None:
         """One scan cycle starting at ``self.t``."""

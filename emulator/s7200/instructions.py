@@ -663,6 +663,7 @@ def _jmp(c, st, labels):
         if c.s & 1:
             return target
         return None
+    jmp.target = target
     return jmp
 
 

@@ -59,7 +59,7 @@ def _canon(name: str) -> str:
 
 def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1.0), seed: int = 0,
                 io_map: dict | None = None, instruction_us: float = 0.0,
-                initial_inputs: dict | None = None) -> RunResult:
+                initial_inputs: dict | None = None, engine: str = "compiled") -> RunResult:
     """Execute ``listing_text`` on the S7-200 model from power-up until ``t_end_s``.
 
     Parameters
@@ -84,6 +84,10 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         preempt OB1 at instruction boundaries and outputs move by the code's run time.
     initial_inputs : dict, optional
         Input levels at power-up (default: safety closed, shaped mode, joystick neutral).
+    engine : "compiled" or "reference"
+        ``compiled`` runs each block as one generated function with the hot instructions
+        inlined; ``reference`` calls the instruction callables one by one (slower; the two
+        are tested to agree).
 
     Returns
     -------
@@ -100,6 +104,8 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         raise UserError(f"--scan-ms: MIN {smin:g} > MAX {smax:g}")
     if not math.isfinite(float(instruction_us)) or instruction_us < 0:
         raise UserError(f"instruction_us: must be >= 0, got {instruction_us}")
+    if engine not in ("compiled", "reference"):
+        raise UserError(f"engine: {engine!r} is not 'compiled' or 'reference'")
     if not math.isfinite(float(t_end_s)) or t_end_s <= 0:
         raise UserError(f"t_end_s: must be positive, got {t_end_s}")
     listing = parse(listing_text)
@@ -135,7 +141,7 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
     cpu_events = [(t, b, m, lvl) for t, _, (b, m), lvl in events]
 
     cpu = CPU(listing, instruction_ns=int(round(instruction_us * 1000)), input_events=cpu_events,
-              watch_outputs=out_bits.values())
+              watch_outputs=out_bits.values(), engine=engine)
     t_end_ns = int(round(t_end_s * 1e9))
     rng = np.random.default_rng(seed)
     lo_ns, hi_ns = smin * 1e6, smax * 1e6
