@@ -32,11 +32,12 @@ from shapegen.crane import CraneParameters
 from shapegen.errors import UserError
 from shapegen.multibody import container_relative_x_m, payload_accelerations, velocity_jump
 
-#: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.14 at 40 ms): the
-#: RK4 phase error is ~(ωh)⁵/120 per step, < 1e-3 rad over a 40 s maneuver, and sampling the
-#: peak-to-peak on this grid costs < (π f h)²/2 ≈ 0.1 %. A test pins the agreement with the
-#: dynamics module's tight-tolerance DOP853 simulation.
-DEFAULT_MAX_STEP_S = 0.040
+#: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.18 at 50 ms): the
+#: RK4 phase error is ~(ωh)⁵/120 per step, ~2e-3 rad over a 40 s maneuver; the residual's
+#: peak-to-peak is dominated by the slow pendular mode (≤ 0.15 Hz), which this grid samples
+#: to < (π f h)²/2 ≈ 0.03 %. Tests pin the agreement with the dynamics module's tight-tolerance
+#: DOP853 simulation.
+DEFAULT_MAX_STEP_S = 0.050
 
 
 @dataclass(frozen=True)
