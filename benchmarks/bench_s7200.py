@@ -32,16 +32,17 @@ def main() -> None:
     t_end = 20.0
     print(f"S7-200 interpreter, Table 4 at 1 ms, press held 8 s, {t_end:.0f} s emulated")
     print(f"{'strategy':10s} {'scan ms':>10s} {'instr us':>9s} {'scans':>7s} {'ints':>7s} "
-          f"{'wall s':>8s} {'x real time':>12s}")
+          f"{'wall s':>8s} {'cpu s':>7s} {'x real time':>12s}")
     for strategy, scan, cost in cases:
         text = render_listing(ticks, 1000, {}, strategy)
-        best = np.inf
+        best, best_cpu = np.inf, np.inf
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             r = run_listing(text, events, t_end, scan_ms=scan, instruction_us=cost)
             best = min(best, time.perf_counter() - t0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
         print(f"{strategy:10s} {f'{scan[0]:g}-{scan[1]:g}':>10s} {cost:9.1f} {r.scans:7d} "
-              f"{r.interrupts:7d} {best:8.3f} {t_end / best:12.0f}")
+              f"{r.interrupts:7d} {best:8.3f} {best_cpu:7.3f} {t_end / best:12.0f}")
 
 
 if __name__ == "__main__":

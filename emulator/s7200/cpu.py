@@ -134,6 +134,8 @@ class CPU:
         self.edges = []                     # (t_ns, byte, mask, level) of the physical outputs
         self._watch = {(b, m) for b, m in watch_outputs}
         self._compile(listing)
+        self._timers_10ms = [self.timers[n] for n in sorted(self.timer_kinds_used)
+                             if self.timers[n].res_ms == 10]
 
     # -- compilation -----------------------------------------------------------------------
     def _compile_block(self, block):
@@ -236,7 +238,14 @@ class CPU:
     def next_interrupt_ns(self):
         if not self.int_enabled or not self.events:
             return None
-        return min(e.next_ns for e in self.events.values())
+        return self._next_event().next_ns
+
+    def _next_event(self) -> _Event:
+        events = self.events
+        if len(events) == 1:
+            for ev in events.values():
+                return ev
+        return min(events.values(), key=lambda e: e.next_ns)
 
     def service_interrupts(self, until_ns: int) -> None:
         """Run every interrupt due at or before ``until_ns`` (and those they delay)."""
@@ -244,7 +253,7 @@ class CPU:
             return
         events = self.events
         while events:
-            ev = min(events.values(), key=lambda e: e.next_ns)
+            ev = self._next_event()
             if ev.next_ns > until_ns or not self.int_enabled:
                 return
             if ev.next_ns > self.t:
@@ -315,9 +324,8 @@ class CPU:
         if i_img != pi:
             i_img[:] = pi
             self.dirty += 1
-        for n in self.timer_kinds_used:
-            tm = self.timers[n]
-            if tm.res_ms == 10 and tm.running:
+        for tm in self._timers_10ms:
+            if tm.running:
                 tm.scan_start(self)
         sm = self.mem["SM"]
         first = self.scans == 1
@@ -339,8 +347,8 @@ class CPU:
         end = max(start + drawn_ns, self.t)
         # communications and diagnostics: interrupts run here, each one stretches the scan
         while self.int_enabled and self.events:
-            nxt = self.next_interrupt_ns()
-            if nxt is None or nxt >= end:
+            nxt = self._next_event().next_ns
+            if nxt >= end:
                 break
             before = max(self.t, nxt)
             self.t = before
