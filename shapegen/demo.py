@@ -182,6 +182,10 @@ class Demo:
             self.progress(f"[{i}/6] {title}: {data['status']} ({dt:.1f} s)")
         self.progress("[6/6] writing report.html, results.json ...")
         self._files_section()
+        summary = self.report.insert_section(0, "Summary")
+        summary.paragraph("What each step found (details, tables and figures below). A step marked "
+                          "unavailable or failed was not computed; no number stands in for it.")
+        self.report.bullets(summary, summary_lines(self.results, self.out)[1:-1])
         write_json_atomic(self.path("results.json"), _jsonable(self.results))
         self.report.write(self.path("report.html"))
         return self.results
@@ -566,7 +570,7 @@ class Demo:
 
         # Build the PSoC trees (host + Cortex-M3) and measure the tick ISR against an FIR.
         try:
-            build_project = _need("firmware.build", "build_project")
+            build = _need("firmware.build", "build")
         except StepUnavailable as exc:
             s.unavailable("Building the PSoC project", str(exc))
             out["builds"] = {"status": "unavailable", "reason": str(exc)}
@@ -575,17 +579,30 @@ class Demo:
         brow = []
         for name in self.commands:
             rel = f"firmware/{name}/psoc5lp"
-            b = _jsonable({k: v for k, v in build_project(self.out / rel).items() if not k.startswith("_")})
+            result, details = build(self.out / rel)
+            m = details.get("measurement") or {}
+            b = _jsonable({**result, **{k: m.get(k) for k in ("handler_mean", "fir_handler_mean",
+                                                                  "isr_worst", "fir_isr_worst")}})
             out["builds"][name] = b
+            for key in ("host_log", "cortex_m3_log"):
+                if details.get(key) and not result.get(key.replace("_log", "_ok")):
+                    write_text_atomic(self.path("logs", f"build_{name}_{key}.txt"), details[key])
             p = f"/steps/firmware/builds/{name}"
             brow.append([name, b.get("host_ok"), b.get("cortex_m3_ok"),
                          Num(b.get("text_bytes"), "d", f"{p}/text_bytes"),
                          Num(b.get("data_bytes"), "d", f"{p}/data_bytes"),
                          Num(b.get("bss_bytes"), "d", f"{p}/bss_bytes"),
                          Num(b.get("tick_isr_worst_instructions"), "d", f"{p}/tick_isr_worst_instructions"),
-                         Num(b.get("fir_isr_worst_instructions"), "d", f"{p}/fir_isr_worst_instructions")])
+                         Num(b.get("fir_isr_worst_instructions"), "d", f"{p}/fir_isr_worst_instructions"),
+                         Num(b.get("isr_worst"), "d", f"{p}/isr_worst"),
+                         Num(b.get("fir_isr_worst"), "d", f"{p}/fir_isr_worst")])
+        s.paragraph("The paper's claim, measured: the toggle handler does O(1) work per tick whatever "
+                    "the table length, while an FIR shaper evaluated online at the same tick works "
+                    "through its whole delay line. Counts are Thumb-2 instructions executed per tick "
+                    "(worst over a full press, hold and release), handler alone and whole ISR.")
         s.table(["command", "host build", "Cortex-M3 build", ".text (B)", ".data (B)", ".bss (B)",
-                 "toggle ISR worst (instr.)", "FIR ISR worst (instr.)"], brow,
+                 "toggle handler worst (instr.)", "FIR handler worst (instr.)", "toggle ISR worst",
+                 "FIR ISR worst"], brow,
                 caption="PSoC 5LP build: sizes and tick-handler cost measured by executing the Cortex-M3 code",
                 table_id="firmware-builds")
         out["summary_lines"] = [

@@ -136,6 +136,16 @@ class Report:
         self.sections.append(s)
         return s
 
+    def insert_section(self, index: int, title: str) -> Section:
+        """A section placed before others already built (e.g. a summary written last)."""
+        s = Section(title, f"s{len(self.sections) + 1}")
+        self.sections.insert(index, s)
+        return s
+
+    def bullets(self, section: Section, items) -> Section:
+        section.parts.append("<ul>" + "".join(f"<li>{html.escape(str(i))}</li>" for i in items) + "</ul>")
+        return section
+
     @property
     def figure_count(self) -> int:
         return sum(p.startswith("<figure>") for s in self.sections for p in s.parts)
