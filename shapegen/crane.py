@@ -22,6 +22,10 @@ DEFAULT_LENGTH_RANGE_M = (10.0, 30.0)
 DEFAULT_OFFSET_RANGE_M = (1.295, 3.295)
 DEFAULT_TROLLEY_SPEED_M_S = 2.0
 DEFAULT_DISTANCE_M = 16.0
+# The paper's R range starts at 1.295 m = a/2 with a rounded to 2.59 m; with the ISO height
+# 2.591 m that is 0.5 mm "inside" the container. Geometry is not known to better than a
+# millimetre, so R may undercut a/2 by that much before it is called impossible.
+R_ROUNDING_TOLERANCE_M = 1e-3
 
 
 def _positive_finite(name: str, value: float) -> float:
@@ -70,7 +74,7 @@ class CraneParameters:
     def __post_init__(self) -> None:
         for field, option in self.OPTION_NAMES.items():
             object.__setattr__(self, field, _positive_finite(option, getattr(self, field)))
-        if self.offset_m < 0.5 * self.container_height_m:
+        if self.offset_m < 0.5 * self.container_height_m - R_ROUNDING_TOLERANCE_M:
             raise UserError(
                 f"--offset: R = {self.offset_m:g} m is below half the container height "
                 f"({0.5 * self.container_height_m:g} m); the container's top would be above the spreader joint")

@@ -40,6 +40,10 @@ def test_crane_parameters_reject_impossible_values(field, value):
 def test_offset_exactly_half_height_is_allowed():
     p = CraneParameters(offset_m=2.591 / 2)
     assert p.gap_m == pytest.approx(0.0)
+    # the paper's lower R (1.295 m, a rounded to 2.59 m) is within the 1 mm geometry tolerance
+    assert CraneParameters(offset_m=1.295).offset_m == 1.295
+    with pytest.raises(UserError, match="--offset"):
+        CraneParameters(offset_m=1.2940)
 
 
 def test_crc_check_value():
