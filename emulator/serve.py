@@ -54,8 +54,9 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
     from shapegen.shaperdoc import load_shaper
     times, amps, meta = load_shaper(shaper)
     tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
-    render_tree(times, amps, meta, "psoc5lp", int(getattr(args, "tick_us", None) or 1000),
-                tmp / "fw")
+    from shapegen.firmware.table import parse_tick_us
+    tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
+    render_tree(times, amps, meta, "psoc5lp", tick_us, tmp / "fw")
     return tmp / "fw"
 
 
@@ -85,12 +86,17 @@ class _PlantMonitor:
         self.pool = None
         self.futures = []
         try:
-            from . import plant_lab, relay  # noqa: F401 - optional attachment
+            from . import params as prm_mod  # optional attachment: the emulator's models
+            from . import plant_lab, relay  # noqa: F401
         except ImportError:
             return
         from concurrent.futures import ProcessPoolExecutor
-        self.relay_ms = (float(getattr(args, "relay_operate_ms", 0.0) or 0.0),
-                         float(getattr(args, "relay_release_ms", 0.0) or 0.0))
+        prm = prm_mod.load_params(getattr(args, "params", None))
+        operate = _ms_option(args, "relay_operate_ms")
+        release = _ms_option(args, "relay_release_ms")
+        self.models = {"run": prm_mod.relay_model(prm, "run", operate, release),
+                       "dir": prm_mod.relay_model(prm, "direction", operate, release),
+                       "rig": prm_mod.lab_rig(prm)}
         self.pool = ProcessPoolExecutor(max_workers=1)
 
     def on_tick(self, tick: int, bits: int, prev: int) -> None:
@@ -110,7 +116,7 @@ class _PlantMonitor:
         edges, self.start = self.edges, None
         if self.pool is not None and len(edges) >= 2:
             self.futures.append((self.count, self.pool.submit(_evaluate, edges, self.tick_s,
-                                                              self.relay_ms)))
+                                                              self.models)))
 
     def report(self) -> None:
         for item in list(self.futures):
@@ -127,21 +133,36 @@ class _PlantMonitor:
             self.pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _evaluate(edges, tick_s: float, relay_ms) -> str:
-    """Worker: controller edges -> relay contacts -> lab rig; a one-line summary."""
+def _ms_option(args, name: str) -> float | None:
+    """A relay delay option in ms as seconds (None: the parameter file's value)."""
+    value = getattr(args, name, None)
+    if value is None:
+        return None
+    option = "--" + name.replace("_", "-")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise UserError(f"{option}: {value!r} is not a number") from None
+    if not (v >= 0 and v != float("inf")):
+        raise UserError(f"{option}: a delay must be a non-negative number of ms, got {value!r}")
+    return v * 1e-3
+
+
+def _evaluate(edges, tick_s: float, models: dict) -> str:
+    """Worker: controller edges -> relay contacts (with the interlock) -> lab rig; one line."""
     import numpy as np
 
     from . import plant_lab, relay
     t = np.array([e[0] for e in edges], float) * tick_s
     bits = np.array([e[1] for e in edges], int)
-    model = relay.RelayModel(operate_s=relay_ms[0] * 1e-3, release_s=relay_ms[1] * 1e-3)
-    commands = {name: (t, (bits >> k) & 1) for k, name in enumerate(("run", "dir_fwd", "dir_rev"))}
-    traces = relay.simulate_relays(commands, {n: model for n in commands}, np.random.default_rng(0),
+    names = ("run", "dir_fwd", "dir_rev")
+    commands = {name: (t, (bits >> k) & 1) for k, name in enumerate(names)}
+    relays = {"run": models["run"], "dir_fwd": models["dir"], "dir_rev": models["dir"]}
+    traces = relay.simulate_relays(commands, relays, np.random.default_rng(0),
                                    interlock=("dir_fwd", "dir_rev"))
     times, levels = relay.drive_level(traces)
-    rig = plant_lab.LabRig()
     t_end = float(t[-1]) + 10.0
-    resp = plant_lab.simulate_rig(rig, times, levels, t_end)
+    resp = plant_lab.simulate_rig(models["rig"], times, levels, t_end)
     ops = sum(tr.operations for tr in traces.values())
     return (f"{len(edges)} output edges over {t[-1]:.3f} s; relay operations {ops}; lab rig "
             f"residual swing {resp.residual_pp_m(float(t[-1])) * 1e3:.1f} mm p-p over the 10 s after "
@@ -150,7 +171,7 @@ def _evaluate(edges, tick_s: float, relay_ms) -> str:
 
 def serve(args) -> int:
     """Run the virtual bench controller until interrupted (SIGINT/SIGTERM); returns 0."""
-    target = getattr(args, "target", "psoc5lp")
+    target = getattr(args, "target", None) or "psoc5lp"
     if target != "psoc5lp":
         raise UserError(f"--target: the virtual bench controller runs psoc5lp firmware, not {target!r}")
     baud = int(getattr(args, "baud", None) or 115200)

@@ -29,10 +29,11 @@ ROOT = Path(__file__).resolve().parents[1]
 class Server:
     """``python -m emulator.serve`` in a subprocess; ``port`` from its first stdout line."""
 
-    def __init__(self, fw_dir: Path, eeprom: Path):
+    def __init__(self, fw_dir: Path | None, eeprom: Path | None, argv=None):
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.proc = subprocess.Popen([sys.executable, "-m", "emulator.serve", "--firmware", str(fw_dir),
-                                      "--eeprom", str(eeprom)], stdout=subprocess.PIPE,
+        argv = argv or [sys.executable, "-m", "emulator.serve", "--firmware", str(fw_dir),
+                        "--eeprom", str(eeprom)]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
         ready, _, _ = select.select([self.proc.stdout], [], [], 60)
         line = self.proc.stdout.readline() if ready else ""
@@ -40,6 +41,20 @@ class Server:
             self.stop()
             raise AssertionError(f"server did not print PORT first: {line!r} {self.proc.stderr.read()}")
         self.port = line.split(None, 1)[1].strip()
+        self.log = ""
+
+    def wait_log(self, text: str, timeout_s: float) -> str:
+        """Read the server's stderr (raw, unbuffered) until a line contains ``text``."""
+        fd = self.proc.stderr.fileno()
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            ready, _, _ = select.select([fd], [], [], 0.2)
+            if ready:
+                self.log += os.read(fd, 65536).decode(errors="replace")
+                for line in self.log.splitlines():
+                    if text in line:
+                        return line
+        raise AssertionError(f"the server never logged {text!r}: {self.log!r}")
 
     def stop(self) -> str:
         if self.proc.poll() is None:
@@ -119,9 +134,11 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
         assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
         vcd = (tmp_path / "t.vcd").read_text()
         assert "$var wire 1" in vcd and f"#{ticks[1] * 1000}" in vcd
+        # the emulator's relay stage and lab rig are attached: the maneuver went through them
+        line = srv.wait_log("maneuver 1:", 30)
+        assert f"{len(tr['edges'])} output edges" in line and "relay operations" in line
     finally:
-        log = srv.stop()
-    assert "PORT" not in log
+        srv.stop()
 
 
 def test_abort_mid_sequence_and_the_table_survives_a_controller_reset(fw_umei, tmp_path, reference_dir):
@@ -149,6 +166,21 @@ def test_abort_mid_sequence_and_the_table_survives_a_controller_reset(fw_umei, t
     try:
         ident = bench(srv.port, "identify")
         assert ident["active_table"]["crc"] == up["crc"] and ident["table_source"] == "eeprom"
+    finally:
+        srv.stop()
+
+
+def test_shapegen_emulate_serve_renders_the_shaper_and_answers(tmp_path, reference_dir):
+    shaper = reference_dir / "um_ei_high_0.5070hz.csv"
+    srv = Server(None, None, [sys.executable, "-m", "shapegen", "emulate", "--serve", "--target", "psoc5lp",
+                              str(shaper), "--tick-us", "1000"])
+    try:
+        ident = bench(srv.port, "identify")
+        assert ident["active_table"]["count"] == 5 and ident["tick_us"] == 1000
+        st = bench(srv.port, "status")
+        assert st["state"] == "idle" and st["tick"] > 0
+        srv.proc.send_signal(2)                              # SIGINT: stops cleanly
+        assert srv.proc.wait(10) in (0, 130)
     finally:
         srv.stop()
 
