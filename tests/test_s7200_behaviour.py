@@ -166,3 +166,28 @@ def test_learned_hold_matches_the_core_estimator(listings, t4):
         d = int(h * 1000) - expect
         expect += int(d / k)
     assert (n, last, learned) == (3, 9000, expect)
+
+
+@pytest.mark.parametrize("tick_ms", [10, 100])
+def test_coarser_ticks(reference_dir, tick_ms):
+    """At 10 / 100 ms: SMB34 = tick (interrupt strategy, exact on its grid) and the 10 / 100 ms
+    TON timers T33/T97, T37/T101 (scan strategy, updated at scan start / on execution).
+    Table 4 at 10 ms; at 100 ms it merges toggles, so a coarser UM command (0.5, 1.2, 2.0, 2.6 s)."""
+    if tick_ms == 10:
+        ticks, _ = table4_ticks(reference_dir, tick_ms * 1e-3)
+    else:
+        ticks = np.array([0, 5, 12, 20, 26])
+    irq = listing(ticks, "interrupt", tick_us=tick_ms * 1000)
+    assert f"MOVB   {tick_ms}, SMB34" in irq
+    press = 1.0
+    r = _maneuver(irq, press=press)
+    t_run, _ = run_edges(r)
+    ideal_t, _ = ideal_edges(ticks, press, 8.0, tick_ms * 1e-3)
+    np.testing.assert_allclose(t_run, ideal_t, atol=1e-9)
+    scan = listing(ticks, "scan", tick_us=tick_ms * 1000)
+    assert ("T33" in scan and "T97" in scan) if tick_ms == 10 else ("T37" in scan and "T101" in scan)
+    r = _maneuver(scan, press=press, scan_ms=(3.0, 5.0), seed=1)
+    t_run, _ = run_edges(r)
+    err = t_run - ideal_t
+    assert len(t_run) == len(ideal_t)
+    assert err.min() > -tick_ms * 1e-3 - 1e-9 and err.max() < tick_ms * 1e-3 + 3 * 5e-3

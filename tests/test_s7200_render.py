@@ -126,6 +126,12 @@ def test_cli_render_s7200(tmp_path, reference_dir, cli):
             "--tick-us", "1000", "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "MOVW   +725, VW104" in (out / STRATEGY_FILES["interrupt"]).read_text()
+    # Table 4 on a 100 ms tick merges 1.453 s and 1.546 s: exit 2, one line, no DIR
+    bad = tmp_path / "coarse"
+    r = cli("render", str(reference_dir / "table_4_convolved_command.csv"), "--target", "s7-200",
+            "--tick-us", "100000", "--out", str(bad))
+    assert r.returncode == 2 and "merges" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not bad.exists()
     # a 40 s command overflows the TON range: exit 2, one line, no DIR
     shaper = tmp_path / "long.csv"
     shaper.write_text("amplitude,time_s\n1,0\n-1,1.0\n1,40.0\n")
