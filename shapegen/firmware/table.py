@@ -26,6 +26,9 @@ from ..ticks import min_safe_hold, quantize_to_ticks
 # (spreader–container ringing), over L = 10–30 m and R = 1.295–3.295 m.
 PAPER_BANDS_HZ = ((0.085449, 0.146484), (0.458620, 0.555420))
 
+# A band/frequency counts as "suppressed by design" when the ideal shaper leaves V <= this.
+SUPPRESSED_V = 0.5
+
 # Wrap-safe tick comparisons ((int32_t)(a - b) < 0) hold for spans below 2^31 ticks.
 MAX_SPAN_TICKS = 2**31 - 1
 
@@ -101,6 +104,8 @@ def design_basis(meta: dict) -> dict:
         return [float(x) for x in (v if isinstance(v, (list, tuple)) else [v])]
 
     freqs, bands = [], []
+    # `shapegen design` nests its basis in "design" ({"freqs_hz": ...} or {"bands_hz": ...})
+    meta = {**meta, **meta["design"]} if isinstance(meta.get("design"), dict) else meta
     for key in _BAND_KEYS:
         if key in meta:
             try:
@@ -121,7 +126,8 @@ def design_basis(meta: dict) -> dict:
             if freqs:
                 break
     if bands or freqs:
-        return {"basis": "shaper document", "frequencies_hz": freqs, "bands_hz": bands}
+        what = " and ".join(w for w, have in (("design frequencies", freqs), ("design bands", bands)) if have)
+        return {"basis": f"the shaper document's {what}", "frequencies_hz": freqs, "bands_hz": bands}
     return {"basis": "paper bands eq. (21)/(22) (the shaper document names no design basis)",
             "frequencies_hz": [], "bands_hz": [list(b) for b in PAPER_BANDS_HZ]}
 
@@ -151,8 +157,18 @@ def quantisation_report(times_s, ticks, tick_s: float, basis: dict, damping: flo
         out["bands"].append({"band_hz": [float(lo), float(hi)],
                              "v_max_ideal": worst_in_band(t, a, (lo, hi), damping),
                              "v_max_quantised": worst_in_band(tq, a, (lo, hi), damping)})
-    v_all = [r["v_quantised"] for r in out["frequencies"]] + [r["v_max_quantised"] for r in out["bands"]]
-    out["v_max_quantised"] = float(max(v_all)) if v_all else None
+    # The headline: the worst V after quantisation where the shaper is meant to suppress
+    # (ideal V <= SUPPRESSED_V). A paper band a single-mode shaper does not address is
+    # still listed, but it would only report that shaper's design choice, not quantisation.
+    pairs = ([(r["v_ideal"], r["v_quantised"]) for r in out["frequencies"]]
+             + [(r["v_max_ideal"], r["v_max_quantised"]) for r in out["bands"]])
+    kept = [vq for vi, vq in pairs if vi <= SUPPRESSED_V] or [vq for _, vq in pairs]
+    out["v_max_quantised"] = float(max(kept)) if kept else None
+    out["v_max_ideal"] = float(max((vi for vi, _ in pairs if vi <= SUPPRESSED_V),
+                                   default=max((vi for vi, _ in pairs), default=0.0))) if pairs else None
+    out["headline_excludes"] = [p for p, (vi, _) in zip(
+        [f"{r['f_hz']:g} Hz" for r in out["frequencies"]]
+        + [f"{r['band_hz'][0]:g}-{r['band_hz'][1]:g} Hz" for r in out["bands"]], pairs) if vi > SUPPRESSED_V]
     return out
 
 
@@ -193,16 +209,20 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
                         f"(plus a {hold}-tick safe hold), beyond the 2^31-tick range of wrap-safe "
                         f"tick arithmetic; use a coarser tick")
     basis = design_basis(meta)
-    damping = float(meta.get("damping", 0.0) or 0.0) if isinstance(meta.get("damping", 0.0),
-                                                                   (int, float)) else 0.0
+    design = meta.get("design") if isinstance(meta.get("design"), dict) else {}
+    damping = design.get("damping", meta.get("damping", 0.0))
+    damping = float(damping) if isinstance(damping, (int, float)) and 0 <= damping < 1 else 0.0
     report = quantisation_report(t, ticks, tick_s, basis, damping)
-    kind = next((str(meta[k]) for k in _KIND_KEYS if k in meta and meta[k]), "unity-magnitude")
+    kind_src = {**meta, **design}
+    kind = next((str(kind_src[k]) for k in _KIND_KEYS if kind_src.get(k) and k != "method"),
+                "band-guaranteed UM" if design.get("mode") == "band" else "unity-magnitude")
     provenance = {
         "shaper_kind": kind,
         "source": str(meta.get("source", "")) or None,
         "design_basis": basis["basis"],
         "frequencies_hz": basis["frequencies_hz"],
         "bands_hz": [list(b) for b in basis["bands_hz"]],
+        "damping": damping,
         "v_max_quantised": report["v_max_quantised"],
         "duration_s": float(t[-1]),
         "shapegen_version": __version__,

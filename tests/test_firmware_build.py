@@ -1,0 +1,133 @@
+"""``shapegen build``: strict host build, Cortex-M3 build, and the instruction counts executed in
+unicorn - the toggle handler's cost independent of the table length, the FIR's growing with it,
+and the cross-compiled code computing the same command as the host build and the ideal."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from _firmware_shared import Core, core_library, ideal_run, render
+from shapegen.errors import UserError
+from shapegen.firmware import cortexm3, hostbuild
+from shapegen.firmware.build import RESULT_KEYS, build
+
+pytestmark = pytest.mark.skipif(not cortexm3.have_toolchain(), reason="arm-none-eabi toolchain missing")
+
+TICK_US = 10_000      # 10 ms keeps the emulated maneuvers short (the cost per tick does not depend on it)
+
+
+@pytest.fixture(scope="module")
+def trees(tmp_path_factory, reference_dir, table4):
+    low = np.loadtxt(reference_dir / "um_ei_low_0.1160hz.csv", delimiter=",", skiprows=1)[:, 1]
+    base = tmp_path_factory.mktemp("build")
+    out = {}
+    for name, times in (("5", low), ("25", table4[0])):
+        render(times, TICK_US, base / name)
+        out[name] = base / name
+    return out
+
+
+@pytest.fixture(scope="module")
+def measured(trees):
+    res = {}
+    for name, tree in trees.items():
+        man = json.loads((tree / "shapegen_project.json").read_text())
+        res[name] = (man, cortexm3.measure(tree, man))
+    return res
+
+
+def test_build_json_has_exactly_the_contract_keys(trees, capsys):
+    from shapegen.cli import main
+    assert main(["build", str(trees["5"]), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert tuple(result) == RESULT_KEYS
+    assert result["host_ok"] is True and result["cortex_m3_ok"] is True
+    assert result["text_bytes"] > 500 and result["bss_bytes"] >= 0 and result["data_bytes"] >= 0
+    assert 0 < result["tick_isr_worst_instructions"] < result["fir_isr_worst_instructions"]
+
+
+def test_toggle_cost_is_independent_of_table_length_and_the_fir_is_not(measured):
+    (m5, r5), (m25, r25) = measured["5"], measured["25"]
+    assert (m5["count"], m25["count"]) == (5, 25)
+    # O(1): the worst tick of the toggle handler is the same for 5 and 25 toggles ...
+    assert abs(r25["handler_worst"] - r5["handler_worst"]) <= 2
+    # ... while the convolution pays per tap: 20 more taps, at least 5 instructions each
+    per_tap = (r25["fir_handler_worst"] - r5["fir_handler_worst"]) / 20
+    assert per_tap >= 5
+    assert r25["fir_handler_worst"] > 3 * r25["handler_worst"]
+    # the whole ISR adds the same fixed pin/bench-link cost to both table lengths
+    assert (r25["isr_worst"] - r25["handler_worst"]) == pytest.approx(r5["isr_worst"] - r5["handler_worst"], abs=2)
+
+
+@pytest.mark.parametrize("name", ["5", "25"])
+def test_cortex_m3_code_computes_the_host_and_ideal_command(trees, measured, name):
+    man, r = measured[name]
+    ticks = man["toggle_ticks"]
+    rows = r["inputs"]
+    # the same script through the host build of the same sources
+    host = Core(core_library(trees[name]), ticks, man["dead_time_ticks"], man["min_safe_hold_ticks"])
+    np.testing.assert_array_equal(host.run([tuple(map(bool, x)) for x in rows]), r["outputs"])
+    # first maneuver of the scenario: press at row 3, hold as scripted -> the ideal command
+    press = 3
+    release = press + int(np.argmin(rows[press:, 0]))
+    end = release + ticks[-1] + 1
+    np.testing.assert_array_equal(r["outputs"][:end, 0], ideal_run(ticks, press, release, end))
+    # the FIR evaluates the same command online (safe hold: identical, in {0, 1})
+    fr = r["fir_inputs"]
+    fpress, frel = 3, 3 + int(np.argmin(fr[3:, 0]))
+    np.testing.assert_array_equal(r["fir_y"], ideal_run(ticks, fpress, frel, len(fr)))
+    np.testing.assert_array_equal(r["fir_run_pin"], r["fir_y"])
+
+
+def test_block_counting_matches_a_per_instruction_trace(trees):
+    """The block-hook count equals a per-instruction trace plus the condition-failed
+    instructions of IT blocks (which the code hook does not report)."""
+    from unicorn import UC_HOOK_CODE
+    man = json.loads((trees["5"] / "shapegen_project.json").read_text())
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as tmp:
+        img = cortexm3.build_image(trees["5"], man, Path(tmp), keep=("sg_measure_handler",))
+    m = cortexm3.Cm3Machine(img)
+    m.call("sg_app_init", max_instructions=10_000_000)
+    traced = []
+    m.uc.hook_add(UC_HOOK_CODE, lambda uc, a, s, u: traced.append(a))
+    before = m.instructions
+    m.call("sg_core_tick", img.symbols["g_core"], 0x01010101)   # press: the busiest first tick
+    blocks = m.instructions - before
+    assert len(traced) <= blocks <= len(traced) + 6
+
+
+def test_host_library_is_cached_by_content(trees, tmp_path):
+    a = hostbuild.build_host_library(trees["5"], out_dir=tmp_path)
+    b = hostbuild.build_host_library(trees["5"], out_dir=tmp_path)
+    assert a == b and a.exists()
+    extra = tmp_path / "extra.c"
+    extra.write_text("int sg_extra_probe(void);\nint sg_extra_probe(void) { return 42; }\n")
+    c = hostbuild.build_host_library(trees["5"], extra_sources=[extra], out_dir=tmp_path)
+    assert c != a
+    import ctypes
+    assert ctypes.CDLL(str(c)).sg_extra_probe() == 42
+    core = hostbuild.load_core(c)
+    assert core.sg_core_sizeof() == ctypes.sizeof(hostbuild.SgCore)
+
+
+def test_strict_flags_reject_a_warning(trees, tmp_path):
+    bad = tmp_path / "bad.c"
+    bad.write_text("int sg_bad(void);\nint sg_bad(void) { int unused; return 0; }\n")
+    with pytest.raises(UserError, match="host build failed"):
+        hostbuild.build_host_library(trees["5"], extra_sources=[bad], out_dir=tmp_path)
+
+
+def test_build_rejects_what_is_not_a_rendered_psoc_tree(tmp_path, capsys):
+    from shapegen.cli import main
+    assert main(["build", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a rendered firmware directory" in err[0]
+    (tmp_path / "shapegen_project.json").write_text(json.dumps({"format": "shapegen.project/1",
+                                                                "target": "s7-200"}))
+    with pytest.raises(UserError, match="s7-200"):
+        build(tmp_path)
