@@ -75,7 +75,7 @@ def parse(text: str, source: str = "listing") -> Listing:
     blocks: list[Block] = []
     symbols: dict[str, str] = {}
     cur: Block | None = None
-    in_body = False
+    in_body = in_var = False
     network = 0
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -102,6 +102,13 @@ def parse(text: str, source: str = "listing") -> Listing:
                 raise UserError(f"{source}: line {lineno}: {kind}{cur.number} defined twice")
             in_body, network = False, 0
             continue
+        if not in_body and upper.startswith("VAR"):
+            in_var = True           # a subroutine's local-variable declarations (L memory)
+            continue
+        if not in_body and in_var:
+            if upper == "END_VAR":
+                in_var = False
+            continue
         if upper.startswith("END_"):
             want = {"OB": "END_ORGANIZATION_BLOCK", "SBR": "END_SUBROUTINE_BLOCK",
                     "INT": "END_INTERRUPT_BLOCK"}[cur.kind]
@@ -115,7 +122,7 @@ def parse(text: str, source: str = "listing") -> Listing:
             cur.title = code[6:].strip() if not in_body else cur.title
             continue
         if upper == "BEGIN":
-            in_body = True
+            in_body, in_var = True, False
             continue
         m = _NETWORK_RE.match(line)
         if m:

@@ -30,6 +30,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
+from .. import __version__
 from ..errors import UserError
 from ..fileio import write_json_atomic, write_text_atomic
 from ..crc import table_crc
@@ -153,7 +154,7 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
         shaper_kind=str(prov.get("shaper_kind", "unity-magnitude")),
         design_basis=str(prov.get("design_basis", "-")),
         v_max=float(v_max) if isinstance(v_max, (int, float)) else None,
-        version=str(prov.get("shapegen_version", "")))
+        version=str(prov.get("shapegen_version") or __version__))
     return "\r\n".join(_number_networks(text.splitlines())) + "\r\n"
 
 
