@@ -36,6 +36,8 @@ from .timer import TimerModel
 PLANTS = ("none", "lab", "crane")
 #: Time after the last ideal toggle for which the controller is run (relay delays, scans).
 CONTROLLER_MARGIN_S = 0.5
+#: Allowance for a direction-change dead time when sizing the run of a free-form script.
+REVERSAL_DEAD_TIME_ALLOWANCE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -199,7 +201,13 @@ def emulate_controller(controller, setup: Setup, rng: np.random.Generator,
     tick_s = controller.tick_s
     ideal_t, ideal_a = ideal_command(controller.reference_ticks, tick_s, controller.min_safe_hold_ticks,
                                      setup.hold_s, setup.shaped)
-    t_end = float(max(ideal_t[-1], script.end_s)) + CONTROLLER_MARGIN_S
+    if script.simple_hold_s is not None:
+        t_end = float(ideal_t[-1]) + CONTROLLER_MARGIN_S
+    else:
+        # after the operator's last action a maneuver may still start (after a dead time) and
+        # run a deferred release: leave room for a safe hold plus a whole release transition
+        tail_s = (controller.min_safe_hold_ticks + int(controller.reference_ticks[-1])) * tick_s
+        t_end = float(script.end_s) + tail_s + REVERSAL_DEAD_TIME_ALLOWANCE_S + CONTROLLER_MARGIN_S
     run = run_controller(controller, setup, script, t_end, rng, monte_carlo)
     edges = run.edges
     commands = {"run": edges["run"], "dir_fwd": edges["dir_fwd"], "dir_rev": edges["dir_rev"]}
