@@ -191,3 +191,14 @@ def test_coarser_ticks(reference_dir, tick_ms):
     err = t_run - ideal_t
     assert len(t_run) == len(ideal_t)
     assert err.min() > -tick_ms * 1e-3 - 1e-9 and err.max() < tick_ms * 1e-3 + 3 * 5e-3
+
+
+def test_hand_edited_instant_changes_the_execution(listings, t4):
+    """The listing is the program: editing MOVW +725 moves that toggle (and only it)."""
+    edited = listings["interrupt"].replace("MOVW   +725, VW104", "MOVW   +730, VW104")
+    assert edited != listings["interrupt"]
+    a, _ = run_edges(_maneuver(listings["interrupt"]))
+    b, _ = run_edges(_maneuver(edited))
+    moved = np.nonzero(np.abs(b - a) > 1e-9)[0]
+    assert list(moved) == [2, len(t4) + 2]
+    np.testing.assert_allclose(b[moved] - a[moved], 5e-3, atol=1e-9)

@@ -132,6 +132,11 @@ def test_cli_render_s7200(tmp_path, reference_dir, cli):
             "--tick-us", "100000", "--out", str(bad))
     assert r.returncode == 2 and "merges" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not bad.exists()
+    # a 10 ms tick merging two toggles 4 ms apart
+    close = tmp_path / "close.csv"
+    close.write_text("amplitude,time_s\n1,0\n-1,0.100\n1,0.104\n-1,0.300\n1,0.500\n")
+    r = cli("render", str(close), "--target", "s7-200", "--tick-us", "10000", "--out", str(bad))
+    assert r.returncode == 2 and "merges" in r.stderr and not bad.exists()
     # a 40 s command overflows the TON range: exit 2, one line, no DIR
     shaper = tmp_path / "long.csv"
     shaper.write_text("amplitude,time_s\n1,0\n-1,1.0\n1,40.0\n")
