@@ -44,8 +44,8 @@ def test_estop_opens_the_contacts_and_stops_the_trolley(targets, target):
     t, lv = em.controller_edges["run"]
     on_at = lambda x: bool(lv[np.searchsorted(t, x, side="right") - 1]) if np.any(t <= x) else False
     assert on_at(3.199)
-    off = t[(t >= 3.2) & ~lv]
-    assert off.size and off[0] - 3.2 <= 1e-3 + 1e-9             # run off on the next tick
+    off = t[(t >= 3.2 - 1e-9) & ~lv]
+    assert off.size and off[0] - 3.2 <= 1e-3 + 1e-9             # run off on the same or next tick
     assert not any(on_at(x) for x in np.linspace(3.2 + 1e-3 + 1e-9, 12.0, 2000))
     assert not np.any(lv[t > 3.2])                               # no ON edge after the E-stop
     script_no_stop = press_hold_release(8.0)
