@@ -96,7 +96,7 @@ def test_block_counting_matches_a_per_instruction_trace(trees):
     traced = []
     m.uc.hook_add(UC_HOOK_CODE, lambda uc, a, s, u: traced.append(a))
     before = m.instructions
-    m.call("sg_core_tick", img.symbols["g_core"], 0x01010101)   # press: the busiest first tick
+    m.call("sg_core_tick", img.symbols["g_core"], 0x01010001)   # forward press, shaped, safety ok
     blocks = m.instructions - before
     assert len(traced) <= blocks <= len(traced) + 6
 

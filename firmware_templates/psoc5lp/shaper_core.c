@@ -68,10 +68,10 @@ static void sg_core_on_press(sg_core_t *c, uint32_t now, bool fwd, bool shaped)
     c->shaped_maneuver = shaped;
     c->press_tick = now;
     c->release_tick = now;
-    c->press_idx = 1u;
+    c->press_idx = shaped ? 1u : c->table->count;   /* unshaped: no press transition */
     c->release_idx = 0u;
-    c->press_next_tick = (c->table->count > 1u) ? (now + c->table->toggle_ticks[1])
-                                                : (now + (uint32_t)INT32_MAX);
+    c->press_next_tick = (shaped && (c->table->count > 1u)) ? (now + c->table->toggle_ticks[1])
+                                                             : (now + (uint32_t)INT32_MAX);
     c->p_bit = true;
     c->r_bit = false;
     c->release_requested = false;
@@ -130,75 +130,64 @@ static void sg_core_on_standstill(sg_core_t *c, uint32_t now, uint8_t joy, bool 
     }
 }
 
-/* A cursor's instant has come: p and/or r flip (both on one tick: run unchanged, as the
- * superposition says). After its last toggle the press cursor parks 2^31 - 1 ticks ahead
- * (re-parking if a hold ever lasts that long); the release cursor's last toggle ends the
- * maneuver. */
-static sg_state_t sg_core_on_due(sg_core_t *c, uint32_t now, sg_state_t st)
-{
-    const sg_table_t *table = c->table;
-    if (sg_due(now, c->press_next_tick)) {
-        const uint16_t i = c->press_idx;
-        c->press_next_tick = now + (uint32_t)INT32_MAX;
-        if (i < table->count) {
-            c->p_bit = !c->p_bit;
-            c->press_idx = (uint16_t)(i + 1u);
-            if ((uint16_t)(i + 1u) < table->count) {
-                c->press_next_tick = c->press_tick + table->toggle_ticks[i + 1u];
-            }
-        }
-    }
-    if ((st == SG_RELEASING) && sg_due(now, c->release_next_tick)) {
-        const uint16_t i = (uint16_t)(c->release_idx + 1u);
-        c->r_bit = !c->r_bit;
-        c->release_idx = i;
-        if (i >= table->count) {
-            return sg_standstill(c, now);
-        }
-        c->release_next_tick = c->release_tick + table->toggle_ticks[i];
-    }
-    return st;
-}
-
 sg_outputs_t sg_core_tick(sg_core_t *c, sg_inputs_t in)
 {
     sg_outputs_t out = { false, false, false };
     const uint32_t now = c->now + 1u;
-    /* 1 = forward, 2 = reverse, 0 or 3 = neutral (both pressed fails safe to neutral) */
-    const uint8_t joy = (uint8_t)((in.joy_fwd ? 1u : 0u) | (in.joy_rev ? 2u : 0u));
     const sg_state_t st = c->state;
     c->now = now;
 
     if (!in.safety_ok) {
         sg_lockout(c);
-        return out;                               /* everything off on this very tick */
+        return out;
     }
     if ((st == SG_PRESSED) || (st == SG_RELEASING)) {
-        /* The common case: O(1), one comparison per cursor, work only on an instant. */
         sg_state_t next = st;
-        if ((st == SG_PRESSED) && (joy != (uint8_t)(2u - (uint8_t)c->dir_is_fwd))) {
+        const bool fwd = c->dir_is_fwd;
+        if ((st == SG_PRESSED) && ((in.joy_fwd != fwd) || (in.joy_rev == fwd))) {
             next = sg_core_on_release(c, now);
         }
-        if (c->shaped_maneuver
-            && (sg_due(now, c->press_next_tick)
-                || ((next == SG_RELEASING) && sg_due(now, c->release_next_tick)))) {
-            next = sg_core_on_due(c, now, next);
-        }
-        if (next != st) {
-            c->state = next;
-            if (next == SG_DEAD_TIME) {
-                return out;                       /* standstill: relays open on this tick */
+        if (sg_due(now, c->press_next_tick)) {
+            const sg_table_t *table = c->table;
+            const uint16_t i = c->press_idx;
+            c->press_next_tick = now + (uint32_t)INT32_MAX;
+            if (i < table->count) {
+                c->p_bit = !c->p_bit;
+                c->press_idx = (uint16_t)(i + 1u);
+                if ((uint16_t)(i + 1u) < table->count) {
+                    c->press_next_tick = c->press_tick + table->toggle_ticks[i + 1u];
+                }
             }
         }
-    } else {
-        sg_core_on_standstill(c, now, joy, in.shaped);
-        if (c->state != SG_PRESSED) {
+        if ((next == SG_RELEASING) && sg_due(now, c->release_next_tick)) {
+            const sg_table_t *table = c->table;
+            const uint16_t i = (uint16_t)(c->release_idx + 1u);
+            c->r_bit = !c->r_bit;
+            c->release_idx = i;
+            if (i < table->count) {
+                c->release_next_tick = c->release_tick + table->toggle_ticks[i];
+            } else {
+                next = sg_standstill(c, now);
+            }
+        }
+        c->state = next;
+        if (next == SG_DEAD_TIME) {
             return out;
         }
+        out.run = (c->p_bit != c->r_bit);
+        out.dir_fwd = fwd;
+        out.dir_rev = !fwd;
+        return out;
     }
-    out.run = (c->p_bit != c->r_bit);             /* p XOR r == p - r in the safe region */
-    out.dir_fwd = c->dir_is_fwd;
-    out.dir_rev = !c->dir_is_fwd;
+    {
+        const uint8_t joy = (uint8_t)((in.joy_fwd ? 1u : 0u) | (in.joy_rev ? 2u : 0u));
+        sg_core_on_standstill(c, now, joy, in.shaped);
+    }
+    if (c->state == SG_PRESSED) {
+        out.run = true;
+        out.dir_fwd = c->dir_is_fwd;
+        out.dir_rev = !c->dir_is_fwd;
+    }
     return out;
 }
 
