@@ -244,7 +244,7 @@ def _assign(c, st, labels):
     if set_ is None:
         raise err(st.line, f"= : {st.operands[0]} cannot be written")
     if imm:
-        img_get, img_set = bit_accessors(c, st.operands[0], st.line)
+        _, img_set = bit_accessors(c, st.operands[0], st.line)
 
         def assign_i():
             v = c.s & 1

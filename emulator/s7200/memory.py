@@ -95,7 +95,7 @@ def bit_accessors(c, text: str, lineno: int, immediate: bool = False):
                 return (phys[byte] & mask) != 0
             return get_i, None
         if area == "Q":
-            def set_q(v, _mem=mem):
+            def set_q(v):
                 c.write_q_immediate(byte, mask, v)
             return (lambda: (mem[byte] & mask) != 0), set_q
         raise err(lineno, f"{text}: immediate access is only for I and Q points")

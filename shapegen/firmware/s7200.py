@@ -53,8 +53,10 @@ TABLE_BASE_VB = 100
 #: V memory of the CPU 214 (the paper's PLC): VB0..VB4095.
 V_MEMORY_BYTES = 4096
 #: Toggles the listing stores: each instant costs one MOVW in SBR_0; 1000 of them keep the
-#: program well inside the CPU 214's 4096-word program memory (about 3 words per MOVW).
+#: program well inside the CPU 214's 4096-word program memory (about 3 words per MOVW) and the
+#: table (VW100 onwards, 2 bytes each) inside its V memory.
 TABLE_CAPACITY = 1000
+assert TABLE_BASE_VB + 2 * TABLE_CAPACITY <= V_MEMORY_BYTES
 #: Default direction-change dead time when the provenance names none.
 DEFAULT_DEAD_TIME_S = 0.2
 
