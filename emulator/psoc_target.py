@@ -155,10 +155,15 @@ class PsocTarget:
 class RenderedShaper:
     """Render a shaper into a private temporary directory (removed by :meth:`cleanup`)."""
 
-    def __init__(self, times_s, amplitudes, meta: dict, target: str, tick_us: int):
+    def __init__(self, times_s, amplitudes, meta: dict, target: str, tick_us: int, psoc_options=None):
         self._tmp = Path(tempfile.mkdtemp(prefix="shapegen-emulate-"))
         self.directory = self._tmp / target
-        self.manifest = render_tree(times_s, amplitudes, meta, target, tick_us, self.directory)
+        try:
+            self.manifest = render_tree(times_s, amplitudes, meta, target, tick_us, self.directory,
+                                        psoc_options=psoc_options)
+        except BaseException:
+            self.cleanup()
+            raise
 
     def cleanup(self) -> None:
         shutil.rmtree(self._tmp, ignore_errors=True)

@@ -31,6 +31,8 @@ def register(subparsers) -> None:
     p.add_argument("--tick-us", default=None, metavar="US", help="timer tick when rendering SHAPER (default 1000)")
     p.add_argument("--hold", default="8", metavar="S", help="joystick hold time (default 8)")
     p.add_argument("--unshaped", action="store_true", help="mode input off: the unshaped (direct) command")
+    p.add_argument("--dead-time-ms", default=None, metavar="MS",
+                   help="direction-change dead time when rendering SHAPER for psoc5lp (default 200)")
     g = p.add_argument_group("disturbances (all zero by default)")
     g.add_argument("--jitter-us", default=None, metavar="J", help="tick ISR entry jitter, U[0, J] (PSoC)")
     g.add_argument("--scan-ms", default=None, metavar="MIN:MAX", help="S7-200 scan time range")
@@ -43,7 +45,8 @@ def register(subparsers) -> None:
     g.add_argument("--params", metavar="FILE", help="emulator parameter file (see emulator/default_params.toml)")
     g = p.add_argument_group("plant")
     g.add_argument("--plant", default="none", metavar="|".join(PLANTS), help="none, lab rig or crane (default none)")
-    g.add_argument("--length", default=None, metavar="M", help="crane hoisting length (default 30)")
+    g.add_argument("--length", default=None, metavar="M",
+                   help="crane hoisting length (default 30); with --plant lab the pendulum length")
     g.add_argument("--offset", default=None, metavar="M", help="crane offset R (default 1.5)")
     g.add_argument("--speed", default=None, metavar="M/S", help="crane trolley speed (default 2)")
     add_crane_options(p)
@@ -134,6 +137,9 @@ def build(args):
                               None if release is None else release * 1e-3)
     drive: SpeedDrive = P.speed_drive(prm, speed)
     lab = P.lab_rig(prm)
+    if plant == "lab" and args.length is not None:
+        from dataclasses import replace
+        lab = replace(lab, pendulum_length_m=length)
     return dict(target=target, runs=runs, seed=seed, params=prm, jitter_us=jitter_us,
                 setup_kw=dict(hold_s=hold_s, shaped=not args.unshaped, s7_strategy=args.s7_timing,
                               scan_ms=scan, s7_instruction_us=positive_float(
@@ -178,7 +184,12 @@ def run(args) -> int:
             target = cfg["target"] or "psoc5lp"
             tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
             times, amps, meta = load_shaper(args.shaper)
-            rendered = RenderedShaper(times, amps, meta, target, tick_us)
+            opts = None
+            if target == "psoc5lp" and args.dead_time_ms is not None:
+                from ..firmware.psoc5lp import PsocOptions
+                opts = PsocOptions(dead_time_ms=positive_float("--dead-time-ms", args.dead_time_ms,
+                                                               allow_zero=True))
+            rendered = RenderedShaper(times, amps, meta, target, tick_us, opts)
             directory = rendered.directory
         controller = PsocTarget(directory) if target == "psoc5lp" else S7Target(directory)
         if target == "s7-200":
