@@ -81,16 +81,17 @@ def scenario(draw):
         start = draw(st.integers(0, n - 1))
         length = draw(st.integers(1, 250))
         inputs[start:start + length, sig] = draw(st.booleans()) if sig != 3 else False
-    return [int(t) for t in ticks], dead, inputs
+    scan = draw(st.sampled_from([(1.0, 1.0), (8.0, 12.0), (0.3, 2.5)]))   # must not matter
+    return [int(t) for t in ticks], dead, inputs, scan
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario())
 def test_listing_matches_core_tick_for_tick(core_lib, sc):
-    ticks, dead, inputs = sc
+    ticks, dead, inputs, scan = sc
     msh = int(np.ceil(min_safe_hold(ticks) - 1e-9))
     ref = c_outputs(core_lib, ticks, msh, dead, inputs)
-    got = s7_outputs(ticks, msh, dead, inputs)
+    got = s7_outputs(ticks, msh, dead, inputs, scan_ms=scan, seed=len(ticks))
     bad = np.nonzero((ref != got).any(axis=1))[0]
     assert bad.size == 0, f"first mismatch at tick {bad[0] + 1}: core {ref[bad[0]]}, s7 {got[bad[0]]}"
     assert not (got[:, 1] & got[:, 2]).any()          # never both directions
