@@ -53,6 +53,8 @@ def optimise_on_grid(times_s, amplitudes, tick_s: float, bands_hz, damping: floa
     def cost(k):
         return float(np.max(residual_vibration(k * tick_s, a, f, damping)))
 
+    for i in range(1, ticks.size):       # rounding may have closed a gap below the minimum
+        ticks[i] = max(ticks[i], ticks[i - 1] + min_gap)
     best = cost(ticks)
     for _ in range(max_sweeps):
         improved = False
@@ -95,3 +97,4 @@ def quantisation_report(times_s, amplitudes, tick_s: float, bands_hz, damping: f
             "ticks": g.tolist(),
             "worst_v_per_band": worst_per_band(g * tick_s, a, bands_hz, damping)}
     return report
+

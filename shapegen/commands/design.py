@@ -126,7 +126,7 @@ def _band_mode(args, damping, vtol):
     curves = []
     ref = report.get("paper_comparison")
     if ref:
-        curves.append(("convolved UM-EI (per-mode, paper)", np.array(ref["times_s"]),
+        curves.append(("convolved per-band UM-EI (paper recipe)", np.array(ref["times_s"]),
                        np.array(ref["amplitudes"])))
     return t, a, extra, [list(b) for b in bands], curves
 
