@@ -577,7 +577,9 @@ class Demo:
             out["summary_lines"] = [f"rendered {len(rows)} trees; build unavailable: {exc}"]
             return out
         brow = []
-        for name in self.commands:
+        # --quick builds shapegen's command only (each build compiles two images and executes them).
+        to_build = ["shapegen"] if self.quick and "shapegen" in self.commands else list(self.commands)
+        for name in to_build:
             rel = f"firmware/{name}/psoc5lp"
             result, details = build(self.out / rel)
             m = details.get("measurement") or {}
@@ -709,6 +711,25 @@ class Demo:
                                 Num(res.get("p50"), ".4g", f"{p}/residual_pp_m/p50" if res else None),
                                 Num(res.get("p95"), ".4g", f"{p}/residual_pp_m/p95" if res else None),
                                 Num(mc.get("ideal_residual_pp_m"), ".4g", f"{p}/ideal_residual_pp_m")])
+        # The same firmware with the mode input off (unshaped, direct command): the reference
+        # the shaped residuals are judged against, under the same disturbances.
+        from dataclasses import replace
+        name0 = "shapegen" if "shapegen" in self.commands else next(iter(self.commands))
+        controller = PsocTarget(self.out / "firmware" / name0 / "psoc5lp")
+        em = emulate(controller, replace(self.emulation_setup(), shaped=False), seed=seed)
+        summ = em.summary()
+        out["unshaped"] = {"target": "psoc5lp", "residual_pp_m": summ["residual_pp_m"],
+                           "ideal_residual_pp_m": summ["ideal_residual_pp_m"],
+                           "relay_operations": summ["relay_operations"], "edges": len(summ["edges"])}
+        p = "/steps/emulation/unshaped"
+        single_rows.append(["unshaped (mode input off)", "psoc5lp", "tick ISR", Num(len(summ["edges"]), "d", f"{p}/edges"),
+                            "—", "—", Num(summ["relay_operations"], "d", f"{p}/relay_operations"),
+                            Num(summ["residual_pp_m"], ".4g", f"{p}/residual_pp_m"),
+                            Num(summ["ideal_residual_pp_m"], ".4g", f"{p}/ideal_residual_pp_m")])
+        if summ["residual_pp_m"]:
+            for case, rec in out["single"].items():
+                if rec["residual_pp_m"] is not None:
+                    rec["residual_ratio_to_unshaped"] = rec["residual_pp_m"] / summ["residual_pp_m"]
         dist = out["disturbances"]
         s.paragraph(
             f"The generated artifacts run as they are: the PSoC core compiled for the host under a "
