@@ -496,6 +496,9 @@ class CliMap:
     keys: tuple[str, ...]
     value: Callable[[Config], Any]
     commands: tuple[str, ...] | None = None
+    #: options that, typed on the command line, make this default meaningless (e.g. a typed
+    #: ``--shaper``/``--freq`` design must not also receive the file's ``--band``s).
+    conflicts: tuple[str, ...] = ()
 
 
 def _bands(cfg: Config):
@@ -524,12 +527,13 @@ CLI_MAP: tuple[CliMap, ...] = (
            lambda c: _g(c.press_hold_s), ("emulate",)),
     CliMap("--shaper", ("shaper.kind",),
            lambda c: c["shaper.kind"] if c["shaper.kind"] not in ("band", "convolved") else None,
-           ("design",)),
+           ("design",), conflicts=("--band",)),
     CliMap("--freq", ("shaper.design_frequencies_hz",),
            lambda c: None if c["shaper.kind"] == "band" else [f"{f:.6g}" for f in c["shaper.design_frequencies_hz"]],
-           ("design",)),
+           ("design",), conflicts=("--band",)),
     CliMap("--band", ("shaper.bands_hz",),
-           lambda c: _bands(c) if c["shaper.kind"] == "band" else None, ("design",)),
+           lambda c: _bands(c) if c["shaper.kind"] == "band" else None, ("design",),
+           conflicts=("--shaper", "--freq")),
     CliMap("--vtol", ("shaper.vtol",), lambda c: _g(c["shaper.vtol"]), ("design",)),
     CliMap("--damping", ("shaper.damping",), lambda c: _g(c["shaper.damping"]), ("design",)),
     CliMap("--min-interval", ("shaper.min_interval_s",), lambda c: _g(c["shaper.min_interval_s"]),
@@ -549,7 +553,6 @@ CLI_MAP: tuple[CliMap, ...] = (
     CliMap("--jitter-us", ("disturbances.jitter_us",), lambda c: _g(c["disturbances.jitter_us"])),
     CliMap("--scan-ms", ("disturbances.scan_ms",),
            lambda c: f"{_g(c['disturbances.scan_ms'][0])}:{_g(c['disturbances.scan_ms'][1])}"),
-    CliMap("--runs", ("disturbances.monte_carlo_runs",), lambda c: str(c["disturbances.monte_carlo_runs"])),
     CliMap("--seed", ("disturbances.seed",), lambda c: str(c["disturbances.seed"])),
     CliMap("--plant", ("rig.kind",), lambda c: c["rig.kind"], ("emulate",)),
     CliMap("--dead-time-ms", ("controller.dead_time_ms",), lambda c: _g(c["controller.dead_time_ms"])),
@@ -619,12 +622,18 @@ def _convert(action: argparse.Action, text: Any, where: str) -> Any:
     return value
 
 
-def config_defaults(cfg: Config, sub: argparse.ArgumentParser, command: str) -> dict[str, tuple[Any, str]]:
-    """For one subcommand: ``{dest: (value, where)}`` from the configuration."""
+def config_defaults(cfg: Config, sub: argparse.ArgumentParser, command: str,
+                    explicit: set[str] = frozenset()) -> dict[str, tuple[Any, str]]:
+    """For one subcommand: ``{dest: (value, where)}`` from the configuration.
+
+    ``explicit``: the dests the user typed (their conflicting defaults are left out).
+    """
     by_option = {opt: a for a in sub._actions for opt in a.option_strings}
     out: dict[str, tuple[Any, str]] = {}
     for m in CLI_MAP:
         if m.commands is not None and command not in m.commands:
+            continue
+        if any(o in by_option and by_option[o].dest in explicit for o in m.conflicts):
             continue
         action = by_option.get(m.option)
         if action is None or action.dest in out:
@@ -659,7 +668,7 @@ def apply_config(parser: argparse.ArgumentParser, argv: list[str], args: argpars
     if sub is None:
         return args
     explicit = _explicit_dests(parser, sub, argv)
-    for dest, (value, _where) in config_defaults(cfg, sub, command).items():
+    for dest, (value, _where) in config_defaults(cfg, sub, command, explicit).items():
         if dest not in explicit:
             setattr(args, dest, value)
     return args

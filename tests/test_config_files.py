@@ -199,6 +199,9 @@ def test_repeatable_options_are_replaced_not_appended(tmp_path):
     argv = ["design", "--config", str(f), "--band", "0.1:0.2", "--vtol", "0.1"]
     args = C.apply_config(parser, argv, parser.parse_args(argv))
     assert args.band == ["0.1:0.2"] and float(args.vtol) == 0.1
+    argv = ["design", "--config", str(f), "--shaper", "um-ei", "--freq", "0.2"]
+    args = C.apply_config(parser, argv, parser.parse_args(argv))
+    assert args.band is None and args.freq == ["0.2"]   # a typed per-mode design gets no bands
     argv = ["sweep", "--config", str(f)]
     args = C.apply_config(parser, argv, parser.parse_args(argv))
     assert [float(x) for x in args.length.split(",")] == [10, 15, 20, 25, 30]
