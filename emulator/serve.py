@@ -232,7 +232,9 @@ def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: 
             except OSError as exc:
                 if exc.errno != errno.EIO:         # EIO: no client has the pty open
                     raise
-            rx_credit = min(rx_credit + bytes_per_tick, 64.0)
+            # The wire delivers baud/10 bytes per second while the host sends; idle time
+            # earns no credit (a real line cannot deliver a burst faster than its rate).
+            rx_credit = rx_credit + bytes_per_tick if rx_pending else 0.0
             take = min(int(rx_credit), len(rx_pending), vc.rx_room())
             if take:
                 vc.receive(bytes(rx_pending[:take]))

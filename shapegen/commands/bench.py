@@ -243,7 +243,7 @@ def _do_trace(client, ident, tick_s, shaper, args, P):
         _write_vcd(args.vcd, tr["edges"], ident.tick_us)
         res["vcd"] = args.vcd
     if args.plot:
-        _write_plot(args.plot, tr["edges"], tick_s)
+        _write_plot(args.plot, tr["edges"], tick_s, res["hold_s"])
         res["plot"] = args.plot
     n_run = sum(1 for i, e in enumerate(edges) if i == 0 or e["level"] != edges[i - 1]["level"])
     hold = f"{res['hold_s']:.3f} s" if res["hold_s"] is not None else "not released"
@@ -268,7 +268,7 @@ def _write_vcd(path: str, edges, tick_us: int) -> None:
     write_text_atomic(path, buf.getvalue(), "--vcd")
 
 
-def _write_plot(path: str, edges, tick_s: float) -> None:
+def _write_plot(path: str, edges, tick_s: float, hold_s: float | None = None) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -279,13 +279,20 @@ def _write_plot(path: str, edges, tick_s: float) -> None:
     bits = np.array([0] + [e[1] for e in edges])
     t_end = (t[-1] if t.size else 0.0) + 0.5
     fig, ax = plt.subplots(figsize=(9, 3.2))
-    for k, (name, off) in enumerate((("run", 0.0), ("dir_fwd", 1.5), ("dir_rev", 3.0))):
-        ax.step(np.append(t, t_end), np.append((bits >> k) & 1, ((bits >> k) & 1)[-1]) + off,
-                where="post", label=name)
-    ax.set_yticks([0.5, 2.0, 3.5], ["run", "dir fwd", "dir rev"])
+    names = ("run", "dir fwd", "dir rev")
+    for k, name in enumerate(names):
+        level = (bits >> k) & 1
+        off = 2.0 * (len(names) - 1 - k)
+        ax.fill_between(np.append(t, t_end), off, off + 0.8 * np.append(level, level[-1]),
+                        step="post", alpha=0.35)
+        ax.step(np.append(t, t_end), off + 0.8 * np.append(level, level[-1]), where="post", lw=1.2)
+    if hold_s is not None:
+        ax.axvline(hold_s, color="k", ls="--", lw=0.8)
+        ax.text(hold_s, 5.0, " release", va="top", fontsize=8)
+    ax.set_yticks([2.0 * (len(names) - 1 - k) + 0.4 for k in range(len(names))], names)
     ax.set_xlabel("time from press [s]")
     ax.set_title("bench controller outputs, last maneuver")
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
