@@ -27,6 +27,8 @@ from .relay import RelayModel
 from .timer import TimerModel
 
 DEFAULTS_NAME = "default_params.toml"
+#: Keys where ``inf`` (TOML's infinity) is meaningful: "not limiting".
+INF_OK = {"drive_accel_limit_m_s2", "drive_bandwidth_hz"}
 
 
 def _read_toml(text: str, where: str) -> dict:
@@ -58,7 +60,7 @@ def _merge(base: dict, user: dict, where: str, path: str = "") -> None:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if ok and isinstance(ref, int) and not isinstance(ref, bool) and "count" in key:
                 ok = isinstance(value, int)
-            if ok and not math.isfinite(float(value)):
+            if ok and not math.isfinite(float(value)) and not (key in INF_OK and float(value) > 0):
                 ok = False
         elif isinstance(ref, list):
             ok = (isinstance(value, list) and len(value) == len(ref)

@@ -178,28 +178,52 @@ class PayloadBatch:
         return hi - lo
 
 
+#: Graded steps inside an exponential piece: the first step is τ/4 and each next one 1.5× the
+#: previous (up to ``max_step_s``), so RK4 resolves the drive's lag however short τ is, at a cost
+#: that grows only with log(max_step/τ).
+GRADED_FIRST_STEP_TAU = 0.25
+GRADED_GROWTH = 1.5
+
+
+def _local_steps(span: float, max_step_s: float, tau: float | None) -> np.ndarray:
+    """Step lengths covering one piece (uniform, or graded from τ/4 for an exponential)."""
+    if span <= 0.0:
+        return np.empty(0)
+    if tau is None or tau * GRADED_FIRST_STEP_TAU >= max_step_s:
+        n = int(np.ceil(span / max_step_s - 1e-12))
+        return np.full(n, span / n)
+    steps, h, s = [], tau * GRADED_FIRST_STEP_TAU, 0.0
+    while s < span - 1e-15:
+        if s + h >= span - 1e-15:
+            steps.append(span - s)
+            break
+        steps.append(h)
+        s += h
+        h = min(h * GRADED_GROWTH, max_step_s)
+    return np.array(steps)
+
+
 def _step_grid(profile: AccelProfile, max_step_s: float):
     """Per-step arrays (t_start, h, A, B, t_piece, dv) with every piece boundary on the grid."""
     ends = np.append(profile.t0_s[1:], profile.t_end_s)
     span = np.maximum(ends - profile.t0_s, 0.0)
-    n = np.ceil(span / max_step_s - 1e-12).astype(np.int64)
-    # A zero-length piece carries only its jump: hand it to the next piece that has steps.
-    dv = profile.dv.copy()
-    carry = 0.0
-    for i in range(n.size):
-        if n[i] == 0:
-            carry += dv[i]
-            dv[i] = 0.0
-        else:
-            dv[i] += carry
-            carry = 0.0
-    piece = np.repeat(np.arange(n.size), n)
-    first = np.concatenate([[0], np.cumsum(n)[:-1]])
-    local = np.arange(piece.size) - first[piece]
-    h = (span / np.maximum(n, 1))[piece]
-    t_start = profile.t0_s[piece] + local * h
-    step_dv = np.where(local == 0, dv[piece], 0.0)
-    return t_start, h, profile.A[piece], profile.B[piece], profile.t0_s[piece], step_dv, carry
+    tau = 1.0 / profile.inv_tau if profile.inv_tau > 0 else None
+    cols = {k: [] for k in ("t", "h", "A", "B", "tp", "dv")}
+    carry = 0.0                       # a zero-length piece hands its jump to the next piece
+    for i in range(span.size):
+        hs = _local_steps(float(span[i]), max_step_s, tau if profile.B[i] != 0.0 else None)
+        if hs.size == 0:
+            carry += profile.dv[i]
+            continue
+        starts = profile.t0_s[i] + np.concatenate([[0.0], np.cumsum(hs[:-1])])
+        dv = np.zeros(hs.size)
+        dv[0] = profile.dv[i] + carry
+        carry = 0.0
+        cols["t"].append(starts); cols["h"].append(hs); cols["dv"].append(dv)
+        cols["A"].append(np.full(hs.size, profile.A[i])); cols["B"].append(np.full(hs.size, profile.B[i]))
+        cols["tp"].append(np.full(hs.size, profile.t0_s[i]))
+    cat = {k: (np.concatenate(v) if v else np.empty(0)) for k, v in cols.items()}
+    return cat["t"], cat["h"], cat["A"], cat["B"], cat["tp"], cat["dv"], carry
 
 
 def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEFAULT_MAX_STEP_S

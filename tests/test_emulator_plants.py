@@ -138,3 +138,16 @@ def test_lab_ideal_actuator_small_step_matches_the_linear_pendulum():
     w = math.sqrt(rig.g / rig.pendulum_length_m)
     # a velocity step v excites x_rel(t) = −(v/ω) sin ωt (damping negligible)
     np.testing.assert_allclose(resp.rel_x_m, -(v / w) * np.sin(w * resp.t_s), atol=2e-3 * v / w)
+
+
+@pytest.mark.parametrize("accel, bw", [(1e9, 1e9), (math.inf, 1e6), (1e7, math.inf)])
+def test_a_very_fast_drive_tends_to_the_ideal_actuator(table4, accel, bw):
+    """Limit where the two models must agree: drive lag τ → 0 and ramp → ∞ give velocity steps."""
+    t_ref, lv = _ref_edges(table4)
+    t, a = maneuver_toggles(*table4, 8.0)
+    fast = SpeedDrive(2.0, accel, bw).profile(t_ref, lv, t[-1] + 20.0)
+    ideal = AccelProfile.velocity_steps(t, 2.0 * a, t[-1] + 20.0)
+    b = integrate_payload(CRANE, [fast, ideal])
+    pp = b.residual_pp_m([t[-1] + 1e-3, t[-1]])
+    assert np.all(np.isfinite(pp))
+    assert pp[0] == pytest.approx(pp[1], rel=1e-3)
