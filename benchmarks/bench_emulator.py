@@ -103,6 +103,34 @@ def main() -> None:
         r, e = s["residual_pp_m"], s["timing_error_max_s"]
         print(f"s7-200 scan 8-12 ms: {n} runs in {dt:.1f} s ({dt / n * 1000:.0f} ms/run); residual p50 "
               f"{r['p50']:.4f} m; timing error max p50/p95 {e['p50'] * 1e3:.2f}/{e['p95'] * 1e3:.2f} ms")
+        degradation_study(ControllerSpec("psoc5lp", str(rp.directory)))
+
+
+def degradation_study(spec, runs=100):
+    """Median residual vs disturbance (the trend the tests pin), two hoisting configurations."""
+    from shapegen.crane import CraneParameters
+    print(f"== degradation study: median residual of {runs} runs, Table 4, hold 8 s ==")
+    cases = {
+        "no disturbance": {},
+        "jitter U[0,1 ms]": dict(timer=TimerModel(1e-3, jitter_s=1e-3)),
+        "relays 10/5 ms ±1, bounce": dict(relay_run=RelayModel(0.010, 0.001, 0.005, 0.001, 3, 0.002)),
+        "relays 20/5 ms ±2/1": dict(relay_run=RelayModel(0.020, 0.002, 0.005, 0.001)),
+        "relays 20/20 ms ±5": dict(relay_run=RelayModel(0.020, 0.005, 0.020, 0.005)),
+        "drive 10 m/s^2, 5 Hz": dict(drive=SpeedDrive(2.0, 10.0, 5.0)),
+        "drive 0.6 m/s^2, 2 Hz": dict(drive=SpeedDrive(2.0, 0.6, 2.0)),
+    }
+    for length, offset in ((30.0, 1.5), (10.0, 2.0)):
+        crane = CraneParameters(hoisting_length_m=length, offset_m=offset)
+        row = []
+        for name, kw in cases.items():
+            setup = Setup(hold_s=8.0, plant="crane", crane=crane, **kw)
+            with cf.ProcessPoolExecutor(max_workers=2) as ex:
+                mc = run_monte_carlo(spec, setup, runs, seed=1, executor=ex)
+            row.append((name, mc.summary()["residual_pp_m"]["p50"], mc.ideal_residual_pp_m))
+        ideal = row[0][2]
+        print(f"l = {length:g} m, R = {offset:g} m (ideal actuator {ideal:.4f} m pp):")
+        for name, p50, _ in row:
+            print(f"  {name:28s} {p50:.4f} m  ({p50 / ideal:.3f}x ideal)")
 
 
 if __name__ == "__main__":

@@ -112,6 +112,8 @@ class Emulation:
             "relay_operations_by_relay": {k: int(c.operations) for k, c in self.contacts.items()},
             "direction_edges": {k: [{"time_s": _r(x), "level": int(bool(v))} for x, v in
                                     zip(*self.controller_edges[k])] for k in ("dir_fwd", "dir_rev")},
+            "relay_contacts": {k: [{"time_s": _r(x), "level": int(bool(v))} for x, v in
+                                   zip(c.times_s, c.levels)] for k, c in self.contacts.items()},
         }
 
 
