@@ -33,7 +33,7 @@ from shapegen.errors import UserError
 
 from .virtual_bench import VirtualController, check_tree
 
-MAX_CATCH_UP_TICKS = 200      # behind by more (a stalled host): skip ahead, count an overrun
+MAX_CATCH_UP_TICKS = 2000     # behind by more (a stalled host): skip ahead, count an overrun
 
 
 def _log(msg: str) -> None:
@@ -85,6 +85,7 @@ class _PlantMonitor:
         self.count = 0
         self.pool = None
         self.futures = []
+        self.overruns = 0
         try:
             from . import params as prm_mod  # optional attachment: the emulator's models
             from . import plant_lab, relay  # noqa: F401
@@ -216,12 +217,12 @@ def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: 
     t0 = time.perf_counter()
     n = 0
     prev_bits = vc.output_bits()
-    overruns = 0
     next_report = 500
     while True:
         due = int((time.perf_counter() - t0) / tick_s)
         if due - n > MAX_CATCH_UP_TICKS:
-            overruns += 1
+            monitor.overruns += 1
+            _log(f"real time slipped by {(due - n) * tick_s:.1f} s (host stalled); ticks resume from here")
             t0 += (due - n - 1) * tick_s          # real time slipped; the controller's ticks do not
             due = n + 1
         while n < due:

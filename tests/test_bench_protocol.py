@@ -6,7 +6,7 @@ from __future__ import annotations
 import binascii
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from shapegen.bench import protocol as P
@@ -65,14 +65,29 @@ def test_clean_stream_decodes_exactly_even_split_anywhere(frames):
 @given(garbage=st.binary(min_size=1, max_size=200), seq=st.integers(0, 15),
        payload=st.binary(max_size=P.MAX_PAYLOAD))
 def test_resynchronises_after_garbage_within_the_bounded_number_of_retransmissions(garbage, seq, payload):
-    """Whatever garbage precedes it, the frame gets through once the host has repeated
-    SYNC + block often enough to fill the longest block the garbage may have begun
-    (64 bytes) plus one hunt to a SYNC: ceil(64 / (len + 1)) + 2 repetitions."""
-    wire = bytes([P.SYNC]) + P.encode_block(seq, payload)
+    """A block with no 0x7E before its final SYNC gets through, whatever garbage precedes it,
+    once the host has repeated SYNC + block often enough to fill the longest block the
+    garbage may have begun (64 bytes) plus one hunt to a SYNC: ceil(64 / (len + 1)) + 2."""
+    block = P.encode_block(seq, payload)
+    assume(P.SYNC not in block[:-1])
+    wire = bytes([P.SYNC]) + block
     repeats = -(-P.MAX_BLOCK // len(wire)) + 2
-    dec = P.FrameDecoder()
-    got = dec.feed(garbage + wire * repeats)
+    got = P.FrameDecoder().feed(garbage + wire * repeats)
     assert P.Frame(seq, payload) in got
+
+
+@settings(max_examples=300)
+@given(garbage=st.binary(min_size=1, max_size=200), seq=st.integers(0, 15),
+       payload=st.binary(max_size=P.MAX_PAYLOAD))
+def test_any_block_gets_through_after_a_pause(garbage, seq, payload):
+    """A 0x7E inside a block (data, CRC) can end a hunt early, so back-to-back repetitions
+    alone do not always realign; the pause between the host's retransmissions does (the
+    controller drops a half block after 20 ms without bytes; the host decoder is reset per
+    transaction): garbage, pause, SYNC + block -> the block."""
+    dec = P.FrameDecoder()
+    dec.feed(garbage)
+    dec.reset()                                    # the inter-byte timeout
+    assert dec.feed(bytes([P.SYNC]) + P.encode_block(seq, payload)) == [P.Frame(seq, payload)]
 
 
 @given(seq=st.integers(0, 15), payload=st.binary(min_size=1, max_size=20), flip=st.integers(0, 10 ** 6))

@@ -126,7 +126,9 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
         st = wait_state(srv.port, {"idle", "dead_time"}, 20)
         tr = bench(srv.port, "trace", "--vcd", str(tmp_path / "t.vcd"), "--plot", str(tmp_path / "t.png"))
         hold = round(tr["hold_s"] / 1e-3)
-        assert 8000 <= hold < 12000                         # released after the 8 s sleep
+        # released after the 8 s sleep; the controller's clock may lag the wall clock a
+        # little on a loaded machine (it catches up, but host events land late)
+        assert min_safe_hold(ticks) <= hold < 12000
         got = [(e["tick"], e["level"]) for i, e in enumerate(tr["edges"])
                if e["level"] != (tr["edges"][i - 1]["level"] if i else 0)]
         assert got == ideal_run_edges(ticks, hold)
