@@ -56,8 +56,8 @@ class Num:
 
 def format_number(value: Any, fmt: str = ".4g") -> str:
     """How the report prints a number: ``fmt`` for finite values, an em dash for missing."""
-    if value is None:
-        return "—"
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"  # missing or not a number (results.json stores it as null)
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, (int, float)) and not (isinstance(value, float) and not math.isfinite(value)):
