@@ -173,3 +173,32 @@ def test_a_hand_edited_tick_changes_the_emulation(table4, tmp_path):
 def test_not_a_rendered_directory(tmp_path):
     with pytest.raises(UserError, match="not a rendered"):
         PsocTarget(tmp_path)
+
+
+def test_crystal_error_stretches_every_edge_in_proportion(psoc_t4, table4):
+    ppm = -120.0                                       # a slow crystal: every tick is long
+    em = emulate(psoc_t4, Setup(hold_s=8.0, timer=TimerModel(TICK, crystal_ppm=ppm)))
+    t, _ = em.controller_edges["run"]
+    # release seen on the first (slow) tick at or after 8 s real time
+    release_tick = int(np.ceil(8.0 * (1 + ppm * 1e-6) / TICK - 1e-9))
+    ticks = quantize_to_ticks(table4[0], TICK)
+    k, _ = maneuver_toggles(ticks.astype(float), table4[1], release_tick)
+    np.testing.assert_allclose(t, np.rint(k) * TICK / (1 + ppm * 1e-6), rtol=0, atol=1e-12)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(hold_ms=st.integers(min_value=1, max_value=20000))
+def test_any_hold_early_or_late_gives_the_ideal_command(psoc_t4, table4, hold_ms):
+    """Holds from 1 ms (an early release, deferred to the minimum safe hold) to 20 s."""
+    hold = hold_ms * 1e-3
+    em = emulate(psoc_t4, Setup(hold_s=hold))
+    ticks = quantize_to_ticks(table4[0], TICK)
+    release = max(hold_ms, int(ticks[-1]))             # Table 4's minimum safe hold is its duration
+    assert psoc_t4.min_safe_hold_ticks == int(ticks[-1])
+    k, a = maneuver_toggles(ticks.astype(float), table4[1], release)
+    t, lv = em.controller_edges["run"]
+    np.testing.assert_array_equal(np.rint(t / TICK).astype(int), np.rint(k).astype(int))
+    assert np.array_equal(lv, np.cumsum(a) > 0.5)
