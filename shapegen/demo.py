@@ -360,8 +360,10 @@ class Demo:
         else:
             self.results["timing_s"]["shapegen_design"] = round(design_s, 3)
         if not missing and design_report:
+            # Wall-clock figures go to timing_s: results.json must not change from run to run.
             out["commands"]["shapegen"]["design_report"] = _jsonable(
-                {k: v for k, v in design_report.items() if not isinstance(v, (list, np.ndarray)) or len(v) < 200})
+                {k: v for k, v in design_report.items() if not k.endswith("time_s")
+                 and (not isinstance(v, (list, np.ndarray)) or len(v) < 200)})
 
         # Report
         s.paragraph(f"Both commands are unity magnitude (the drive is only switched on or off). "
