@@ -61,6 +61,10 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
 
 
 def _eeprom_path(args, fw_dir: Path) -> Path:
+    """The file behind the virtual EEPROM: ``--eeprom FILE``; with ``--firmware DIR``
+    DIR/bench_eeprom.bin; for an on-the-fly render one file per SHAPER path in the shapegen
+    cache, so that restarting with the same SHAPER is a controller reset (the committed table
+    survives) and another SHAPER starts with an erased EEPROM, as a freshly flashed part."""
     explicit = getattr(args, "eeprom", None)
     if explicit:
         p = Path(explicit)
@@ -69,10 +73,12 @@ def _eeprom_path(args, fw_dir: Path) -> Path:
         return p
     if getattr(args, "firmware", None) and os.access(fw_dir, os.W_OK):
         return fw_dir / "bench_eeprom.bin"
+    import hashlib
     base = os.environ.get("SHAPEGEN_CACHE") or os.path.join(tempfile.gettempdir(),
                                                            f"shapegen-cache-{os.getuid()}")
     os.makedirs(base, exist_ok=True)
-    return Path(base) / "bench_eeprom.bin"
+    key = hashlib.sha256(str(Path(getattr(args, "shaper", "") or "").resolve()).encode()).hexdigest()[:16]
+    return Path(base) / f"bench_eeprom-{key}.bin"
 
 
 class _PlantMonitor:
