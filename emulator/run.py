@@ -204,7 +204,8 @@ def emulate_controller(controller, setup: Setup, rng: np.random.Generator,
     ideal_t, ideal_a = ideal_command(controller.reference_ticks, tick_s, controller.min_safe_hold_ticks,
                                      setup.hold_s, setup.shaped)
     if script.simple_hold_s is not None:
-        t_end = float(ideal_t[-1]) + CONTROLLER_MARGIN_S
+        # room for late edges: relay-free margin plus 5 % slip (lost ticks, a slow crystal)
+        t_end = 1.05 * float(ideal_t[-1]) + CONTROLLER_MARGIN_S
     else:
         # after the operator's last action a maneuver may still start (after a dead time) and
         # run a deferred release: leave room for a safe hold plus a whole release transition
