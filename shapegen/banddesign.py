@@ -118,7 +118,7 @@ def _shortest(gaps0, amps, w, zeta, d_min, vtol):
                    constraints=[{"type": "ineq",
                                  "fun": lambda g: cap - _v2_and_grad(g, amps, w, zeta)[0],
                                  "jac": lambda g: -_v2_and_grad(g, amps, w, zeta)[1]}],
-                   options={"maxiter": 400, "ftol": 1e-12})
+                   options={"maxiter": 250, "ftol": 1e-12})
     return np.maximum(res.x, d_min)
 
 
@@ -127,14 +127,16 @@ def _optimise_seed(times0, amps, bands, vtol, d_min, zeta):
     nodes = _band_nodes(bands, NODES_PER_BAND)
     gaps = np.maximum(np.diff(times0), d_min)
     gaps = _minimax(gaps, amps, 2 * np.pi * nodes, zeta, d_min)
+    previous = math.inf
     for _ in range(EXCHANGE_ROUNDS):
         gaps = _shortest(gaps, amps, 2 * np.pi * nodes, zeta, d_min, vtol)
         times = np.concatenate([[0.0], np.cumsum(gaps)])
         worst, extra = _dense_violations(times, amps, bands, zeta, vtol)
         if worst <= vtol:
             return times, worst
-        if extra.size == 0 or worst > 1.5 * vtol:
-            break        # SLSQP stalled far from feasibility: this seed's basin is a poor one
+        if extra.size == 0 or (worst > 1.5 * vtol and worst > 0.9 * previous):
+            break        # stalled far from feasibility: this seed's basin is a poor one
+        previous = worst
         nodes = np.unique(np.concatenate([nodes, extra]))
     return None
 
@@ -146,11 +148,12 @@ def _seed_factors(band, vtol, zeta):
     f = math.sqrt(band[0] * band[1])
     out = [("um-zv", shapers.um_zv(f, zeta)), ("um-zvd", shapers.um_zvd(f, zeta))]
     for v in (vtol, 2 * vtol, 4 * vtol):
-        if v < 0.5:
-            try:
-                out.append((f"um-ei({v:g})", shapers.um_ei(f, zeta, v)))
-            except UserError:
-                pass
+        for kind, fn in (("um-ei", shapers.um_ei), ("um-2ei", shapers.um_two_hump_ei)):
+            if v < 0.5:
+                try:
+                    out.append((f"{kind}({v:g})", fn(f, zeta, v)))
+                except UserError:      # that kind does not exist at this ζ, Vtol: not a seed
+                    pass
     return out
 
 
@@ -205,7 +208,7 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
     return sorted(bands), vtol, d_min, max_impulses, zeta
 
 
-SEEDS_AGREEING = 3
+SEEDS_AGREEING = 2
 
 
 def _search(bands, vtol, d_min, zeta, cap, deadline):
@@ -320,7 +323,7 @@ def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
     for _ in range(max_sweeps):
         improved = False
         for mv in moves:
-            for signs in ((1,), (-1,)) if len(mv) == 1 else ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            for signs in ((1,), (-1,), (2,), (-2,)) if len(mv) == 1 else ((1, 1), (1, -1), (-1, 1), (-1, -1)):
                 trial = ticks.copy()
                 trial[list(mv)] += signs
                 if trial[1] < min_gap or np.any(np.diff(trial) < min_gap):
