@@ -223,9 +223,7 @@ def _status_dict(P, st, tick_s: float) -> dict:
 
 def _status_text(P, st, tick_s: float) -> str:
     d = _status_dict(P, st, tick_s)
-    out = "".join(k[0].upper() if v else "." for k, v in
-                  (("run", d["outputs"]["run"]), ("fwd", d["outputs"]["dir_fwd"]),
-                   ("rev", d["outputs"]["dir_rev"])))
+    out = "+".join(k for k, v in d["outputs"].items() if v) or "all off"
     learned = f"{d['learned_hold_s']:.3f} s" if d["learned_hold_s"] else "nothing yet"
     return (f"{d['state']} at {d['time_s']:.3f} s, outputs {out}, learned hold {learned} "
             f"({d['maneuvers_learned']} maneuvers), release in {d['remaining_to_release_s']:.3f} s"
