@@ -107,7 +107,7 @@ def _stl_with_error(table4, tmp_path):
 
 @pytest.mark.parametrize("case", ["not-um", "negative-delay", "scan-range", "not-rendered", "stl-error",
                                   "both-inputs", "bad-plant"])
-def test_bad_input_exits_2_with_one_line(cli, case, reference_dir, table4, tmp_path):
+def test_bad_input_exits_2_with_one_line(capsys, case, reference_dir, table4, tmp_path):
     t4 = str(reference_dir / "table_4_convolved_command.csv")
     if case == "not-um":
         f = tmp_path / "zv.csv"
@@ -126,9 +126,19 @@ def test_bad_input_exits_2_with_one_line(cli, case, reference_dir, table4, tmp_p
         args, want = [t4, "--firmware", str(tmp_path)], "exactly one"
     else:
         args, want = [t4, "--plant", "moon"], "--plant"
-    r = cli("emulate", *args)
-    assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr
+    from shapegen.cli import main
+    capsys.readouterr()
+    rc = main(["emulate", *args])
+    out, err = capsys.readouterr()
+    assert rc == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err
     assert want.lower() in lines[0].lower()
-    assert r.stdout == ""
+    assert out == ""
+
+
+def test_bad_input_from_the_real_process(cli, reference_dir):
+    r = cli("emulate", str(reference_dir / "table_4_convolved_command.csv"), "--scan-ms", "9:3",
+            "--target", "s7-200")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.count("\n") == 1 and "--scan-ms" in r.stderr and "Traceback" not in r.stderr
