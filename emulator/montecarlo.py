@@ -18,6 +18,7 @@ import concurrent.futures as cf
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -39,7 +40,11 @@ class ControllerSpec:
     directory: str
 
     def load(self):
-        key = (self.target, self.directory)
+        # keyed by the files' modification times too: an edited tree is loaded afresh
+        d = Path(self.directory)
+        stamp = tuple(sorted((p.name, p.stat().st_mtime_ns) for p in d.iterdir() if p.is_file())) \
+            if d.is_dir() else ()
+        key = (self.target, self.directory, stamp)
         c = _CONTROLLERS.get(key)
         if c is None:
             if self.target == "psoc5lp":
