@@ -371,3 +371,44 @@ def test_hostile_streams_never_crash_never_change_the_table_and_the_link_recover
     c.abort()                                      # leave a defined state for the next example
     vc.tick(2)
     assert vc.outputs()["run"] == 0
+
+
+def test_socket_url_reaches_the_controller(vc, t4_ticks):
+    """pyserial's socket:// (a serial server on the network): a TCP bridge to the controller."""
+    import socket
+    import threading
+    import time
+
+    from shapegen.bench.client import BenchClient
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    stop = threading.Event()
+
+    def bridge():
+        conn, _ = srv.accept()
+        conn.setblocking(False)
+        while not stop.is_set():
+            try:
+                data = conn.recv(4096)
+            except BlockingIOError:
+                data = b""
+            if data:
+                vc.receive(data)
+            vc.tick(1)
+            out = vc.transmit()
+            if out:
+                conn.sendall(out)
+            time.sleep(0.0002)
+        conn.close()
+
+    th = threading.Thread(target=bridge, daemon=True)
+    th.start()
+    try:
+        with BenchClient(f"socket://127.0.0.1:{srv.getsockname()[1]}", timeout_s=0.5) as c:
+            assert c.identify().active_crc == table_crc(t4_ticks)
+            assert c.status().state == P.State.IDLE
+    finally:
+        stop.set()
+        th.join(5)
+        srv.close()

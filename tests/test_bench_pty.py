@@ -257,7 +257,9 @@ def test_missing_port_and_bad_options_exit_2(tmp_path):
     for args, message in ((["--port", "/dev/nonexistent-tty", "status"], "cannot open"),
                           (["--port", "loop://", "trace", "--vcd", str(tmp_path / "no" / "x.vcd")],
                            "--vcd: directory"),
-                          (["--port", "loop://", "upload", str(tmp_path / "missing.csv")], "not found")):
+                          (["--port", "loop://", "upload", str(tmp_path / "missing.csv")], "not found"),
+                          (["--port", "loop://", "--timeout", "0.02", "--retries", "1", "identify"],
+                           "echoes the host's own frames")):
         proc = bench(args[1], *args[2:], check=False)
         assert proc.returncode == 2 and message in proc.stderr, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1
