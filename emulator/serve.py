@@ -189,6 +189,8 @@ def serve(args) -> int:
         eeprom = _eeprom_path(args, fw_dir)
         vc = VirtualController(fw_dir, eeprom_path=eeprom)
         stack.callback(vc.close)
+        # The physical inputs: joystick neutral, safety relay closed, mode switch as asked.
+        vc.set_inputs(joy_fwd=0, joy_rev=0, safety=1, mode=0 if getattr(args, "unshaped", False) else 1)
         tick_s = vc.tick_us * 1e-6
         # Everything slow (the plant models import scipy) before PORT: once PORT is printed
         # the controller answers.
@@ -202,7 +204,8 @@ def serve(args) -> int:
         path = os.ttyname(slave)
         sys.stdout.write(f"PORT {path}\n")
         sys.stdout.flush()
-        _log(f"firmware {fw_dir}, tick {vc.tick_us} us, {baud} baud, EEPROM file {eeprom}")
+        _log(f"firmware {fw_dir}, tick {vc.tick_us} us, {baud} baud, EEPROM file {eeprom}, "
+             f"mode input {'unshaped' if getattr(args, 'unshaped', False) else 'shaped'}")
 
         def _stop(_signum, _frame):
             raise KeyboardInterrupt
