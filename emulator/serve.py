@@ -104,7 +104,11 @@ class _PlantMonitor:
         self.models = {"run": prm_mod.relay_model(prm, "run", operate, release),
                        "dir": prm_mod.relay_model(prm, "direction", operate, release),
                        "rig": prm_mod.lab_rig(prm)}
-        self.pool = ProcessPoolExecutor(max_workers=1)
+        import multiprocessing
+        # spawn: the worker must not inherit the pty or the loaded firmware (fork would);
+        # it ignores SIGINT, so Ctrl-C in a terminal stops the server cleanly.
+        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_ignore_sigint)
 
     def on_tick(self, tick: int, bits: int, prev: int) -> None:
         """A maneuver runs from the first output leaving all-off to all-off again (the run
@@ -138,6 +142,10 @@ class _PlantMonitor:
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _ms_option(args, name: str) -> float | None:
