@@ -15,7 +15,6 @@ receive only picklable descriptions (the rendered directory's path and the setup
 from __future__ import annotations
 
 import concurrent.futures as cf
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path

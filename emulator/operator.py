@@ -14,7 +14,7 @@ press (the emulation's origin). Scripts are built by the helpers below, scripted
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -30,7 +30,7 @@ from shapegen.ticks import maneuver_toggles
 
 from . import plant_crane, plant_lab
 from .operator import OperatorScript, press_hold_release
-from .relay import ContactTrace, RelayModel, drive_level, simulate_relays
+from .relay import RelayModel, drive_level, simulate_relays
 from .timer import TimerModel
 
 PLANTS = ("none", "lab", "crane")

@@ -2,7 +2,6 @@
 reproduced in kind, and bad input → exit 2 with one line."""
 
 import json
-import re
 import shutil
 
 import numpy as np
@@ -60,9 +59,20 @@ def test_firmware_directory_and_traces(cli, reference_dir, table4, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = vcd.read_text()
     assert "$timescale 1 us $end" in text and "$scope module controller $end" in text
-    # every controller edge is in the VCD at its microsecond
-    stamps = {int(m) for m in re.findall(r"^#(\d+)$", text, re.M)}
-    assert {round(e["time_s"] * 1e6) for e in d["edges"]} <= stamps
+    # every controller edge is in the VCD at its microsecond, with its level, on the run wire
+    from vcd.reader import TokenKind, tokenize
+    ids, t_now, run_changes = {}, 0, []
+    with open(vcd, "rb") as fh:
+        for tok in tokenize(fh):
+            if tok.kind is TokenKind.VAR:
+                ids.setdefault(tok.data.id_code, tok.data.reference)
+            elif tok.kind is TokenKind.CHANGE_TIME:
+                t_now = tok.data
+            elif tok.kind is TokenKind.CHANGE_SCALAR and tok.data.id_code == "!" and t_now > 0:
+                run_changes.append((t_now, int(tok.data.value)))
+    assert ids["!"] == "run"                     # the first variable: controller.run
+    expect = [(round(e["time_s"] * 1e6), e["level"]) for e in d["edges"]]
+    assert [c for c in run_changes] == [x for x in expect if x[0] > 0]
 
 
 def test_lab_rig_unshaped_vs_um_shaped_reproduces_section_4_3(cli, reference_dir, tmp_path):
