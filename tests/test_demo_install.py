@@ -22,6 +22,22 @@ def _comparable(results: dict) -> dict:
     return {k: v for k, v in results.items() if k not in VOLATILE}
 
 
+def _same(a, b, path: str = "") -> list[str]:
+    """Where two results differ: exactly for everything but floats, which may differ in the
+    last bits between processes (BLAS summation order), nothing more (rel 1e-9)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return [f"{path}: keys {sorted(set(a) ^ set(b))}"]
+        return [d for k in a for d in _same(a[k], b[k], f"{path}/{k}")]
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{path}: {len(a)} vs {len(b)} items"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _same(x, y, f"{path}/{i}")]
+    if isinstance(a, float) and isinstance(b, float):
+        return [] if a == pytest.approx(b, rel=1e-9, abs=1e-15) else [f"{path}: {a!r} vs {b!r}"]
+    return [] if (type(a) is type(b) and a == b) else [f"{path}: {a!r} vs {b!r}"]
+
+
 @pytest.fixture(scope="module")
 def venv(tmp_path_factory):
     root = tmp_path_factory.mktemp("venv")
@@ -67,7 +83,7 @@ def test_installed_package_runs_init_and_the_demo_from_its_template(venv, tmp_pa
     assert (work / "out" / "report.html").is_file()
     assert results["config_file"] == "crane.toml"
     # the round trip: the template is the default, so every computed number is the same
-    assert _comparable(results) == _comparable(default_results)
+    assert _same(_comparable(results), _comparable(default_results)) == []
 
 
 def test_broken_config_stops_the_demo_before_any_output(tmp_path):
