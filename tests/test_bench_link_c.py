@@ -55,6 +55,10 @@ def test_identify_reports_the_compiled_in_table(vc, t4_ticks):
     assert ident.tick_us == 1000 and ident.table_capacity == 128
     assert ident.active_count == len(t4_ticks) and ident.active_crc == table_crc(t4_ticks)
     assert ident.flags & P.FLAG_TABLE_DEFAULT and not ident.flags & P.FLAG_STORE_CORRUPT
+    # the firmware version is the shapegen release that rendered the tree
+    import shapegen
+    assert ident.firmware == tuple(int(x) for x in shapegen.__version__.split(".")[:3])
+    assert shapegen.__version__ in ident.name
 
 
 def test_full_maneuver_trace_equals_ideal_quantised_command(vc, umei_ticks):

@@ -8,7 +8,8 @@
 #include "bench_link.h"
 
 #include "project.h"       /* PSoC component APIs: UART, EEPROM (host: the host stubs) */
-#include "shaper_table.h"  /* SG_TICK_US and the firmware's identity */
+#include "shaper_table.h"  /* SG_TICK_US */
+#include "bench_version.h" /* BENCH_FW_MAJOR/MINOR/PATCH, BENCH_FW_NAME: rendered */
 
 /* ---- component API names from the instance names ----------------------------------- */
 #define BENCH_CAT_(a, b) a##_##b
@@ -22,15 +23,6 @@
 #else
 #error "bench_link.c: the tick period (SG_TICK_US in shaper_table.h) is not defined"
 #endif
-#endif
-
-#ifndef BENCH_FW_MAJOR
-#define BENCH_FW_MAJOR 0u
-#define BENCH_FW_MINOR 1u
-#define BENCH_FW_PATCH 0u
-#endif
-#ifndef BENCH_FW_NAME
-#define BENCH_FW_NAME "shapegen psoc5lp"
 #endif
 
 #define BENCH_SYNC 0x7Eu
