@@ -28,6 +28,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 import time
 import traceback
@@ -168,8 +169,8 @@ class Demo:
             except StepUnavailable as exc:
                 section.unavailable(f"Step {i}", str(exc))
                 data = {"status": "unavailable", "reason": str(exc)}
-            except UserError:
-                raise
+            except UserError as exc:
+                raise UserError(f"step {i} ({key}): {exc}{self._config_hint(str(exc))}") from None
             except Exception as exc:  # a bug in a step: report it, keep the other steps
                 tb = traceback.format_exc()
                 write_text_atomic(self.path("logs", f"step{i}_{key}.txt"), tb)
@@ -189,6 +190,20 @@ class Demo:
         write_json_atomic(self.path("results.json"), _jsonable(self.results))
         self.report.write(self.path("report.html"))
         return self.results
+
+    def _config_hint(self, message: str) -> str:
+        """Point a step's option-named error at the configuration keys that set those options."""
+        if self.cfg.path is None:
+            return ""
+        from .config import CLI_MAP
+        wheres = []
+        for m in CLI_MAP:
+            if re.search(re.escape(m.option) + r"(?![\w-])", message):
+                for k in m.keys:
+                    w = self.cfg.where(*k.split(".", 1))
+                    if w not in wheres:
+                        wheres.append(w)
+        return f" (set in the configuration: {'; '.join(wheres)})" if wheres else ""
 
     def _intro(self) -> None:
         cfg = self.cfg
