@@ -400,6 +400,13 @@ class Demo:
                 + [f"worst V band {i + 1}" for i in range(len(self.bands_hz))]
                 + [f"worst V band {i + 1} @tick" for i in range(len(self.bands_hz))] + ["meets Vtol"])
         s.table(cols, rows, caption="The two commands side by side", table_id="commands")
+        from .config import PAPER_DESIGN_FREQUENCIES_HZ
+        if list(freqs) == PAPER_DESIGN_FREQUENCIES_HZ and vtol == 0.05 and zeta == 0.0:
+            s.note("The paper's command is recomputed here with its method — exact UM-EI designs at the "
+                   "design frequencies, convolved — rather than copied from its Table 4, whose instants "
+                   "come from the tabulated Pao–Singhose fits: the two agree within a few milliseconds "
+                   "(0.002 periods), but Table 4's closest toggles are 70 ms apart where the exact "
+                   f"designs give {1e3 * out['commands']['paper']['min_interval_s']:.0f} ms.")
         s.figure(self._plot_commands(), "Residual vibration V(f) of both commands, design bands shaded, "
                  "tolerance dashed; below: the bang–off–bang velocity commands")
         return out
