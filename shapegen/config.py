@@ -438,11 +438,6 @@ def _check_consistency(cfg: Config) -> None:
         raise UserError(f"{cfg.where('envelope', 'nominal_offset_m')}: R = "
                         f"{cfg['envelope.nominal_offset_m']:g} m is below half the container height "
                         f"({half_a:g} m)")
-    lo, hi = cfg["disturbances.scan_ms"]
-    if lo <= 0:
-        raise UserError(f"{cfg.where('disturbances', 'scan_ms')}: scan times must be > 0 ms")
-    if cfg["shaper.kind"] == "band" and not cfg["shaper.bands_hz"] and cfg.path is None:
-        pass  # the envelope's bands are used; nothing to check here
     params = cfg["drive.emulator_params_file"]
     if params and not cfg.resolve_path(params).is_file():
         raise UserError(f"{cfg.where('drive', 'emulator_params_file')}: file {cfg.resolve_path(params)} not found")
