@@ -69,3 +69,27 @@ def test_cppcheck_is_clean(tree):
                            f"-I{tgt}", f"-I{fw}", str(fw / "bench_link.c"), str(fw / "host" / "host_uart.c"),
                            str(fw / "host" / "host_eeprom.c")], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
+
+
+def test_c_and_python_agree_on_opcodes_results_and_flags():
+    """One protocol, two implementations: the numbers in bench_link.c/.h are the ones
+    shapegen.bench.protocol uses (a drift would be a silent protocol break)."""
+    import re
+    from pathlib import Path
+
+    from shapegen.bench import protocol as P
+    from shapegen.firmware.psoc5lp import template_dir
+    c = (Path(template_dir()) / "bench_link.c").read_text()
+    h = (Path(template_dir()) / "bench_link.h").read_text()
+    ops = {m[0]: int(m[1], 0) for m in re.findall(r"OP_([A-Z_]+) = (0x[0-9A-Fa-f]+)", c)}
+    assert ops == {op.name: op.value for op in P.Op}
+    results = {m[0]: int(m[1]) for m in re.findall(r"R_([A-Z_]+) = (\d+)", c)}
+    assert results == {r.name: r.value for r in P.Result}
+    flags = {m[0]: int(m[1], 0) for m in re.findall(r"#define BENCH_FLAG_([A-Z_]+)\s+(0x[0-9A-Fa-f]+)u", h)}
+    assert flags == {name[5:]: getattr(P, name) for name in dir(P) if name.startswith("FLAG_")}
+    naks = {m[0]: int(m[1]) for m in re.findall(r"NAK_([A-Z]+) = (\d+)", c)}
+    assert naks == {r.name: r.value for r in P.NakReason}
+    assert int(re.search(r"#define TRACE_CHUNK (\d+)u", c)[1]) == P.TRACE_CHUNK
+    assert int(re.search(r"#define TABLE_CHUNK (\d+)u", c)[1]) == P.TABLE_READ_CHUNK
+    assert int(re.search(r"#define BENCH_PROTOCOL_MAJOR (\d+)u", h)[1]) == P.PROTOCOL_MAJOR
+    assert int(re.search(r"#define BENCH_PROTOCOL_MINOR (\d+)u", h)[1]) == P.PROTOCOL_MINOR
