@@ -151,7 +151,7 @@ def test_abort_mid_sequence_and_the_table_survives_a_controller_reset(fw_umei, t
         up = bench(srv.port, "upload", str(low))
         bench(srv.port, "arm")
         bench(srv.port, "press", "--dir", "rev")
-        time.sleep(0.4)                                     # inside the 0.822 s first pulse
+        time.sleep(0.2)                                     # inside the 0.822 s first pulse
         ab = bench(srv.port, "abort")
         assert ab["outputs"] == {"run": False, "dir_fwd": False, "dir_rev": False}
         assert ab["state"] in ("lockout", "dead_time", "idle") and not ab["armed"]
