@@ -26,12 +26,17 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser, or (``only``) just the one subcommand about to run.
+
+    Importing a subcommand module may import scipy or compile nothing but still costs time;
+    a script that runs ``shapegen modes`` should not pay for ``emulate``'s imports.
+    """
     parser = OneLineParser(prog="shapegen", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"shapegen {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="SUBCOMMAND", parser_class=OneLineParser)
     sub.required = True
-    for name in COMMANDS:
+    for name in ([only] if only in COMMANDS else COMMANDS):
         try:
             module = importlib.import_module(f".commands.{name}", __package__)
         except ModuleNotFoundError as exc:
@@ -49,7 +54,8 @@ def emit_json(obj) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=first)
     try:
         args = parser.parse_args(argv)
         if getattr(args, "config", None):
