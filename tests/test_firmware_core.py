@@ -210,7 +210,7 @@ def operator_script(draw):
     return [(n, f, r, s, ok != 0) for n, f, r, s, ok in segs]
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ticks=shaper_ticks(), script=operator_script())
 def test_invariants_over_random_shapers_and_operators(lib, ticks, script):
     core = Core(lib, ticks, dead_time_ticks=7)
@@ -230,3 +230,22 @@ def test_invariants_over_random_shapers_and_operators(lib, ticks, script):
             assert k - last_k > 7
         if v != 0:
             last, last_k = v, k
+    # every maneuver not cut by an E-stop is the ideal superposition, tick for tick: press at
+    # the first tick of the direction relay, release when the joystick leaves that direction
+    # (deferred to the minimum safe hold), standstill after the last release toggle
+    n = len(seq)
+    edges = np.flatnonzero(np.diff(np.r_[0, (d != 0).astype(int), 0]))
+    for s, e in zip(edges[::2], edges[1::2]):
+        if e < n and not ok[e]:
+            continue                                           # ended by the safety relay
+        want = (1, 0) if d[s] == 1 else (0, 1)
+        left = next((k for k in range(s, n) if (seq[k][0], seq[k][1]) != want), None)
+        if not seq[s][2]:                                      # unshaped: run = joystick
+            assert (n if left is None else left) == e and run[s:e].all()
+            continue
+        if left is None:
+            np.testing.assert_array_equal(run[s:e], ideal_run(ticks, s, 10 ** 9, e)[s:e])
+            continue
+        release = max(left, s + core.min_hold)
+        assert e == release + ticks[-1] or e == n
+        np.testing.assert_array_equal(run[s:e], ideal_run(ticks, s, release, e)[s:e])

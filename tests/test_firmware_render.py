@@ -98,7 +98,9 @@ def test_cppcheck_reports_nothing(t4_dir):
     if not shutil.which("cppcheck"):
         pytest.skip("cppcheck not installed")
     sources = [str(p) for p in sorted(t4_dir.glob("*.c")) + sorted((t4_dir / "host").glob("*.c"))]
-    r = subprocess.run(["cppcheck", "--enable=warning,style,performance,portability", "--std=c99",
+    # every check but unusedFunction (the core and stubs are APIs: not all used by main.c)
+    r = subprocess.run(["cppcheck", "--enable=all", "--suppress=unusedFunction",
+                        "--suppress=missingIncludeSystem", "--std=c99",
                         "--error-exitcode=1", "--inline-suppr", "--quiet", "-D__GNUC__",
                         f"-I{t4_dir}", f"-I{t4_dir / 'host'}", *sources], capture_output=True, text=True)
     assert r.returncode == 0 and r.stderr.strip() == "", r.stderr
