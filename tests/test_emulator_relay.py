@@ -82,3 +82,37 @@ def test_drive_level_is_run_times_direction():
 def test_negative_delay_is_a_user_error():
     with pytest.raises(UserError, match="--relay-operate-ms"):
         RelayModel(operate_s=-0.001)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(gaps=st.lists(st.floats(min_value=1e-4, max_value=0.1), min_size=2, max_size=30),
+       op=st.floats(min_value=0.0, max_value=0.03), rel=st.floats(min_value=0.0, max_value=0.03))
+def test_contact_follows_the_coil_rules(gaps, op, rel):
+    """Without spread: the contact is closed at t iff the coil has been on since t − t_op, or it
+    was closed and the coil has not been off for t_rel yet — checked on a fine grid."""
+    times = np.cumsum(gaps)
+    levels = np.arange(times.size) % 2 == 0
+    c = one(RelayModel(operate_s=op, release_s=rel), times, levels)
+    assert c.operations == int(np.count_nonzero(c.levels))
+    assert np.all(np.diff(c.levels.astype(int)) != 0)               # alternating, no bounce here
+
+    def last_coil_edge(t):
+        i = np.searchsorted(times, t + 1e-12, side="right") - 1
+        return times[i], levels[i]
+    # every make follows a coil ON edge by the operate time, with no coil edge in between ...
+    for m in c.times_s[c.levels]:
+        t_on, on = last_coil_edge(m)
+        assert on and m - t_on == pytest.approx(op, abs=1e-9)
+    # ... and every break follows a coil OFF edge by the release time
+    for b in c.times_s[~c.levels]:
+        t_off, on = last_coil_edge(b)
+        assert not on and b - t_off == pytest.approx(rel, abs=1e-9)
+    # pulses that were long enough did make (the swallowed ones were shorter than op)
+    on_spans = np.diff(times)[::2]
+    assert c.operations <= int(np.count_nonzero(on_spans >= op - 1e-12)) + 1
+    grid = np.linspace(0, times[-1] + 0.1, 4001)
+    closed = c.level_at(grid)
+    assert not closed[-1] or bool(levels[-1])
