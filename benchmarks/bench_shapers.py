@@ -137,11 +137,10 @@ def main() -> int:
         t0 = time.perf_counter()
         rows = pareto_table(BANDS, 0.2)
         print(f"\nPareto table (min interval 0.2 s), {time.perf_counter() - t0:.1f} s:")
-        print("  Vtol   cap  impulses  duration_s  worst_V")
+        print("  Vtol   impulses  duration_s  min_interval_s  worst_V  pareto")
         for r in rows:
-            d = "   -    " if r["duration_s"] is None else f"{r['duration_s']:8.3f}"
-            print(f"  {r['vtol']:.2f}  {r['max_impulses']:4d}  {r['impulses'] or '-':>8}  {d}    "
-                  + ("-" if r["worst_v"] is None else f"{100 * r['worst_v']:.2f} %"))
+            print(f"  {r['vtol']:.2f}  {r['impulses']:8d}  {r['duration_s']:10.3f}  "
+                  f"{r['min_interval_s']:14.3f}  {100 * r['worst_v']:6.2f} %  {'*' if r['pareto'] else ''}")
     return 0
 
 

@@ -382,29 +382,39 @@ def convolved_um_ei_comparison(bands, vtol, zeta=0.0):
             "worst_v_per_band": worst_per_band(t, a, bands, zeta)}
 
 
-def pareto_table(bands_hz, min_interval_s, damping=0.0, vtols=(0.02, 0.03, 0.05, 0.08, 0.10),
-                 max_impulses=(9, 11, 13, 15, 21, 25)):
-    """Tolerance vs duration vs impulses: the shortest design for each (Vtol, impulse cap).
+def pareto_table(bands_hz, min_interval_s, damping=0.0, vtols=(0.05, 0.07, 0.10, 0.15, 0.20),
+                 max_impulses=25, time_budget_per_vtol_s: float = 20.0):
+    """Tolerance vs duration vs impulses for the given bands and minimum interval.
 
-    Rows with no feasible design are reported with duration None. Dominated rows (a smaller
-    cap already as short) are kept: the table shows where more toggles stop paying.
+    For each Vtol, every impulse count that has convolution seeds (≤ ``max_impulses``) is
+    optimised until its first feasible design; rows give the shortest duration found per
+    (Vtol, impulses), with ``pareto`` true when no row of the same Vtol is both shorter and
+    has no more impulses. Counts with no feasible design are left out.
     """
-    rows = []
     bands = sorted((float(lo), float(hi)) for lo, hi in bands_hz)
+    d_min, zeta = float(min_interval_s), float(damping)
+    nodes = _band_nodes(bands, NODES_PER_BAND)
+    rows = []
     for v in vtols:
-        cache = None
-        for cap in max_impulses:
-            res = _search(bands, v, float(min_interval_s), float(damping), cap, time.monotonic() + 30)
-            if res:
-                best = min(res, key=lambda r: float(r["times"][-1]))
-                if cache is None or best["times"][-1] < cache["times"][-1] - 1e-9:
-                    cache = best
-            if cache is None:
-                rows.append({"vtol": v, "max_impulses": cap, "impulses": None, "duration_s": None,
-                             "min_interval_s": None, "worst_v": None})
-            else:
-                rows.append({"vtol": v, "max_impulses": cap, "impulses": int(cache["times"].size),
-                             "duration_s": float(cache["times"][-1]),
-                             "min_interval_s": float(np.min(np.diff(cache["times"]))),
-                             "worst_v": float(cache["worst_v"])})
+        deadline = time.monotonic() + time_budget_per_vtol_s
+        seeds = _seeds(bands, v, zeta, max_impulses)
+        seeds.sort(key=lambda sd: (sd[1].size, float(np.max(residual_vibration(sd[1], sd[2], nodes, zeta)))))
+        best = {}
+        for name, t0, a in seeds:
+            if time.monotonic() > deadline:
+                break
+            if t0.size in best:
+                continue
+            out = _optimise_seed(t0, a, bands, v, d_min, zeta)
+            if out is not None:
+                best[t0.size] = (out[0], out[1])
+        group = []
+        for n, (t, w) in sorted(best.items()):
+            group.append({"vtol": v, "impulses": int(n), "duration_s": float(t[-1]),
+                          "min_interval_s": float(np.min(np.diff(t))), "worst_v": float(w),
+                          "times_s": t.tolist()})
+        for r in group:
+            r["pareto"] = not any(o is not r and o["impulses"] <= r["impulses"]
+                                  and o["duration_s"] < r["duration_s"] - 1e-9 for o in group)
+        rows.extend(group)
     return rows

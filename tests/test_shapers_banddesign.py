@@ -121,18 +121,19 @@ def test_band_command_maneuver_safe_hold(paper_design):
 
 
 def test_pareto_table_is_consistent():
-    rows = pareto_table([(0.4, 0.6)], 0.05, vtols=(0.05, 0.1), max_impulses=(5, 9))
-    by = {(r["vtol"], r["max_impulses"]): r for r in rows}
-    assert len(rows) == 4
-    for v in (0.05, 0.1):
-        if by[(v, 5)]["duration_s"] is not None:      # more impulses never longer
-            assert by[(v, 9)]["duration_s"] <= by[(v, 5)]["duration_s"] + 1e-9
-    for cap in (5, 9):
-        if by[(0.05, cap)]["duration_s"] is not None:  # looser tolerance never longer
-            assert by[(0.1, cap)]["duration_s"] <= by[(0.05, cap)]["duration_s"] + 1e-9
-    for r in rows:
-        if r["duration_s"] is not None:
-            assert r["impulses"] <= r["max_impulses"] and r["worst_v"] <= r["vtol"] + 1e-9
+    band = [(0.4, 0.6)]
+    rows = pareto_table(band, 0.05, vtols=(0.05, 0.1), max_impulses=9)
+    assert rows
+    for r in rows:                                   # every row really meets its tolerance
+        t = np.array(r["times_s"])
+        assert t.size == r["impulses"] <= 9 and r["duration_s"] == pytest.approx(t[-1])
+        assert dense_worst(t, (-1.0) ** np.arange(t.size), band) <= r["vtol"] + 1e-9
+        others = [o for o in rows if o["vtol"] == r["vtol"] and o is not r]
+        dominated = any(o["impulses"] <= r["impulses"] and o["duration_s"] < r["duration_s"] - 1e-9
+                        for o in others)
+        assert r["pareto"] == (not dominated)
+    shortest = {v: min(r["duration_s"] for r in rows if r["vtol"] == v) for v in (0.05, 0.1)}
+    assert shortest[0.1] <= shortest[0.05] + 1e-9    # a looser tolerance is never longer
 
 
 def test_cli_band_design_json_and_out(cli, tmp_path):

@@ -216,6 +216,11 @@ def _print_summary(doc) -> None:
         print("  note: " + doc["non_unity_note"])
     if "maneuver" in doc:
         print(f"  shortest safe hold (press to release): {doc['maneuver']['min_safe_hold_s']:.3f} s")
+    if doc.get("pareto"):
+        print("  Pareto table (Vtol, impulses, duration, min interval, worst V; * = Pareto-optimal):")
+        for r in doc["pareto"]:
+            print(f"    {100 * r['vtol']:5.1f} %  {r['impulses']:3d}  {r['duration_s']:8.3f} s  "
+                  f"{r['min_interval_s']:.3f} s  {100 * r['worst_v']:5.2f} %  {'*' if r['pareto'] else ''}")
     q = doc.get("quantisation")
     if q:
         print(f"  on a {q['tick_s'] * 1e3:g} ms grid: worst V rounded "
