@@ -120,7 +120,9 @@ def _band_mode(args, damping, vtol):
                                        tick_s=tick_s)
     extra = {"design": {"mode": "band", "bands_hz": [list(b) for b in bands], "vtol": vtol,
                         "min_interval_s": min_iv, "max_impulses": max_imp, "damping": damping},
-             "band_report": report}
+             "band_report": {k: v for k, v in report.items() if k != "quantisation"}}
+    if "quantisation" in report:
+        extra["quantisation"] = report["quantisation"]
     if args.pareto:
         extra["pareto"] = pareto_table(bands, min_iv, damping=damping)
     curves = []
@@ -142,9 +144,15 @@ def run(args) -> int:
     damping = shapers._check_damping(_number("--damping", args.damping))
     vtol = shapers._check_vtol(_number("--vtol", args.vtol))
     hold = _positive("--hold", args.hold) if args.hold is not None else None
-    if args.band and args.shaper and not getattr(args, "config", None):
-        raise UserError("--band and --shaper: choose one (a band-guaranteed design or a shaper kind)")
-    if args.band:
+    band_mode = bool(args.band)
+    if args.band and args.shaper:
+        cfg = getattr(args, "config_data", None)
+        if cfg is None:
+            raise UserError("--band and --shaper: choose one (a band-guaranteed design or a shaper kind)")
+        # One of them came from --config, the other was typed: the typed one wins. The config
+        # supplies --band only for kind = "band" and --shaper only for the other kinds.
+        band_mode = cfg["shaper.kind"] != "band"
+    if band_mode:
         t, a, extra, bands, curves = _band_mode(args, damping, vtol)
     elif args.shaper:
         t, a, extra, bands, curves = _shaper_mode(args, damping, vtol)
@@ -216,6 +224,11 @@ def _print_summary(doc) -> None:
         print("  note: " + doc["non_unity_note"])
     if "maneuver" in doc:
         print(f"  shortest safe hold (press to release): {doc['maneuver']['min_safe_hold_s']:.3f} s")
+    ref = doc.get("band_report", {}).get("paper_comparison")
+    if ref:
+        print(f"  vs {ref['recipe']}: {ref['impulses']} impulses, {ref['duration_s']:.3f} s, "
+              f"min interval {ref['min_interval_s']:.3f} s, worst V "
+              + " / ".join(f"{100 * w['worst_v']:.1f} %" for w in ref["worst_v_per_band"]))
     if doc.get("pareto"):
         print("  Pareto table (Vtol, impulses, duration, min interval, worst V; * = Pareto-optimal):")
         for r in doc["pareto"]:
@@ -228,3 +241,6 @@ def _print_summary(doc) -> None:
               + ("; grid-optimised " + ", ".join(f"{100 * w['worst_v']:.2f} %"
                                                   for w in q["grid_optimised"]["worst_v_per_band"])
                  if "grid_optimised" in q else ""))
+        if q.get("meets_spec_on_grid") is False:
+            print(f"  WARNING: on this grid the command does not meet V ≤ {100 * d['vtol']:g} % in every "
+                  "band; use a finer tick, a looser --vtol or allow more impulses")
