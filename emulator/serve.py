@@ -189,7 +189,10 @@ def serve(args) -> int:
     target = getattr(args, "target", None) or "psoc5lp"
     if target != "psoc5lp":
         raise UserError(f"--target: the virtual bench controller runs psoc5lp firmware, not {target!r}")
-    baud = int(getattr(args, "baud", None) or 115200)
+    try:
+        baud = int(getattr(args, "baud", None) or 115200)
+    except ValueError:
+        raise UserError(f"--baud: {getattr(args, 'baud')!r} is not a whole number of bit/s") from None
     if baud <= 0:
         raise UserError(f"--baud: must be a positive number of bit/s, got {baud}")
     with contextlib.ExitStack() as stack:

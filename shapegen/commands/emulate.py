@@ -56,6 +56,9 @@ def register(subparsers) -> None:
     g.add_argument("--vcd", metavar="FILE", help="write a VCD trace (GTKWave)")
     g.add_argument("--plot", metavar="FILE", help="write a PNG of command, trolley and payload")
     p.add_argument("--serve", action="store_true", help="virtual bench controller on a pseudo-terminal")
+    g = p.add_argument_group("virtual bench controller (--serve)")
+    g.add_argument("--eeprom", metavar="FILE", help="file behind the controller's EEPROM (default: per tree/shaper)")
+    g.add_argument("--baud", default=None, metavar="BIT/S", help="wire rate of the pty (default 115200)")
     add_standard_options(p)
     p.set_defaults(func=run)
 
