@@ -324,7 +324,8 @@ class Demo:
         residual_vibration, worst_in_band = _need("sensitivity", "residual_vibration", "worst_in_band")
         shaper_document, save_shaper, is_um = _need("shaperdoc", "shaper_document", "save_shaper",
                                                     "is_unity_magnitude")
-        quantize_to_ticks, min_safe_hold = _need("ticks", "quantize_to_ticks", "min_safe_hold")
+        quantize_to_ticks, min_safe_hold, hold_is_safe = _need("ticks", "quantize_to_ticks", "min_safe_hold",
+                                                               "hold_is_safe")
         freqs = cfg["shaper.design_frequencies_hz"]
         vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
 
@@ -367,6 +368,7 @@ class Demo:
                 "worst_v_per_band": worst, "worst_v_per_band_quantized": worst_q,
                 "meets_vtol": bool(max(worst_q) <= vtol + 1e-9),
                 "min_safe_hold_s": float(min_safe_hold(t)),
+                "test_hold_is_safe": bool(hold_is_safe(t, cfg.press_hold_s)),
                 "file": self.rel(p),
                 "times_s": t.tolist(), "amplitudes": a.tolist(),
             }
@@ -395,11 +397,30 @@ class Demo:
                         + [Num(v, ".4f", f"{p}/worst_v_per_band/{i}") for i, v in enumerate(c["worst_v_per_band"])]
                         + [Num(v, ".4f", f"{p}/worst_v_per_band_quantized/{i}")
                            for i, v in enumerate(c["worst_v_per_band_quantized"])]
-                        + [c["meets_vtol"]])
+                        + [c["meets_vtol"], Num(c["min_safe_hold_s"], ".3f", f"{p}/min_safe_hold_s")])
         cols = (["command", "toggles", "duration (s)", "min interval (s)"]
                 + [f"worst V band {i + 1}" for i in range(len(self.bands_hz))]
-                + [f"worst V band {i + 1} @tick" for i in range(len(self.bands_hz))] + ["meets Vtol"])
+                + [f"worst V band {i + 1} @tick" for i in range(len(self.bands_hz))]
+                + ["meets Vtol", "min safe hold (s)"])
         s.table(cols, rows, caption="The two commands side by side", table_id="commands")
+        for name in self.commands:
+            c = out["commands"][name]
+            hold = cfg.press_hold_s
+            if hold >= c["min_safe_hold_s"]:
+                continue
+            what = (f"{c['label']}: the test maneuver's joystick hold ({hold:g} s = "
+                    f"{cfg['maneuver.distance_m']:g} m at {cfg['maneuver.trolley_speed_m_s']:g} m/s) is "
+                    f"shorter than this command's minimum safe hold ({c['min_safe_hold_s']:.3f} s). ")
+            if c["test_hold_is_safe"]:
+                what += ("This particular hold happens to keep the superposed command 0/1, so the ideal "
+                         "maneuvers of step 3 are exact; the generated firmware, which defers every "
+                         "release earlier than the minimum safe hold, runs the press transition to its "
+                         "end first (step 5), so the trolley travels further than the configured distance.")
+            else:
+                what += ("At this hold the release transition would overlap the press transition's OFF "
+                         "intervals (reverse motion): step 3 simulates the superposition as commanded, "
+                         "the firmware (step 5) defers the release instead.")
+            s.note(what)
         from .config import PAPER_DESIGN_FREQUENCIES_HZ
         if list(freqs) == PAPER_DESIGN_FREQUENCIES_HZ and vtol == 0.05 and zeta == 0.0:
             s.note("The paper's command is recomputed here with its method — exact UM-EI designs at the "
