@@ -290,8 +290,21 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     if tick_s is not None:
         from .tickdesign import quantisation_report
         ticks, worst = grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta)
+        internal = vtol
+        # Rounding ate the margin: design continuous commands with a tighter internal tolerance
+        # (room for the grid), put each on the grid, keep the shortest that meets Vtol there.
+        for k in (0.95, 0.9, 0.85, 0.8):
+            if worst <= vtol or time.monotonic() > deadline:
+                break
+            base = _optimise_seed(times, amps, bands, k * vtol, d_min, zeta)
+            if base is None:
+                continue
+            t_k, w_k = grid_refine(base[0], amps, bands, vtol, tick_s, d_min, zeta)
+            if w_k < worst or (w_k <= vtol and t_k[-1] < ticks[-1]):
+                ticks, worst, internal = t_k, w_k, k * vtol
         q = quantisation_report(times, amps, tick_s, bands, zeta, grid_ticks=ticks)
         q["meets_spec_on_grid"] = bool(worst <= vtol)
+        q["internal_vtol"] = internal
         times = ticks * tick_s
         report["quantisation"] = q
         report["duration_s"] = float(times[-1])
