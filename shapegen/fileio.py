@@ -13,6 +13,22 @@ from typing import Any, Iterator
 from .errors import UserError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(fd_or_path, directory: bool = False) -> None:
+    """mkstemp/mkdtemp create 0600/0700 entries; give the result the modes a plain open() or
+    mkdir() would have (so generated firmware is readable by the rest of the team)."""
+    mode = (0o777 if directory else 0o666) & ~_umask()
+    if isinstance(fd_or_path, int):
+        os.fchmod(fd_or_path, mode)
+    else:
+        os.chmod(fd_or_path, mode)
+
+
 def _check_parent(path: Path, option: str) -> None:
     parent = path.resolve().parent
     if not parent.is_dir():
@@ -28,6 +44,7 @@ def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
     _check_parent(path, option)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
     try:
+        _publish_mode(fd)
         with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as fh:
             fh.write(text)
         os.replace(tmp, path)
@@ -43,6 +60,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--ou
     _check_parent(path, option)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
     try:
+        _publish_mode(fd)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
@@ -70,6 +88,7 @@ def atomic_directory(path: str | os.PathLike, option: str = "--out") -> Iterator
         raise UserError(f"{option}: {path} exists and is not a directory")
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.resolve().parent))
     try:
+        _publish_mode(tmp, directory=True)
         yield tmp
         if path.exists():
             old = path.with_name(f".{path.name}.old.{os.getpid()}")

@@ -134,3 +134,18 @@ def test_cli_usage_error_is_one_line(cli):
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1
     assert "Traceback" not in r.stderr
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    """mkstemp's 0600 must not leak into user-visible outputs."""
+    import os
+    import stat
+    old = os.umask(0o022)
+    try:
+        f = write_text_atomic(tmp_path / "f.json", "{}")
+        with atomic_directory(tmp_path / "d") as d:
+            (d / "x.c").write_text("int x;")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(f.stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
