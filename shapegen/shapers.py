@@ -135,7 +135,6 @@ class _System:
     def residual(self, x):
         t, a, aux = self.unpack(x)
         n_t = self.n - 1
-        n_a = 0 if self.amplitudes is None else None
         n_x = x.size
         rows, jac = [], []
         a_col = n_t
@@ -180,7 +179,6 @@ class _System:
                 jac.append((np.conj(g_z) * zw + np.conj(z) * g_zw).real / self.vtol)
             else:  # pragma: no cover - programming error
                 raise ValueError(name)
-        del n_a
         return np.array(rows), np.array(jac)
 
 
@@ -349,7 +347,7 @@ def _normalised_design(kind: str, zeta: float, vtol: float) -> tuple[tuple, tupl
     goal = np.array([zeta, vtol])
     done = 0.0
     step = 1.0
-    n_t = len(_UM_SEEDS.get(kind, ())) - 1 if kind in _UM_SEEDS else (3 if kind == "2ei" else 2)
+    n_t = make(0.0, v0).n - 1          # the time unknowns lead the vector
     while done < 1.0:
         trial = min(1.0, done + step)
         z_t, v_t = start + trial * (goal - start)

@@ -6,6 +6,8 @@ truthfully whether it is still unity magnitude, and if not, what to do instead.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..convolution import convolve, unity_magnitude_report
 from ..sensitivity import residual_vibration
 from ..shaperdoc import load_shaper, save_shaper, shaper_document
@@ -38,7 +40,6 @@ def run(args) -> int:
         extra["maneuver"] = {"min_safe_hold_s": min_safe_hold(t)}
     # Paper eq. (20): V of the convolution is the product of the factors' V. Record the check
     # on a grid spanning every factor's frequencies of interest (up to 3 Hz).
-    import numpy as np
     f = np.linspace(0.01, 3.0, 3000)
     product = np.prod([residual_vibration(ft, fa, f, damping) for ft, fa, _ in factors], axis=0)
     extra["eq20_max_abs_error"] = float(np.max(np.abs(residual_vibration(t, a, f, damping) - product)))
