@@ -350,7 +350,7 @@ def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
 
 
 def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
-                stretch=(0.0, 0.01, 0.02, 0.04, 0.08, 0.16)):
+                stretch=(0.0, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16)):
     """Put a continuous design on the tick grid, optimising on the grid itself.
 
     For each stretch of the duration (whole ticks): re-spread the continuous design by minimax
