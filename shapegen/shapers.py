@@ -357,7 +357,7 @@ def _normalised_design(kind: str, zeta: float, vtol: float) -> tuple[tuple, tupl
         if xs is None:
             step /= 2.0
             if step < 1.0 / 512:
-                raise UserError(f"no exact {kind} design converged for damping {zeta:g}"
+                raise UserError(f"--damping/--vtol: no exact {kind} design converged for damping {zeta:g}"
                                 + (f", Vtol {vtol:g}" if _needs_vtol(kind) else "")
                                 + "; try a smaller damping ratio or a tolerance nearer 0.05")
             continue
@@ -376,7 +376,7 @@ def _normalised_design(kind: str, zeta: float, vtol: float) -> tuple[tuple, tupl
         dips = r[i[(vr[i] <= vr[i - 1]) & (vr[i] < vr[i + 1])]]
         dips = dips[np.abs(dips - 1.0) > 2e-3]
         if np.max(vr) > vtol * (1.0 + 1e-6) or dips.size or not (0.25 < r[0] and r[-1] < 3.0):
-            raise UserError(f"no exact {kind} design with Vtol {vtol:g} and damping {zeta:g} "
+            raise UserError(f"--damping/--vtol: no exact {kind} design with Vtol {vtol:g} and damping {zeta:g} "
                             "(the zero-hump-zero shape does not exist there); "
                             "try a smaller damping ratio or tolerance")
     return tuple(t), tuple(a)
