@@ -183,12 +183,14 @@ class _System:
 
 
 def _solve(system: _System, x0) -> np.ndarray | None:
-    sol = root(system.residual, np.asarray(x0, float), jac=True, method="hybr",
-               options={"xtol": 1e-13})
-    if not sol.success:
-        return None
-    f, _ = system.residual(sol.x)
-    if np.max(np.abs(f)) > 1e-9:
+    # A diverging Newton step can overflow e^{pτ}; that trial simply fails (checked below).
+    with np.errstate(all="ignore"):
+        sol = root(system.residual, np.asarray(x0, float), jac=True, method="hybr",
+                   options={"xtol": 1e-13})
+        if not sol.success or not np.all(np.isfinite(sol.x)):
+            return None
+        f, _ = system.residual(sol.x)
+    if not np.all(np.isfinite(f)) or np.max(np.abs(f)) > 1e-9:
         return None
     t, a, aux = system.unpack(sol.x)
     if np.any(np.diff(t) <= 0.0):

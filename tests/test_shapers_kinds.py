@@ -178,3 +178,24 @@ def test_bad_vtol(bad):
     from shapegen.errors import UserError
     with pytest.raises(UserError, match="--vtol"):
         shapers.um_ei(1.0, 0.0, bad)
+
+
+@pytest.mark.parametrize("vtol", [0.05, 0.2])
+@pytest.mark.parametrize("z", [0.3, 0.5, 0.7])
+@pytest.mark.parametrize("kind", ["ei", "2ei", "um-zv", "um-zvd", "um-ei", "um-2ei"])
+def test_heavy_damping_either_exact_or_refused(kind, z, vtol):
+    """Far from the seeds a design may not exist on the branch; the solver must then refuse
+    with a one-line UserError, never return something that violates the kind's equations."""
+    from shapegen.errors import UserError
+    f0 = 0.3
+    try:
+        t, a = shapers.design_shaper(kind, f0, z, vtol)
+    except UserError as exc:
+        assert "--damping" in str(exc)
+        return
+    common_checks(kind, t, a)
+    if kind in ("ei", "um-ei"):
+        assert v(t, a, f0, z) == pytest.approx(vtol, abs=1e-8)
+        assert abs(dv_df(t, a, f0, z)) * f0 < 1e-5
+    else:
+        assert v(t, a, f0, z) < 1e-8
