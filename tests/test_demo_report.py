@@ -9,10 +9,8 @@ from __future__ import annotations
 import base64
 import csv
 import json
-import os
 import shutil
 import subprocess
-import sys
 import tempfile
 from html.parser import HTMLParser
 from pathlib import Path
