@@ -62,3 +62,20 @@ def test_write_is_atomic(tmp_path):
     out = r.write(tmp_path / "report.html")
     assert out.read_text().startswith("<!DOCTYPE html>")
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
+
+
+def test_demo_refuses_to_replace_a_directory_that_is_not_its_own(tmp_path):
+    from shapegen.demo import RESULTS_FORMAT, prepare_out_dir
+    from shapegen.errors import UserError
+    (tmp_path / "work").mkdir()
+    (tmp_path / "work" / "thesis.tex").write_text("precious")
+    with pytest.raises(UserError, match="not a shapegen demo output"):
+        prepare_out_dir(tmp_path / "work")
+    prev = tmp_path / "prev"
+    prev.mkdir()
+    (prev / "results.json").write_text('{"format": "%s"}' % RESULTS_FORMAT)
+    prepare_out_dir(prev)               # a previous demo output may be replaced
+    prepare_out_dir(tmp_path / "new")   # and a new directory is fine
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(UserError, match="not a directory"):
+        prepare_out_dir(tmp_path / "file")
