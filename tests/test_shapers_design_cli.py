@@ -88,3 +88,10 @@ def test_hold_shorter_than_safe_rejected(cli, tmp_path):
 def test_human_summary(cli):
     r = cli("design", "--shaper", "um-ei", "--freq", "0.116")
     assert r.returncode == 0 and "impulses" in r.stdout and "shortest safe hold" in r.stdout
+
+
+def test_plot_written(cli, tmp_path):
+    png = tmp_path / "s.png"
+    r = cli("design", "--shaper", "um-ei", "--freq", "0.116", "--freq", "0.507", "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
