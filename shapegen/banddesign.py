@@ -12,12 +12,13 @@ the gaps) enforces it on a node set; the result is checked on a dense grid of ev
 the grid's worst local maxima join the node set until the dense check passes.
 
 Initial guesses are structured, not random: the convolutions of per-band exact UM shapers
-(UM-ZV, UM-ZVD, UM-EI at several tolerances, designed at each band's geometric centre) that
+(UM-ZV, UM-ZVD, UM-EI and UM-2EI at several tolerances, at each band's geometric centre) that
 are themselves unity magnitude. Each is first spread by a minimax step (minimise max V over
 the nodes at the seed's duration), then shortened. For the paper's bands at 5 % this turns
-e.g. UM-ZVD(low) ⊛ UM-ZV(high), 15 impulses, into a 15-impulse command of ~9.7 s with
-V ≤ 5 % everywhere in both bands, where the paper's 25-impulse convolved UM-EI command
-leaves ~19 % at the low band's edge.
+e.g. UM-ZVD(low) ⊛ UM-ZV(high), 15 impulses, into a 15-impulse command of 9.68 s with
+V ≤ 5 % everywhere in both bands and no interval below 0.21 s, where the paper's 25-impulse
+convolved UM-EI command leaves 15 % at the low band's edge, 9 % in the high band, and has
+toggles 70 ms apart.
 
 :func:`design_band_command` is the public entry point (used by ``shapegen design --band`` and
 the demo); :func:`pareto_table` tabulates tolerance vs duration vs impulses.
@@ -202,9 +203,8 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
         max_impulses = int(max_impulses)
     if tick_s is not None and not (math.isfinite(tick_s) and tick_s > 0):
         raise UserError(f"--tick-us: the tick must be positive, got {tick_s!r} s")
-    # A quick impossibility bound: a UM command is a sum of ON pulses, each at least d_min long
-    # and d_min apart; at the top band frequency a pulse of width ≥ one period ... is not
-    # decisive in general, so impossibility is reported from the search itself (below).
+    # There is no cheap general infeasibility bound for d_min; an impossible minimum interval
+    # is reported when the search finds nothing (design_band_command).
     return sorted(bands), vtol, d_min, max_impulses, zeta
 
 
