@@ -283,6 +283,17 @@ class Demo:
                        f"envelope: the guarantee of step 2 does not hold everywhere.")
         fig = self._plot_modes(lin_rows, mb_rows)
         s.figure(fig, "f1 and f2 over the envelope (lines: linear, markers: multibody); shaded: design bands")
+        try:
+            plot_frequency_maps = _need("dynplots", "plot_frequency_maps")
+            p7 = self.path("fig_frequency_maps.png")
+            plot_frequency_maps(mb.lengths_m, mb.offsets_m, mb.f1_hz, mb.f2_hz, p7, "hoisting length ℓ [m]",
+                                "R [m]", f1_ref_hz=lin.f1_hz, f2_ref_hz=lin.f2_hz,
+                                title="multibody frequencies and the linear model's relative error")
+            self.results["files"].append(self.rel(p7))
+            s.figure(p7, "Like the paper's Figure 7: multibody f1, f2 over (ℓ, R) and the linear model's "
+                         "relative error against them")
+        except StepUnavailable as exc:
+            s.unavailable("The frequency maps", str(exc))
         self.results["files"] += ["modes_linear.csv"] + (["modes_multibody.csv"] if mb_rows else [])
         return out
 
@@ -540,6 +551,18 @@ class Demo:
                 srows, caption="Summary over the envelope", table_id="maneuver-summary")
         s.figure(self._plot_maneuvers(rows), "Residual peak-to-peak sway vs hoisting length, one colour per R: "
                  "unshaped (solid), " + ", ".join(f"{nm} ({ls})" for nm, ls in zip(names, ("dashed", "dotted"))))
+        try:
+            plot_residual_maps = _need("dynplots", "plot_residual_maps")
+            for nm in names:
+                p11 = self.path(f"fig_residual_map_{nm}.png")
+                plot_residual_maps([{"length_m": r["length_m"], "offset_m": r["offset_m"],
+                                     "unshaped_pp_m": r["unshaped_pp_m"], "shaped_pp_m": r[f"{nm}_pp_m"],
+                                     "reduction_pct": r[f"{nm}_reduction_pct"]} for r in rows], p11)
+                self.results["files"].append(self.rel(p11))
+                s.figure(p11, f"Like the paper's Figure 11, {self.commands[nm][2]}: (a) reduction over (ℓ, R), "
+                              f"(b) unshaped vs shaped residual")
+        except StepUnavailable as exc:
+            s.unavailable("The residual maps", str(exc))
         return out
 
     def _plot_maneuvers(self, rows) -> Path:
