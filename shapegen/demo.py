@@ -294,6 +294,24 @@ class Demo:
                          "relative error against them")
         except StepUnavailable as exc:
             s.unavailable("The frequency maps", str(exc))
+        try:
+            small_angle_validity = _need("linear", "small_angle_validity")
+            plot_validity_map = _need("dynplots", "plot_validity_map")
+            n = 40 if self.quick else 120
+            vmap = small_angle_validity(np.linspace(2.0, 100.0, n), np.linspace(0.1, 0.6, n // 3),
+                                        cfg["payload.container_height_m"], cfg["payload.container_width_m"])
+            p4 = self.path("fig_validity_map.png")
+            plot_validity_map(vmap, p4)
+            self.results["files"].append(self.rel(p4))
+            rho = [cfg["envelope.hoisting_length_m"][0] / cfg["envelope.offset_m"][1],
+                   cfg["envelope.hoisting_length_m"][1] / cfg["envelope.offset_m"][0]]
+            out["envelope_rho"] = rho
+            out["envelope_mu"] = base.mu
+            s.figure(p4, f"Like the paper's Figure 4: where the small-angle model stays within "
+                         f"{vmap.limit_deg:g}° under the unit trolley impulse; this envelope spans "
+                         f"ρ = {rho[0]:.3g}…{rho[1]:.3g} at μ = {base.mu:.3g}")
+        except StepUnavailable as exc:
+            s.unavailable("The small-angle validity map", str(exc))
         self.results["files"] += ["modes_linear.csv"] + (["modes_multibody.csv"] if mb_rows else [])
         return out
 
