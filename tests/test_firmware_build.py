@@ -17,6 +17,7 @@ from shapegen.firmware.build import RESULT_KEYS, build
 pytestmark = pytest.mark.skipif(not cortexm3.have_toolchain(), reason="arm-none-eabi toolchain missing")
 
 TICK_US = 10_000      # 10 ms keeps the emulated maneuvers short (the cost per tick does not depend on it)
+TOGGLE_TARGET = 60    # the issue's target: toggle handler <= 60 instructions, any table length
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,8 @@ def trees(tmp_path_factory, reference_dir, table4):
     low = np.loadtxt(reference_dir / "um_ei_low_0.1160hz.csv", delimiter=",", skiprows=1)[:, 1]
     base = tmp_path_factory.mktemp("build")
     out = {}
-    for name, times in (("5", low), ("25", table4[0])):
+    synthetic = np.arange(125) * 0.05                      # 125 toggles, 5 ticks apart
+    for name, times in (("5", low), ("25", table4[0]), ("125", synthetic)):
         render(times, TICK_US, base / name)
         out[name] = base / name
     return out
@@ -47,19 +49,43 @@ def test_build_json_has_exactly_the_contract_keys(trees, capsys):
     assert result["host_ok"] is True and result["cortex_m3_ok"] is True
     assert result["text_bytes"] > 500 and result["bss_bytes"] >= 0 and result["data_bytes"] >= 0
     assert 0 < result["tick_isr_worst_instructions"] < result["fir_isr_worst_instructions"]
+    assert result["tick_isr_worst_instructions"] <= TOGGLE_TARGET
+    # the whole ISRs contain their handlers plus pin I/O (and the bench link's hooks)
+    assert result["tick_isr_total_worst_instructions"] > result["tick_isr_worst_instructions"]
+    assert result["fir_isr_total_worst_instructions"] > result["fir_isr_worst_instructions"]
 
 
 def test_toggle_cost_is_independent_of_table_length_and_the_fir_is_not(measured):
-    (m5, r5), (m25, r25) = measured["5"], measured["25"]
-    assert (m5["count"], m25["count"]) == (5, 25)
-    # O(1): the worst tick of the toggle handler is the same for 5 and 25 toggles ...
-    assert abs(r25["handler_worst"] - r5["handler_worst"]) <= 2
-    # ... while the convolution pays per tap: 20 more taps, at least 5 instructions each
-    per_tap = (r25["fir_handler_worst"] - r5["fir_handler_worst"]) / 20
+    (m5, r5), (m25, r25), (m125, r125) = measured["5"], measured["25"], measured["125"]
+    assert (m5["count"], m25["count"], m125["count"]) == (5, 25, 125)
+    # O(1): the worst tick of the toggle handler - over every phase of the scenario (press,
+    # toggles, release, deferred release, release on a press toggle, learning, E-stop,
+    # abort, unshaped) and across the 2^32 wrap - is the same for 5, 25 and 125 toggles,
+    # and within the issue's target
+    assert r5["handler_worst"] == r25["handler_worst"] == r125["handler_worst"] <= TOGGLE_TARGET
+    assert r5["worst_by_phase"] == r25["worst_by_phase"] == r125["worst_by_phase"]
+    # ... while the convolution pays per tap: 100 more taps, at least 5 instructions each
+    per_tap = (r125["fir_handler_worst"] - r5["fir_handler_worst"]) / 120
     assert per_tap >= 5
     assert r25["fir_handler_worst"] > 3 * r25["handler_worst"]
-    # the whole ISR adds the same fixed pin/bench-link cost to both table lengths
-    assert (r25["isr_worst"] - r25["handler_worst"]) == pytest.approx(r5["isr_worst"] - r5["handler_worst"], abs=2)
+    # the whole ISR adds the same fixed pin/bench-link cost to every table length
+    assert r5["isr_worst"] == r25["isr_worst"] == r125["isr_worst"]
+
+
+def test_the_scenario_visits_every_phase_and_the_wrap(measured):
+    man, r = measured["25"]
+    phases = set(r["labels"])
+    for phase in ("press, toggles", "early release (deferred)", "release on a press toggle",
+                  "held again through standstill: learning + press", "E-stop", "abort", "unshaped"):
+        assert phase in phases
+    # Table 4's minimum safe hold is its last instant: the deferred release starts on the
+    # tick of the press transition's last toggle, one of the phases the worst case covers
+    assert man["min_safe_hold_ticks"] == man["toggle_ticks"][-1]
+    # the second run starts so that the tick counter wraps during the first press
+    press = 3
+    assert r["wrap_start_now"] + press < 2 ** 32 < r["wrap_start_now"] + press + man["min_safe_hold_ticks"]
+    # and it executed the same instructions: the cost does not depend on the wrap either
+    np.testing.assert_array_equal(r["counts"]["handler"], r["counts"]["handler_wrap"])
 
 
 @pytest.mark.parametrize("name", ["5", "25"])
@@ -69,7 +95,12 @@ def test_cortex_m3_code_computes_the_host_and_ideal_command(trees, measured, nam
     rows = r["inputs"]
     # the same script through the host build of the same sources
     host = Core(core_library(trees[name]), ticks, man["dead_time_ticks"], man["min_safe_hold_ticks"])
-    np.testing.assert_array_equal(host.run([tuple(map(bool, x)) for x in rows]), r["outputs"])
+    host_out = []
+    for fwd, rev, shaped, ok, abort in rows.tolist():
+        if abort:
+            host.abort()
+        host_out.append(host.tick(fwd, rev, shaped, ok))
+    np.testing.assert_array_equal(np.array(host_out, dtype=np.int8), r["outputs"])
     # first maneuver of the scenario: press at row 3, hold as scripted -> the ideal command
     press = 3
     release = press + int(np.argmin(rows[press:, 0]))
@@ -96,7 +127,9 @@ def test_block_counting_matches_a_per_instruction_trace(trees):
     traced = []
     m.uc.hook_add(UC_HOOK_CODE, lambda uc, a, s, u: traced.append(a))
     before = m.instructions
-    m.call("sg_core_tick", img.symbols["g_core"], 0x01010001)   # forward press, shaped, safety ok
+    press = hostbuild.SG_IN_JOY_FWD | hostbuild.SG_IN_SHAPED | hostbuild.SG_IN_SAFETY_OK
+    assert m.call("sg_core_tick_bits", img.symbols["g_core"], press) == (hostbuild.SG_OUT_RUN
+                                                                          | hostbuild.SG_OUT_DIR_FWD)
     blocks = m.instructions - before
     assert len(traced) <= blocks <= len(traced) + 6
 

@@ -82,7 +82,8 @@ def test_early_release_is_deferred_to_the_minimum_safe_hold(lib, low_ticks):
     np.testing.assert_array_equal(out[:, 0], ideal_run(low_ticks, press, press + h_min, n))
     naive = ideal_run(low_ticks, press, press + unsafe, n)
     assert naive.min() < 0                                     # what an FIR would have done
-    assert core.c.release_requested and core.c.release_tick - core.c.press_tick == h_min
+    # the deferred release is the hold the core used, and learned, on its standstill tick
+    assert core.c.release_tick - core.c.press_tick == h_min and core.c.last_hold_ticks == h_min
 
 
 def test_reversal_attempt_releases_then_reverses_after_standstill_and_dead_time(lib, low_ticks):
@@ -131,7 +132,7 @@ def test_both_joystick_inputs_are_neutral(lib, t4_ticks):
     core2 = Core(lib, t4_ticks, DEAD)
     out = core2.run(rows((10000, 1, 0)))
     out2 = core2.run(rows((1, 1, 1)))                          # both = release
-    assert core2.c.release_requested and out[-1, 1] == 1 and out2[0, 1] == 1
+    assert core2.state == "SG_RELEASING" and out[-1, 1] == 1 and out2[0, 1] == 1
 
 
 def test_unshaped_mode_follows_the_joystick_and_mode_is_latched_at_press(lib, t4_ticks):
@@ -183,14 +184,23 @@ def test_learned_hold_and_remaining_time(lib, low_ticks):
 
 
 def test_table_swap_only_when_idle_and_intact(lib, t4_ticks, low_ticks):
+    """Two steps: the main loop verifies (shape + CRC, O(n)), the ISR swaps in O(1) exactly
+    the verified candidate, only when idle; an unverified table never becomes active."""
     core = Core(lib, t4_ticks, DEAD)
     new, arr = hb.make_table(low_ticks, int(min_safe_hold(low_ticks)), table_crc(low_ticks))
+    bad, arr2 = hb.make_table(low_ticks, int(min_safe_hold(low_ticks)), table_crc(low_ticks) ^ 1)
+    assert lib.sg_table_verify(ctypes.byref(new)) and not lib.sg_table_verify(ctypes.byref(bad))
+    assert not core.set_table(ctypes.byref(new))               # never verified: refused
     core.run(rows((5, 1, 0)))
+    assert core.verify_table(ctypes.byref(new))
     assert not core.set_table(ctypes.byref(new))               # mid-maneuver: refused
     core.run(rows((9000, 1, 0), (7802 + DEAD + 2, 0, 0)))
-    bad, arr2 = hb.make_table(low_ticks, int(min_safe_hold(low_ticks)), table_crc(low_ticks) ^ 1)
-    assert not core.set_table(ctypes.byref(bad))               # CRC mismatch: refused
-    assert core.set_table(ctypes.byref(new))
+    assert not core.verify_table(ctypes.byref(bad))            # CRC mismatch: not a candidate ...
+    assert not core.set_table(ctypes.byref(bad))
+    assert not core.set_table(ctypes.byref(new))               # ... and the old candidate is gone
+    assert core.learned_hold_ticks() == 9005
+    assert core.verify_table(ctypes.byref(new)) and core.set_table(ctypes.byref(new))
+    assert not core.set_table(ctypes.byref(new))               # the candidate is used up
     assert core.learned_hold_ticks() == 0
     out = core.run(rows((2, 0, 0), (700, 1, 0), (int(low_ticks[-1]) + 5, 0, 0)))
     np.testing.assert_array_equal(out[:, 0], ideal_run(low_ticks, 2, 702, len(out)))
@@ -249,3 +259,18 @@ def test_invariants_over_random_shapers_and_operators(lib, ticks, script):
         release = max(left, s + core.min_hold)
         assert e == release + ticks[-1] or e == n
         np.testing.assert_array_equal(run[s:e], ideal_run(ticks, s, release, e)[s:e])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ticks=shaper_ticks(), script=operator_script())
+def test_packed_tick_handler_and_struct_wrapper_run_the_same_logic(lib, ticks, script):
+    """sg_core_tick_bits (what main.c's ISR calls) and sg_core_tick (what the host users call)
+    give the same outputs, bit for bit, with the documented SG_IN_* / SG_OUT_* layout."""
+    a, b = Core(lib, ticks, dead_time_ticks=7), Core(lib, ticks, dead_time_ticks=7)
+    for fwd, rev, shaped, ok in rows(*script):
+        bits = ((hb.SG_IN_JOY_FWD if fwd else 0) | (hb.SG_IN_JOY_REV if rev else 0)
+                | (hb.SG_IN_SHAPED if shaped else 0) | (hb.SG_IN_SAFETY_OK if ok else 0))
+        o = lib.sg_core_tick_bits(ctypes.byref(b.c), bits)
+        run, dfwd, drev = a.tick(fwd, rev, shaped, ok)
+        assert o == (run * hb.SG_OUT_RUN) | (dfwd * hb.SG_OUT_DIR_FWD) | (drev * hb.SG_OUT_DIR_REV)
+        assert lib.sg_core_output_bits(ctypes.byref(b.c)) == o

@@ -160,11 +160,6 @@ static uint32_t get_u32(const uint8_t *p)
     return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
 }
 
-static uint8_t output_bits(sg_outputs_t o)
-{
-    return (uint8_t)((o.run ? 1u : 0u) | (o.dir_fwd ? 2u : 0u) | (o.dir_rev ? 4u : 0u));
-}
-
 static const sg_table_t *stage_desc(void)
 {
     return &table_desc[(active_buf == 0) ? 1 : 0];
@@ -336,7 +331,7 @@ static void cmd_upload_chunk(const uint8_t *arg, uint8_t n)
     send_reply(OP_UPLOAD_CHUNK, put_u16(reply_begin(OP_UPLOAD_CHUNK, result), stage_filled));
 }
 
-static void cmd_commit(void)
+static void cmd_commit(sg_core_t *core)
 {
     uint8_t result = R_OK;
     uint32_t *ticks = stage_ticks();
@@ -356,6 +351,12 @@ static void cmd_commit(void)
     desc->count = stage_count;
     desc->crc = stage_crc;
     desc->min_safe_hold_ticks = min_safe_hold_ticks(ticks, stage_count);
+    /* Shape and CRC of the finished descriptor, here in the main loop (O(n)): the swap the
+     * tick ISR makes is O(1) and accepts only this verified candidate. */
+    if (!sg_core_verify_table(core, desc)) {
+        send_reply(OP_COMMIT, reply_begin(OP_COMMIT, R_INVALID_TABLE));
+        return;
+    }
     mbox_table = desc;
     post(OP_COMMIT, REQ_COMMIT);
 }
@@ -516,7 +517,7 @@ static void execute(sg_core_t *core, uint8_t op, const uint8_t *arg, uint8_t n)
         cmd_upload_chunk(arg, n);
         break;
     case OP_COMMIT:
-        cmd_commit();
+        cmd_commit(core);
         break;
     case OP_TABLE_CRC:
         cmd_table_crc(core);
@@ -654,13 +655,14 @@ void bench_link_poll(sg_core_t *core)
 
 /* ---- tick ISR hooks: O(1) ---------------------------------------------------------- */
 
-static uint8_t isr_execute(sg_core_t *core, sg_inputs_t physical, uint8_t req)
+static uint8_t isr_execute(sg_core_t *core, uint8_t physical, uint8_t req)
 {
-    bool deflected = (physical.joy_fwd != physical.joy_rev);
+    const uint8_t joy = (uint8_t)(physical & SG_IN_JOY_MASK);
+    bool deflected = (joy == SG_IN_JOY_FWD) || (joy == SG_IN_JOY_REV);
     switch (req) {
     case REQ_SNAPSHOT:
         snap.state = (uint8_t)core->state;
-        snap.outputs = output_bits(sg_core_outputs(core));
+        snap.outputs = sg_core_output_bits(core);
         snap.now = core->now;
         snap.learned_hold = sg_core_learned_hold_ticks(core);
         snap.maneuvers_learned = core->maneuvers_learned;
@@ -668,8 +670,8 @@ static uint8_t isr_execute(sg_core_t *core, sg_inputs_t physical, uint8_t req)
         snap.remaining = sg_core_remaining_to_release_ticks(core);
         return R_OK;
     case REQ_COMMIT:
-        /* Refused in O(1) unless idle; when idle no toggle is due, so the table check in
-         * sg_core_set_table (O(n), <= SG_TABLE_CAPACITY) cannot delay one. */
+        /* O(1): the main loop verified shape and CRC (sg_core_verify_table, cmd_commit);
+         * the swap activates only that verified candidate, and only when idle. */
         if (!sg_core_idle(core)) {
             return R_NOT_IDLE;
         }
@@ -711,22 +713,26 @@ static uint8_t isr_execute(sg_core_t *core, sg_inputs_t physical, uint8_t req)
     }
 }
 
-sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical)
+uint8_t bench_link_tick_inputs(sg_core_t *core, uint8_t physical_bits)
 {
     uint8_t req = mbox_req;
-    sg_inputs_t in = physical;
+    uint8_t in = physical_bits;
     if ((req != REQ_NONE) && (mbox_done == 0u)) {
-        mbox_result = isr_execute(core, physical, req);
+        mbox_result = isr_execute(core, physical_bits, req);
         mbox_done = 1u;
     }
-    in.joy_fwd = physical.joy_fwd || bench_fwd;
-    in.joy_rev = physical.joy_rev || bench_rev;
+    if (bench_fwd) {
+        in = (uint8_t)(in | SG_IN_JOY_FWD);
+    }
+    if (bench_rev) {
+        in = (uint8_t)(in | SG_IN_JOY_REV);
+    }
     return in;
 }
 
-void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out)
+void bench_link_tick_outputs(const sg_core_t *core, uint8_t out_bits)
 {
-    uint8_t bits = output_bits(out);
+    uint8_t bits = (uint8_t)(out_bits & (SG_OUT_RUN | SG_OUT_DIR_FWD | SG_OUT_DIR_REV));
     uint8_t state = (uint8_t)core->state;
     bool moving_before = (trace_prev_state == (uint8_t)SG_PRESSED)
                          || (trace_prev_state == (uint8_t)SG_RELEASING);
@@ -859,9 +865,9 @@ static bool load_table(sg_core_t *core)
     table_desc[0].count = count;
     table_desc[0].crc = crc;
     table_desc[0].min_safe_hold_ticks = min_safe_hold_ticks(table_ticks[0], count);
-    /* The tick ISR does not run yet: the core may be called directly. set_table verifies
-     * shape and CRC once more. */
-    if (!sg_core_set_table(core, &table_desc[0])) {
+    /* The tick ISR does not run yet: the core may be called directly. Shape and CRC of
+     * the descriptor are verified once more before the swap. */
+    if (!sg_core_verify_table(core, &table_desc[0]) || !sg_core_set_table(core, &table_desc[0])) {
         table_flags = (uint8_t)(table_flags | BENCH_FLAG_STORE_CORRUPT);
         return false;
     }

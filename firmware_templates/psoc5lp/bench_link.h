@@ -4,11 +4,14 @@
  * Division of work between the two execution contexts of the firmware:
  *
  *   UART RX ISR (the UART component's own)  buffers received bytes; nothing else.
- *   main loop:  bench_link_poll()           parses frames, answers, stages uploads, writes
- *                                           the EEPROM; never touches the core's state.
+ *   main loop:  bench_link_poll()           parses frames, answers, stages uploads and
+ *                                           verifies them (sg_core_verify_table: shape and
+ *                                           CRC, O(n)), writes the EEPROM; never touches
+ *                                           the rest of the core's state.
  *   tick ISR:   bench_link_tick_inputs()    merges the bench press/release into the
  *                                           joystick inputs and executes the ONE pending
- *                                           core request (abort, commit, arm, ...): O(1);
+ *                                           core request (abort, commit = the O(1) swap
+ *                                           sg_core_set_table, arm, ...): O(1);
  *               bench_link_tick_outputs()   appends an output edge to the trace ring: O(1).
  *
  * The main loop hands core requests to the tick ISR through a one-slot mailbox instead of
@@ -21,9 +24,9 @@
  *     sg_core_init(&g_core, &sg_default_table, dead_time);
  *     bench_link_init(&g_core);                 -- before the tick interrupt starts
  *     for (;;) { bench_link_poll(&g_core); }
- *   tick ISR:
- *     in  = bench_link_tick_inputs(&g_core, in);   -- before sg_core_tick()
- *     out = sg_core_tick(&g_core, in);
+ *   tick ISR (inputs and outputs as the SG_IN_* / SG_OUT_* bits of shaper_core.h):
+ *     in  = bench_link_tick_inputs(&g_core, in);   -- before sg_core_tick_bits()
+ *     out = sg_core_tick_bits(&g_core, in);
  *     bench_link_tick_outputs(&g_core, out);       -- after
  *
  * Bench press/release are stand-ins for the joystick: the core sees joy_fwd = physical fwd
@@ -94,11 +97,11 @@ void bench_link_init(sg_core_t *core);
 /* Main loop: parse what the UART buffered, answer, do the slow work (EEPROM). */
 void bench_link_poll(sg_core_t *core);
 
-/* Tick ISR, before sg_core_tick(): physical inputs in, inputs for the core out. O(1). */
-sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical);
+/* Tick ISR, before sg_core_tick_bits(): physical input bits in, the core's out. O(1). */
+uint8_t bench_link_tick_inputs(sg_core_t *core, uint8_t physical_bits);
 
-/* Tick ISR, after sg_core_tick(): records an output edge of the current maneuver. O(1). */
-void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out);
+/* Tick ISR, after sg_core_tick_bits(): records an output edge of the maneuver. O(1). */
+void bench_link_tick_outputs(const sg_core_t *core, uint8_t out_bits);
 
 /* Link diagnostics (for tests and an HMI). */
 uint16_t bench_link_frame_errors(void);

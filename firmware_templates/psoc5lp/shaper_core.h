@@ -10,11 +10,11 @@
  * superposition p - r, which for a safe hold equals p XOR r and stays in {0, 1}.
  *
  * Only <stdint.h>, <stdbool.h> and this project's headers. All state lives in sg_core_t;
- * sg_core_tick() does O(1) work per call whatever the table length: the table must hold
+ * sg_core_tick_bits() does O(1) work per call whatever the table length: the table must hold
  * distinct ticks (at most one toggle per cursor per tick), which the generator guarantees.
  * Tick arithmetic is wrap-safe: (int32_t)(a - b) < 0 means "a before b".
  *
- * Operator semantics (one sg_core_tick() call per timer tick; "the tick" = c->now after the
+ * Operator semantics (one sg_core_tick_bits() call per timer tick; "the tick" = c->now after the
  * increment):
  *  - Joystick decoding: exactly one of joy_fwd / joy_rev = that direction; none or BOTH =
  *    neutral (a shorted or broken joystick fails safe to "released").
@@ -47,13 +47,27 @@
  *    newest hold: it follows an operator's drift within a few maneuvers while one odd
  *    maneuver moves the estimate by only a quarter of its deviation). Integer arithmetic.
  *    The estimate is reset when the table is swapped. The hold enters the estimate on the
- *    first tick after the standstill (so the standstill tick itself stays short).
- *  - Table swap: only when no maneuver is in progress (sg_core_idle()), and only for a table
- *    that passes sg_table_valid() and whose crc matches sg_table_crc().
+ *    standstill tick (the tick that executes the last release toggle: nothing else can be
+ *    due on it, so it has room for the division).
+ *  - Table swap (two steps, so that the tick ISR's part is O(1)): sg_core_verify_table()
+ *    checks a table's shape and CRC in the main loop (O(n)) and records it as the one
+ *    candidate; sg_core_set_table() then activates exactly that candidate in O(1), and only
+ *    when no maneuver is in progress (sg_core_idle()). A table whose CRC does not verify
+ *    therefore never becomes active, and no tick waits for a CRC.
  *
- * Concurrency: sg_core_tick() runs in the tick ISR. Any other call on the same core from the
- * main loop (abort, set_table, the getters of multi-field state) must be made with the tick
- * interrupt masked (PSoC: CyEnterCriticalSection / CyExitCriticalSection).
+ * Interface: sg_core_tick_bits() is the tick handler - inputs as the bits of one register
+ * read (SG_IN_*), outputs as the bits of one register write (SG_OUT_*), so the ISR passes
+ * and returns one byte in registers. sg_core_tick() is a thin wrapper over it with the
+ * sg_inputs_t / sg_outputs_t structures, for host users (emulator, tests); both run the same
+ * logic.
+ *
+ * Concurrency: the tick handler runs in the tick ISR. Any other call on the same core from
+ * the main loop (abort, set_table, the getters of multi-field state) must be made with the
+ * tick interrupt masked (PSoC: CyEnterCriticalSection / CyExitCriticalSection) or be handed
+ * to the ISR (the bench link's mailbox). The exception is sg_core_verify_table(): it reads
+ * only the table and writes one pointer (an aligned word, atomic on Cortex-M3) that the ISR
+ * reads only in sg_core_set_table(); the caller must not call both at once (post the swap
+ * after verify returned) and must not modify a verified table.
  */
 #ifndef SHAPER_CORE_H
 #define SHAPER_CORE_H
@@ -66,6 +80,19 @@
 
 /* Learned-hold estimator window (see above). */
 #define SG_LEARN_WINDOW 4u
+
+/* Packed inputs of sg_core_tick_bits() (bits of one Status Register read). */
+#define SG_IN_JOY_FWD   0x01u   /* joystick forward pressed */
+#define SG_IN_JOY_REV   0x02u   /* joystick reverse pressed */
+#define SG_IN_SHAPED    0x04u   /* mode input: 1 = shaped, 0 = unshaped (direct) */
+#define SG_IN_SAFETY_OK 0x08u   /* safety relay closed; 0 = E-stop */
+#define SG_IN_JOY_MASK  (SG_IN_JOY_FWD | SG_IN_JOY_REV)
+
+/* Packed outputs of sg_core_tick_bits() (bits of one Control Register write). A direction
+ * relay's bit is its joystick input's bit moved one up (the core relies on it). */
+#define SG_OUT_RUN      0x01u
+#define SG_OUT_DIR_FWD  0x02u
+#define SG_OUT_DIR_REV  0x04u
 
 /* A toggle table: instants relative to the transition start, strictly increasing, t[0] == 0. */
 typedef struct {
@@ -107,37 +134,53 @@ typedef struct {
     uint32_t now;                /* tick counter, wraps at 2^32 */
     /* maneuver */
     sg_state_t state;
-    bool shaped_maneuver;        /* mode latched at press */
-    bool dir_is_fwd;             /* direction of the current (or last) maneuver */
     uint32_t press_tick;
-    uint32_t release_tick;       /* effective release start (after early-release deferral) */
-    uint16_t press_idx;          /* next press-transition toggle */
-    uint16_t release_idx;        /* next release-transition toggle */
-    bool p_bit, r_bit;           /* p(t) and r(t) */
-    bool release_requested;      /* the operator released (release_tick may lie ahead) */
+    uint32_t release_tick;       /* effective release start (after early-release deferral);
+                                  * state SG_RELEASING = the operator has released */
+    uint32_t press_next_tick;    /* press_tick + *press_at: when p flips next */
+    uint32_t release_next_tick;  /* release_tick + *release_at: when r flips next */
+    const uint32_t *press_at;    /* next press-transition instant; ticks_end when done */
+    const uint32_t *release_at;  /* next release-transition instant */
+    uint8_t held_joy;            /* SG_IN_JOY_FWD / _REV: the input that holds the maneuver */
+    uint8_t dir_out;             /* SG_OUT_DIR_FWD / _REV: its direction relay */
+    bool shaped_maneuver;        /* mode latched at press */
+    uint32_t earliest_release_tick; /* press_tick + min_safe_hold_ticks */
     uint32_t standstill_tick;    /* when the last maneuver ended (for the dead time) */
-    /* learned maneuver timing (paper §4.3) */
+    /* learned maneuver timing (paper sec. 4.3) */
     uint32_t learned_hold_ticks; /* 0 = nothing learned yet */
-    uint16_t maneuvers_learned;
     uint32_t last_hold_ticks;
-    /* tick-handler bookkeeping (appended; derived from the fields above) */
-    uint32_t press_next_tick;    /* press_tick + t[press_idx]: when p flips next */
-    uint32_t release_next_tick;  /* release_tick + t[release_idx]: when r flips next */
-    bool learn_pending;          /* a completed hold waits to enter the estimate */
+    uint16_t maneuvers_learned;
+    /* the active table's fields, copied by init/set_table so that a tick reads them directly */
+    const uint32_t *ticks;       /* table->toggle_ticks */
+    const uint32_t *ticks_end;   /* table->toggle_ticks + table->count */
+    uint32_t min_safe_hold_ticks;/* table->min_safe_hold_ticks */
+    uint32_t first_gap_ticks;    /* table->toggle_ticks[1] (count 1: never) */
+    /* table swap */
+    const sg_table_t *verified_table; /* the candidate sg_core_verify_table() accepted */
 } sg_core_t;
 
 /* Starts idle at now = 0 with the dead time already elapsed. table must be valid. */
 void sg_core_init(sg_core_t *c, const sg_table_t *table, uint32_t dead_time_ticks);
 
-/* One call per timer tick: advances the clock by one tick, then evaluates the inputs. */
+/* The tick handler, one call per timer tick: advances the clock by one tick, then evaluates
+ * the inputs (SG_IN_* bits); returns the outputs (SG_OUT_* bits). O(1). */
+uint8_t sg_core_tick_bits(sg_core_t *c, uint8_t in_bits);
+
+/* sg_core_tick_bits() with the inputs and outputs as structures (host users). */
 sg_outputs_t sg_core_tick(sg_core_t *c, sg_inputs_t in);
 
 /* The outputs the core commands now (what the last tick returned, or all off after
  * sg_core_abort()); lets a caller outside the ISR drive the pins at once. */
 sg_outputs_t sg_core_outputs(const sg_core_t *c);
+uint8_t sg_core_output_bits(const sg_core_t *c);   /* the same as SG_OUT_* bits */
 
-/* Swap the active table; refused (returns false) unless the core is idle and the table is
- * valid with a matching CRC. Resets the learned hold. */
+/* Main loop, O(n): true if the table passes sg_table_verify(); it then becomes the one
+ * candidate for sg_core_set_table() (a failed check clears the candidate). */
+bool sg_core_verify_table(sg_core_t *c, const sg_table_t *table);
+
+/* Tick ISR (or before it runs), O(1): make the candidate active. Refused (false) unless the
+ * core is idle and table is the candidate sg_core_verify_table() accepted last. Resets the
+ * learned hold; the candidate is used up. */
 bool sg_core_set_table(sg_core_t *c, const sg_table_t *table);
 
 /* True when no maneuver is in progress (IDLE, DEAD_TIME or LOCKOUT). */
@@ -161,5 +204,8 @@ uint16_t sg_table_crc(const uint32_t *toggle_ticks, uint16_t count);
 /* Checks a table's shape (count odd, <= SG_TABLE_CAPACITY, t[0]==0, strictly increasing,
  * last instant < 2^31 so that wrap-safe comparisons hold). */
 bool sg_table_valid(const uint32_t *toggle_ticks, uint16_t count);
+
+/* A whole table: not null, sg_table_valid() and a crc field equal to sg_table_crc(). O(n). */
+bool sg_table_verify(const sg_table_t *table);
 
 #endif /* SHAPER_CORE_H */

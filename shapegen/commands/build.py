@@ -34,8 +34,9 @@ def run(args) -> int:
         m = details.get("measurement")
         if m:
             print(f"size: text {m['text_bytes']} B, data {m['data_bytes']} B, bss {m['bss_bytes']} B")
-            print(f"toggle handler sg_core_tick: worst {m['handler_worst']} instructions/tick "
-                  f"(mean {m['handler_mean']:.1f}); whole tick ISR worst {m['isr_worst']}")
+            print(f"toggle handler sg_core_tick_bits: worst {m['handler_worst']} instructions/tick "
+                  f"(mean {m['handler_mean']:.1f}); whole tick ISR (pins + bench link) worst "
+                  f"{m['isr_worst']}")
             print(f"FIR handler fir_shaper_tick: worst {m['fir_handler_worst']} instructions/tick "
-                  f"(mean {m['fir_handler_mean']:.1f}); whole FIR ISR worst {m['fir_isr_worst']}")
+                  f"(mean {m['fir_handler_mean']:.1f}); whole FIR ISR (pins) worst {m['fir_isr_worst']}")
     return 0 if ok else 1

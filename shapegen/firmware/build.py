@@ -18,8 +18,13 @@ from . import cortexm3
 from .hostbuild import HOST_CC, STRICT_FLAGS, include_dirs
 from .render import load_manifest
 
+# The contract's keys (../shared/docs/interfaces.md), then the whole-ISR figures: the two
+# *_isr_worst_instructions are the tick handlers (sg_core_tick_bits / fir_shaper_tick), the
+# part the two implementations differ in; *_isr_total_worst_instructions are the whole ISRs
+# (timer status, pin I/O through the component API, the handler, the bench link's hooks).
 RESULT_KEYS = ("host_ok", "cortex_m3_ok", "text_bytes", "data_bytes", "bss_bytes",
-               "tick_isr_worst_instructions", "fir_isr_worst_instructions")
+               "tick_isr_worst_instructions", "fir_isr_worst_instructions",
+               "tick_isr_total_worst_instructions", "fir_isr_total_worst_instructions")
 
 
 def host_build(tree: Path, work: Path) -> tuple[bool, str]:
@@ -59,6 +64,8 @@ def build(directory, option: str = "DIR") -> tuple[dict, dict]:
     result.update({"cortex_m3_ok": True, "text_bytes": m["text_bytes"], "data_bytes": m["data_bytes"],
                    "bss_bytes": m["bss_bytes"],
                    "tick_isr_worst_instructions": m["handler_worst"],
-                   "fir_isr_worst_instructions": m["fir_handler_worst"]})
+                   "fir_isr_worst_instructions": m["fir_handler_worst"],
+                   "tick_isr_total_worst_instructions": m["isr_worst"],
+                   "fir_isr_total_worst_instructions": m["fir_isr_worst"]})
     details["measurement"] = m
     return result, details

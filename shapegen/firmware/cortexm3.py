@@ -233,44 +233,86 @@ class Cm3Machine:
         return counts, np.frombuffer(bytes(self.uc.mem_read(dst, n)), dtype=np.uint8)
 
 
+SCRIPT_ABORT = 0x80    # script byte bit: sg_core_abort() just before the tick (measure.c)
+WRAP_MARGIN_TICKS = 3  # the wrap run starts this many ticks before the first press reaches 2^32 / 2
+
+
 def script_bytes(rows: np.ndarray) -> np.ndarray:
-    """Rows (joy_fwd, joy_rev, shaped, safety_ok) -> the harness's input bytes."""
+    """Rows (joy_fwd, joy_rev, shaped, safety_ok[, abort]) -> the harness's input bytes
+    (the SG_IN_* bits of shaper_core.h, bit 7 = abort)."""
     r = np.asarray(rows, dtype=np.uint8)
-    return r[:, 0] | (r[:, 1] << 1) | (r[:, 2] << 2) | (r[:, 3] << 3)
+    b = r[:, 0] | (r[:, 1] << 1) | (r[:, 2] << 2) | (r[:, 3] << 3)
+    if r.shape[1] > 4:
+        b = b | np.where(r[:, 4] != 0, SCRIPT_ABORT, 0).astype(np.uint8)
+    return b.astype(np.uint8)
 
 
-def maneuver_inputs(toggle_ticks, min_safe_hold_ticks: int, dead_time_ticks: int) -> np.ndarray:
-    """The measurement scenario, one row (joy_fwd, joy_rev, shaped, safety_ok) per tick.
+def maneuver_inputs(toggle_ticks, min_safe_hold_ticks: int, dead_time_ticks: int,
+                    with_labels: bool = False):
+    """The measurement scenario, one row (joy_fwd, joy_rev, shaped, safety_ok, abort) per tick.
 
     It visits every path of the core: a full shaped press/hold/release forward; a reverse
-    press released early (deferred release); a reversal attempt (forward straight to reverse:
-    release, standstill, dead time, reverse maneuver); an E-stop in mid-sequence and the
-    lockout until neutral; an unshaped press/release.
+    press released early (deferred release; for a table whose minimum safe hold is one of
+    its instants, e.g. the paper's Table 4, the deferred release starts on the press
+    transition's last toggle); a release on the very tick of a press toggle, with the
+    joystick pushed forward again during the release transition, so that the learning tick
+    after the standstill is also a press tick; a reversal attempt (forward straight to
+    reverse: release, standstill, dead time, reverse maneuver); an E-stop in mid-sequence and
+    the lockout until neutral; an abort in mid-sequence; an unshaped press/release.
+    ``with_labels`` also returns the name of the phase of every row.
     """
-    last = int(toggle_ticks[-1])
-    hold = max(int(min_safe_hold_ticks), last) + 37
+    ticks = [int(t) for t in toggle_ticks]
+    last = ticks[-1]
+    min_hold = max(int(min_safe_hold_ticks), 1)
+    hold = max(min_hold, last) + 37
     settle = last + dead_time_ticks + 5
-    rows = []
+    rows, labels = [], []
 
-    def seg(n, fwd=0, rev=0, shaped=1, ok=1):
-        rows.extend([(fwd, rev, shaped, ok)] * int(n))
+    def seg(label, n, fwd=0, rev=0, shaped=1, ok=1, abort=0):
+        rows.extend([(fwd, rev, shaped, ok, abort)] * int(n))
+        labels.extend([label] * int(n))
 
-    seg(3)
-    seg(hold, fwd=1)
-    seg(hold + settle)                       # release -> standstill -> dead time
-    seg(3, rev=1)                            # early release: deferred to the safe hold
-    seg(max(int(min_safe_hold_ticks), 1) + settle)
-    seg(hold, fwd=1)
-    seg(last + dead_time_ticks + 10, rev=1)  # reversal attempt: waits for standstill + dead time
-    seg(hold, rev=1)
-    seg(settle)
-    seg(max(last // 2, 1), fwd=1)
-    seg(5, fwd=1, ok=0)                      # E-stop mid-sequence
-    seg(5, fwd=1)                            # still locked out: joystick not neutral
-    seg(dead_time_ticks + 5)
-    seg(20, fwd=1, shaped=0)                 # unshaped
-    seg(dead_time_ticks + 5)
-    return np.array(rows, dtype=np.int8)
+    seg("idle", 3)
+    seg("press, toggles", hold, fwd=1)
+    seg("release, standstill, dead time", hold + settle)
+    seg("early release (deferred)", 3, rev=1)
+    seg("deferred release", min_hold + settle)
+    on_toggle = next((t for t in ticks[1:] if t >= min_hold), None)
+    if on_toggle is not None:
+        seg("press", on_toggle, fwd=1)       # the release tick is the press transition's
+        seg("release on a press toggle", max(last // 2, 1))
+        seg("held again through standstill: learning + press", last - max(last // 2, 1) + 2 + hold, fwd=1)
+        seg("release, standstill, dead time", settle)
+    seg("press, toggles", hold, fwd=1)
+    seg("reversal attempt", last + dead_time_ticks + 10, rev=1)
+    seg("reverse maneuver", hold, rev=1)
+    seg("release, standstill, dead time", settle)
+    seg("press, toggles", max(last // 2, 1), fwd=1)
+    seg("E-stop", 5, fwd=1, ok=0)
+    seg("lockout (joystick held)", 5, fwd=1)
+    seg("lockout -> dead time", dead_time_ticks + 5)
+    seg("press, toggles", max(last // 2, 1), fwd=1)
+    seg("abort", 1, fwd=1, abort=1)
+    seg("lockout (joystick held)", 5, fwd=1)
+    seg("lockout -> dead time", dead_time_ticks + 5)
+    seg("unshaped", 20, fwd=1, shaped=0)
+    seg("unshaped release, dead time", dead_time_ticks + 5)
+    out = np.array(rows, dtype=np.int8)
+    return (out, labels) if with_labels else out
+
+
+def wrap_start_now(toggle_ticks, min_safe_hold_ticks: int) -> int:
+    """A start value of the tick counter that makes it wrap at 2^32 during the first press."""
+    hold = max(int(min_safe_hold_ticks), int(toggle_ticks[-1])) + 37
+    return (2 ** 32 - 3 - hold // 2) & 0xFFFFFFFF
+
+
+def worst_by_phase(counts: np.ndarray, labels) -> dict:
+    """The worst count of every phase of the scenario (phase label -> instructions)."""
+    worst: dict = {}
+    for c, lab in zip(np.asarray(counts).tolist(), labels):
+        worst[lab] = max(worst.get(lab, 0), int(c))
+    return worst
 
 
 def fir_inputs(toggle_ticks, min_safe_hold_ticks: int) -> np.ndarray:
@@ -297,19 +339,27 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
         ticks = manifest["toggle_ticks"]
         dead = int(manifest.get("dead_time_ticks", 0))
         hold_min = int(manifest["min_safe_hold_ticks"])
-        rows = maneuver_inputs(ticks, hold_min, dead)
+        rows, labels = maneuver_inputs(ticks, hold_min, dead, with_labels=True)
         script = script_bytes(rows)
         sized = build_image(tree, manifest, work / "size")
         img = build_image(tree, manifest, work / "toggle", name="measure",
-                          keep=("sg_measure_handler", "sg_measure_isr"))
+                          keep=("sg_measure_handler", "sg_measure_isr", "sg_measure_set_now"))
         runs = {}
-        for kind, harness, probe in (("handler", "sg_measure_handler", "sg_core_tick"),
+        wrap_now = wrap_start_now(ticks, hold_min)
+        for kind, harness, probe in (("handler", "sg_measure_handler", "sg_core_tick_bits"),
                                      ("isr", "sg_measure_isr", "sg_tick_isr")):
-            m = Cm3Machine(img)
-            m.call("sg_app_init", max_instructions=50_000_000)
-            runs[kind] = m.timed_script(harness, probe, script)
+            per_start = []
+            for start in (0, wrap_now):
+                m = Cm3Machine(img)
+                m.call("sg_app_init", max_instructions=50_000_000)
+                m.call("sg_measure_set_now", start)
+                per_start.append(m.timed_script(harness, probe, script))
+            if not np.array_equal(per_start[0][1], per_start[1][1]):
+                raise RuntimeError(f"{probe}: the run across the 2^32 wrap differs from the run from 0")
+            runs[kind] = per_start[0]
+            runs[f"{kind}_wrap"] = per_start[1]
         if not np.array_equal(runs["handler"][1], runs["isr"][1]):
-            raise RuntimeError("the tick ISR and sg_core_tick disagree on the outputs")
+            raise RuntimeError("the tick ISR and sg_core_tick_bits disagree on the outputs")
 
         fir = build_image(tree, manifest, work / "fir", defines=("SG_FIR_COMPARISON=1",), name="fir",
                           keep=("sg_measure_fir_handler", "sg_measure_isr"))
@@ -321,11 +371,16 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
             m.call("sg_app_init", max_instructions=50_000_000)
             runs[kind] = m.timed_script(harness, probe, fscript)
         out = runs["handler"][1]
+        both = {k: np.maximum(runs[k][0], runs[f"{k}_wrap"][0]) for k in ("handler", "isr")}
         return {
             "text_bytes": sized.text_bytes, "data_bytes": sized.data_bytes, "bss_bytes": sized.bss_bytes,
             "fir_image_bytes": {"text": fir.text_bytes, "data": fir.data_bytes, "bss": fir.bss_bytes},
             **{f"{k}_worst": int(v[0].max()) for k, v in runs.items()},
             **{f"{k}_mean": float(v[0].mean()) for k, v in runs.items()},
+            # worst over the run from 0 and the run across the wrap
+            "handler_worst": int(both["handler"].max()), "isr_worst": int(both["isr"].max()),
+            "labels": labels,
+            "wrap_start_now": wrap_now,
             "scenario_ticks": int(len(rows)), "fir_scenario_ticks": int(len(frows)),
             "inputs": rows,
             "outputs": np.column_stack([out & 1, (out >> 1) & 1, (out >> 2) & 1]).astype(np.int8),
@@ -333,6 +388,7 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
             "fir_y": runs["fir_handler"][1].astype(np.int8),
             "fir_run_pin": (runs["fir_isr"][1] & 1).astype(np.int8),
             "counts": {k: v[0] for k, v in runs.items()},
+            "worst_by_phase": worst_by_phase(both["handler"], labels),
         }
     finally:
         if own:

@@ -137,15 +137,23 @@ class SgOutputs(ctypes.Structure):
 class SgCore(ctypes.Structure):
     _fields_ = [("table", ctypes.POINTER(SgTable)), ("dead_time_ticks", ctypes.c_uint32),
                 ("now", ctypes.c_uint32), ("state", ctypes.c_int),
-                ("shaped_maneuver", ctypes.c_bool), ("dir_is_fwd", ctypes.c_bool),
                 ("press_tick", ctypes.c_uint32), ("release_tick", ctypes.c_uint32),
-                ("press_idx", ctypes.c_uint16), ("release_idx", ctypes.c_uint16),
-                ("p_bit", ctypes.c_bool), ("r_bit", ctypes.c_bool),
-                ("release_requested", ctypes.c_bool), ("standstill_tick", ctypes.c_uint32),
-                ("learned_hold_ticks", ctypes.c_uint32), ("maneuvers_learned", ctypes.c_uint16),
-                ("last_hold_ticks", ctypes.c_uint32),
                 ("press_next_tick", ctypes.c_uint32), ("release_next_tick", ctypes.c_uint32),
-                ("learn_pending", ctypes.c_bool)]
+                ("press_at", ctypes.POINTER(ctypes.c_uint32)),
+                ("release_at", ctypes.POINTER(ctypes.c_uint32)),
+                ("held_joy", ctypes.c_uint8), ("dir_out", ctypes.c_uint8),
+                ("shaped_maneuver", ctypes.c_bool), ("earliest_release_tick", ctypes.c_uint32),
+                ("standstill_tick", ctypes.c_uint32),
+                ("learned_hold_ticks", ctypes.c_uint32), ("last_hold_ticks", ctypes.c_uint32),
+                ("maneuvers_learned", ctypes.c_uint16),
+                ("ticks", ctypes.POINTER(ctypes.c_uint32)), ("ticks_end", ctypes.POINTER(ctypes.c_uint32)),
+                ("min_safe_hold_ticks", ctypes.c_uint32), ("first_gap_ticks", ctypes.c_uint32),
+                ("verified_table", ctypes.POINTER(SgTable))]
+
+
+# Packed I/O of sg_core_tick_bits() (SG_IN_* / SG_OUT_* of shaper_core.h).
+SG_IN_JOY_FWD, SG_IN_JOY_REV, SG_IN_SHAPED, SG_IN_SAFETY_OK = 0x01, 0x02, 0x04, 0x08
+SG_OUT_RUN, SG_OUT_DIR_FWD, SG_OUT_DIR_REV = 0x01, 0x02, 0x04
 
 
 SG_STATES = ("SG_IDLE", "SG_DEAD_TIME", "SG_PRESSED", "SG_RELEASING", "SG_LOCKOUT")
@@ -166,12 +174,20 @@ def load_core(lib_path) -> ctypes.CDLL:
     P = ctypes.POINTER
     lib.sg_core_init.argtypes = [P(SgCore), P(SgTable), ctypes.c_uint32]
     lib.sg_core_init.restype = None
+    lib.sg_core_tick_bits.argtypes = [P(SgCore), ctypes.c_uint8]
+    lib.sg_core_tick_bits.restype = ctypes.c_uint8
+    lib.sg_core_output_bits.argtypes = [P(SgCore)]
+    lib.sg_core_output_bits.restype = ctypes.c_uint8
     lib.sg_core_tick.argtypes = [P(SgCore), SgInputs]
     lib.sg_core_tick.restype = SgOutputs
     lib.sg_core_outputs.argtypes = [P(SgCore)]
     lib.sg_core_outputs.restype = SgOutputs
     lib.sg_core_set_table.argtypes = [P(SgCore), P(SgTable)]
     lib.sg_core_set_table.restype = ctypes.c_bool
+    lib.sg_core_verify_table.argtypes = [P(SgCore), P(SgTable)]
+    lib.sg_core_verify_table.restype = ctypes.c_bool
+    lib.sg_table_verify.argtypes = [P(SgTable)]
+    lib.sg_table_verify.restype = ctypes.c_bool
     lib.sg_core_idle.argtypes = [P(SgCore)]
     lib.sg_core_idle.restype = ctypes.c_bool
     lib.sg_core_abort.argtypes = [P(SgCore)]
