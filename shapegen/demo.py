@@ -186,7 +186,12 @@ class Demo:
         summary = self.report.insert_section(0, "Summary")
         summary.paragraph("What each step found (details, tables and figures below). A step marked "
                           "unavailable or failed was not computed; no number stands in for it.")
-        self.report.bullets(summary, summary_lines(self.results, self.out)[1:-1])
+        names = {"1": "modes", "2": "commands", "3": "maneuvers", "4": "firmware", "5": "emulation"}
+        bullets = []
+        for line in summary_lines(self.results, self.out)[1:-1]:
+            step, _, rest = line.partition(" ")
+            bullets.append(f"Step {step}, {' '.join(rest.split()[1:]) if rest.split()[0] == names.get(step) else rest}")
+        self.report.bullets(summary, bullets)
         write_json_atomic(self.path("results.json"), _jsonable(self.results))
         self.report.write(self.path("report.html"))
         return self.results
