@@ -48,8 +48,9 @@ def venv(tmp_path_factory):
     # A copy of the checkout, so the install cannot see (or leave) anything in the working tree.
     src = root / "src"
     import shutil
-    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "*.egg-info", "build", "__pycache__",
-                                                              "demo-out", ".pytest_cache"))
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".git", "*.egg-info", "build", "dist", "__pycache__",
+                                                              "demo-out", "out", ".pytest_cache", ".hypothesis",
+                                                              ".benchmarks", "*.so", "*.o"))
     # A plain `pip install .` (isolated build); without an index to fetch the build backend
     # from, build with the setuptools already installed instead.
     base = [str(py), "-m", "pip", "install", "-q", "--no-deps"]
