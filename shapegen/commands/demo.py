@@ -11,7 +11,10 @@ from ._common import add_standard_options
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "demo", help="the whole job on the default crane (or --config): modes, commands, maneuvers, "
-                     "firmware, emulation, report", description=__doc__.splitlines()[0])
+                     "firmware, emulation, report",
+        description="The whole job on the default Panamax crane (or --config FILE): modes over the "
+                    "envelope, the paper's and shapegen's commands, nonlinear maneuvers, firmware, "
+                    "emulation, and DIR/report.html. Progress on stderr, summary on stdout.")
     p.add_argument("--out", metavar="DIR", default="demo-out",
                    help="output directory (created, or replaced if it holds a previous demo; default demo-out)")
     p.add_argument("--quick", action="store_true",

@@ -12,7 +12,7 @@ from ._common import add_standard_options
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("init", help="write a commented crane or lab-rig configuration file",
-                              description=__doc__.splitlines()[0])
+                              description="Write a commented crane or lab-rig configuration file (TOML).")
     p.add_argument("file", metavar="FILE", help="configuration file to create (TOML)")
     p.add_argument("--rig", choices=sorted(TEMPLATES), default="crane",
                    help="crane: the paper's Panamax crane (default); lab: a relay/DC-motor lab rig")
