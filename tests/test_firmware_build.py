@@ -88,6 +88,18 @@ def test_the_scenario_visits_every_phase_and_the_wrap(measured):
     np.testing.assert_array_equal(r["counts"]["handler"], r["counts"]["handler_wrap"])
 
 
+def test_table_commit_tick_is_o1_and_the_crc_is_checked_in_the_main_loop(measured):
+    """Uploads of 25 and 127 toggles over the bench link of the emulated image: the tick ISR
+    that swaps the table costs the same for both (no CRC in the ISR), the O(n) verification
+    runs in the main loop, and a wrong CRC is refused (measure_commit raises otherwise)."""
+    c = measured["25"][1]["commit"]
+    isr, main = c["commit_isr"], c["commit_main_loop"]
+    assert isr[25] == isr[127]
+    assert c["plain_isr"] < isr[127] < c["plain_isr"] + 100
+    # the bit-wise CRC alone is > 8 instructions per bit: the verification is in the main loop
+    assert main[25] > 8 * 8 * (2 + 4 * 25) and main[127] > main[25]
+
+
 @pytest.mark.parametrize("name", ["5", "25"])
 def test_cortex_m3_code_computes_the_host_and_ideal_command(trees, measured, name):
     man, r = measured[name]

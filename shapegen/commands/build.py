@@ -39,4 +39,11 @@ def run(args) -> int:
                   f"{m['isr_worst']}")
             print(f"FIR handler fir_shaper_tick: worst {m['fir_handler_worst']} instructions/tick "
                   f"(mean {m['fir_handler_mean']:.1f}); whole FIR ISR (pins) worst {m['fir_isr_worst']}")
+            c = m.get("commit")
+            if c:
+                sizes = sorted(c["commit_isr"])
+                print("table commit over the bench link: tick ISR "
+                      + ", ".join(f"{c['commit_isr'][n]} ({n} toggles)" for n in sizes)
+                      + f" vs {c['plain_isr']} on a plain tick; shape + CRC verified in the main loop: "
+                      + ", ".join(f"{c['commit_main_loop'][n]}" for n in sizes) + " instructions")
     return 0 if ok else 1

@@ -323,6 +323,117 @@ def fir_inputs(toggle_ticks, min_safe_hold_ticks: int) -> np.ndarray:
                     dtype=np.int8)
 
 
+UART_RXDATA, UART_RXCOUNT, UART_TXDATA = 0x40006410, 0x40006411, 0x40006413   # cm3/project.h
+PIN_PS_OFFSET = 1                 # CYREG_PRTn_PS = CYREG_PRTn_DR + 1 (cm3/project.h)
+COMMIT_UPLOAD_SIZES = (25, 127)   # toggles of the tables uploaded to measure the commit tick
+
+
+class BenchLinkDriver:
+    """The bench link of an emulated image, driven over the stand-in UART registers: the host
+    side writes a command frame byte by byte (one ``bench_link_poll`` per byte, as the main
+    loop would see it), the replies are collected from the TX data register."""
+
+    def __init__(self, machine: Cm3Machine, manifest: dict):
+        from unicorn import UC_HOOK_MEM_WRITE
+        from ..bench import protocol
+
+        self.m, self.P = machine, protocol
+        self.core = machine.image.symbols["g_core"]
+        self.tx = bytearray()
+        self.decoder = protocol.FrameDecoder()
+        self.seq = 0
+        pins = list((manifest.get("psoc5lp") or {}).get("pins", {}).keys())
+        self.input_ps = {role: PIN_DR_BASE + 16 * i + PIN_PS_OFFSET for i, role in enumerate(pins)}
+        machine.uc.hook_add(UC_HOOK_MEM_WRITE, self._on_tx, begin=UART_TXDATA, end=UART_TXDATA)
+
+    def _on_tx(self, uc, access, address, size, value, _user):
+        self.tx.append(value & 0xFF)
+
+    def set_inputs(self, fwd=0, rev=0, shaped=1, ok=1) -> None:
+        for role, v in (("joy_fwd", fwd), ("joy_rev", rev), ("mode", shaped), ("safety", ok)):
+            self.m.uc.mem_write(self.input_ps[role], bytes([v]))
+
+    def poll(self) -> int:
+        """One pass of the main loop; returns its instruction count."""
+        before = self.m.instructions
+        self.m.call("bench_link_poll", self.core, max_instructions=5_000_000)
+        return self.m.instructions - before
+
+    def tick(self) -> int:
+        """One tick interrupt (the whole ISR); returns its instruction count."""
+        before = self.m.instructions
+        self.m.call("sg_tick_isr", max_instructions=5_000_000)
+        return self.m.instructions - before
+
+    def send(self, op: int, args: bytes = b"") -> int:
+        """Write one command frame; returns the instructions of the poll that parsed its last
+        byte (where the command executes in the main loop)."""
+        frame = self.P.encode_command(self.seq, op, args)
+        self.seq = (self.seq + 1) & self.P.SEQ_MASK
+        last = 0
+        for b in frame:
+            self.m.uc.mem_write(UART_RXDATA, bytes([b]))
+            self.m.uc.mem_write(UART_RXCOUNT, bytes([1]))
+            last = self.poll()
+        return last
+
+    def replies(self) -> list:
+        frames = self.decoder.feed(bytes(self.tx))
+        self.tx.clear()
+        return frames
+
+    def command(self, op: int, args: bytes = b"") -> tuple[bytes, int, int]:
+        """Send, then tick and poll until the reply arrives (a request posted to the ISR
+        takes one tick). Returns (reply payload, main-loop instructions of the command,
+        instructions of the tick ISR that executed its request or 0)."""
+        main = self.send(op, args)
+        isr = 0
+        for _ in range(3):
+            got = [f for f in self.replies() if f.is_response]
+            if got:
+                return got[-1].payload, main, isr
+            isr = self.tick()
+            self.poll()
+        raise RuntimeError(f"the bench link did not answer opcode 0x{op:02X}")
+
+
+def measure_commit(image: Image, manifest: dict, sizes=COMMIT_UPLOAD_SIZES) -> dict:
+    """The table swap, measured: upload tables of ``sizes`` toggles over the bench link and
+    count the instructions of the tick ISR that commits each one (O(1): the shape and CRC
+    are verified in the main loop, whose instructions are reported too), next to an ISR
+    tick without a request. A table with a wrong CRC must be refused and leave the active
+    table in place."""
+    from ..crc import table_crc
+
+    m = Cm3Machine(image)
+    m.call("sg_app_init", max_instructions=50_000_000)
+    link = BenchLinkDriver(m, manifest)
+    link.set_inputs()
+    P = link.P
+    table_ptr = lambda: int.from_bytes(bytes(m.uc.mem_read(link.core, 4)), "little")  # noqa: E731
+    plain = max(link.tick() for _ in range(4))
+    out = {"plain_isr": plain, "commit_isr": {}, "commit_main_loop": {}}
+
+    def upload(ticks, crc):
+        reply, _, _ = link.command(P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), crc))
+        for i in range(0, len(ticks), P.CHUNK_TICKS):
+            link.command(P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS]))
+        return link.command(P.Op.COMMIT)
+
+    for n in sizes:
+        ticks = [5 * i for i in range(n)]
+        before = table_ptr()
+        reply, main_loop, isr = upload(ticks, table_crc(ticks) ^ 0x5A5A)
+        if reply[1] == P.Result.OK or table_ptr() != before:
+            raise RuntimeError("a table with a wrong CRC was committed")
+        reply, main_loop, isr = upload(ticks, table_crc(ticks))
+        if reply[1] != P.Result.OK or table_ptr() == before or isr == 0:
+            raise RuntimeError(f"the commit of a {n}-toggle table failed (result {reply[1]})")
+        out["commit_isr"][n] = isr
+        out["commit_main_loop"][n] = main_loop
+    return out
+
+
 def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
     """Build the toggle and the FIR images, run both over their scenarios, measure.
 
@@ -343,7 +454,8 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
         script = script_bytes(rows)
         sized = build_image(tree, manifest, work / "size")
         img = build_image(tree, manifest, work / "toggle", name="measure",
-                          keep=("sg_measure_handler", "sg_measure_isr", "sg_measure_set_now"))
+                          keep=("sg_measure_handler", "sg_measure_isr", "sg_measure_set_now",
+                                "bench_link_poll"))
         runs = {}
         wrap_now = wrap_start_now(ticks, hold_min)
         for kind, harness, probe in (("handler", "sg_measure_handler", "sg_core_tick_bits"),
@@ -360,6 +472,7 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
             runs[f"{kind}_wrap"] = per_start[1]
         if not np.array_equal(runs["handler"][1], runs["isr"][1]):
             raise RuntimeError("the tick ISR and sg_core_tick_bits disagree on the outputs")
+        commit = measure_commit(img, manifest)
 
         fir = build_image(tree, manifest, work / "fir", defines=("SG_FIR_COMPARISON=1",), name="fir",
                           keep=("sg_measure_fir_handler", "sg_measure_isr"))
@@ -389,6 +502,7 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
             "fir_run_pin": (runs["fir_isr"][1] & 1).astype(np.int8),
             "counts": {k: v[0] for k, v in runs.items()},
             "worst_by_phase": worst_by_phase(both["handler"], labels),
+            "commit": commit,
         }
     finally:
         if own:
