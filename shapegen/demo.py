@@ -46,7 +46,7 @@ from .report import Num, Report, Section
 
 RESULTS_FORMAT = "shapegen.demo/1"
 V_GRID_POINTS = 4001          # dense frequency grid for "worst V in the band"
-QUICK_GRID = 3                # ℓ and R points of the --quick envelope (corners and centre)
+QUICK_GRID = 2                # ℓ and R points of the --quick envelope (its corners)
 QUICK_RUNS = 4                # Monte Carlo runs of the --quick demo (per target)
 
 
