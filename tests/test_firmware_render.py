@@ -188,3 +188,32 @@ def test_failed_render_leaves_an_existing_dir_untouched(tmp_path, reference_dir,
     (out / "keep.txt").write_text("mine")
     r = cli("render", str(reference_dir / T4), "--target", "psoc5lp", "--tick-us", "100000", "--out", str(out))
     assert r.returncode == 2 and sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_s7200_render_keeps_its_manifest_keys_and_shares_the_dead_time(cli, reference_dir, tmp_path):
+    """One configuration, two targets: the S7-200 listing interlocks with the dead time of
+    --dead-time-ms (rounded up to whole ticks, like the PSoC table), and the final manifest
+    keeps the S7-200 renderer's strategies and I/O map."""
+    from shapegen.firmware.render import render_tree
+    from shapegen.shaperdoc import load_shaper
+    out = {}
+    for target in ("s7-200", "psoc5lp"):
+        out[target] = tmp_path / target
+        r = cli("render", reference_dir / T4, "--target", target, "--tick-us", "10000",
+                "--dead-time-ms", "455", "--out", out[target])
+        assert r.returncode == 0, r.stderr
+    s7 = json.loads((out["s7-200"] / "shapegen_project.json").read_text())
+    psoc = json.loads((out["psoc5lp"] / "shapegen_project.json").read_text())
+    assert s7["dead_time_ticks"] == psoc["dead_time_ticks"] == 46          # ceil(455 / 10)
+    assert set(s7["strategies"]) == {"scan", "interrupt"} and s7["default_strategy"] in s7["strategies"]
+    for strategy, name in s7["strategies"].items():
+        text = (out["s7-200"] / name).read_text(encoding="utf-8")
+        assert "MOVW   +46, VW22" in text and "dead time 46 ticks" in text
+    assert s7["io_map"]["joy_fwd"] == "I0.0"
+    assert {"shapegen_project.json", "quantization_report.json", *s7["strategies"].values()} <= set(s7["files"])
+    # an I/O map given with the shaper reaches the listing and the manifest
+    times, amps, meta = load_shaper(reference_dir / T4)
+    man = render_tree(times, amps, {**meta, "io_map": {"joy_fwd": "I1.0", "run": "Q0.5"}}, "s7-200",
+                      10000, tmp_path / "io")
+    assert man["io_map"]["joy_fwd"] == "I1.0" and man["io_map"]["run"] == "Q0.5"
+    assert "I1.0" in (tmp_path / "io" / man["strategies"]["interrupt"]).read_text(encoding="utf-8")

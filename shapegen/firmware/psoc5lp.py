@@ -109,6 +109,14 @@ def timer_period(tick_us: int, opts: PsocOptions) -> int:
     return counts - 1
 
 
+def dead_time_ticks(dead_time_ms: float, tick_us: int) -> int:
+    """The direction-change dead time in whole ticks, rounded up (never shorter than asked).
+    The same for every target of a render (``render_tree`` passes it to the S7-200 too)."""
+    if not (math.isfinite(dead_time_ms) and dead_time_ms >= 0):
+        raise UserError(f"--dead-time-ms: must be a non-negative number, got {dead_time_ms!r}")
+    return int(math.ceil(dead_time_ms * 1e3 / tick_us - 1e-9))
+
+
 def render_context(table: ToggleTable, opts: PsocOptions) -> dict:
     """Everything the templates see (also recorded in the manifest)."""
     ticks = list(table.toggle_ticks)
@@ -116,7 +124,7 @@ def render_context(table: ToggleTable, opts: PsocOptions) -> dict:
     lines = [", ".join(f"{k}u" for k in ticks[i:i + per_line]) for i in range(0, len(ticks), per_line)]
     lines = [ln + ("," if i < len(lines) - 1 else "") for i, ln in enumerate(lines)]
     fir_log2 = max(3, math.ceil(math.log2(ticks[-1] + 1)))
-    dead_ticks = int(math.ceil(opts.dead_time_ms * 1e3 / table.tick_us - 1e-9))
+    dead_ticks = dead_time_ticks(opts.dead_time_ms, table.tick_us)
     return {
         "prov": table.provenance,
         "report": table.report,

@@ -50,17 +50,27 @@ def _dump(obj) -> str:
     return json.dumps(obj, indent=2, allow_nan=False) + "\n"
 
 
+# Keys of the S7-200 renderer's own manifest that the final manifest keeps.
+S7_MANIFEST_KEYS = ("strategies", "default_strategy", "io_map")
+
+
 def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out: Path | str,
                 psoc_options: psoc5lp.PsocOptions | None = None) -> dict:
-    """Quantise the shaper, render ``target`` into ``out`` (all or nothing); returns the manifest."""
+    """Quantise the shaper, render ``target`` into ``out`` (all or nothing); returns the manifest.
+
+    ``psoc_options`` carries the schematic of the PSoC 5LP and the direction-change dead time
+    (``dead_time_ms``), which the S7-200 listing gets too (as ``dead_time_ticks``), so both
+    targets of one configuration interlock alike. ``meta["io_map"]`` (optional) is the S7-200
+    I/O map (signal -> I/Q bit).
+    """
     check_target(target)
     capacity = psoc5lp.table_capacity() if target == "psoc5lp" else None
     table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity)
     out = Path(out)
     try:
         with atomic_directory(out, "--out") as tmp:
+            opts = psoc_options or psoc5lp.PsocOptions()
             if target == "psoc5lp":
-                opts = psoc_options or psoc5lp.PsocOptions()
                 ctx = psoc5lp.render_psoc5lp(tmp, table, opts)
                 extra = {"dead_time_ticks": ctx["dead_time_ticks"],
                          "psoc5lp": {"isr": ctx["isr"], "timer": ctx["timer"],
@@ -71,8 +81,12 @@ def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out:
                                      "pins": ctx["pins"]}}
             else:
                 from .s7200 import render_s7200  # the S7-200 listing (its own module)
-                render_s7200(tmp, list(table.toggle_ticks), table.tick_us, dict(table.provenance))
-                extra = {}
+                dead = psoc5lp.dead_time_ticks(opts.dead_time_ms, table.tick_us)
+                prov = {**table.provenance, "min_safe_hold_ticks": table.min_safe_hold_ticks,
+                        "dead_time_ticks": dead, "io_map": (meta or {}).get("io_map")}
+                render_s7200(tmp, list(table.toggle_ticks), table.tick_us, prov)
+                s7 = json.loads((tmp / MANIFEST).read_text(encoding="utf-8"))
+                extra = {"dead_time_ticks": dead, **{k: s7[k] for k in S7_MANIFEST_KEYS if k in s7}}
             files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
             manifest = _manifest(target, table, {**extra, "files": sorted(set(files) | {MANIFEST, REPORT})})
             (tmp / REPORT).write_text(_dump(table.report), encoding="utf-8")
