@@ -205,3 +205,35 @@ def test_repeatable_options_are_replaced_not_appended(tmp_path):
     argv = ["sweep", "--config", str(f)]
     args = C.apply_config(parser, argv, parser.parse_args(argv))
     assert [float(x) for x in args.length.split(",")] == [10, 15, 20, 25, 30]
+
+
+def _args(tmp_path, *argv, text: str | None = None):
+    from shapegen.cli import build_parser
+    f = tmp_path / "c.toml"
+    f.write_text(C.template_text("crane") if text is None else text)
+    parser = build_parser()
+    argv = [argv[0], "--config", str(f), *argv[1:]]
+    return C.apply_config(parser, argv, parser.parse_args(argv))
+
+
+def test_emulate_takes_the_machine_and_its_disturbances_from_the_file(tmp_path):
+    shaper = str(_shared_reference() / "table_4_convolved_command.csv")
+    a = _args(tmp_path, "emulate", shaper)
+    # the joystick is held distance / speed = 16 m / 2 m/s; the crane plant at its nominal point
+    assert float(a.hold) == 8.0 and a.plant == "crane"
+    assert (float(a.length), float(a.offset)) == (30.0, 1.5)
+    assert float(a.jitter_us) == 50.0 and float(a.min_interval_ms) == 80.0
+    assert (float(a.relay_operate_ms), float(a.relay_release_ms)) == (10.0, 5.0)
+    assert a.scan_ms.replace(" ", "") in ("8:12", "8.0:12.0") and a.s7_timing == "interrupt"
+    a = _args(tmp_path, "emulate", shaper, "--plant", "none", "--jitter-us", "0")
+    assert a.plant == "none" and float(a.jitter_us) == 0.0
+
+
+def test_render_takes_the_schematic_and_pins_from_the_file(tmp_path):
+    text = C.template_text("crane").replace('run_output = "Pin_Run"', 'run_output = "Pin_Drive"')
+    text = text.replace("timer_width_bits = 16", "timer_width_bits = 24")
+    a = _args(tmp_path, "render", "x.csv", "--target", "psoc5lp", "--out", "o", text=text)
+    assert a.timer_width == 24 and dict(a.pin)["run"] == "Pin_Drive"
+    assert int(a.tick_us) == 1000 and float(a.dead_time_ms) == 200.0
+    a = _args(tmp_path, "render", "x.csv", "--target", "psoc5lp", "--out", "o", "--pin", "run=Pin_X", text=text)
+    assert a.pin == [("run", "Pin_X")]   # the typed list replaces the file's
