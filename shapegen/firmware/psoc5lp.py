@@ -158,42 +158,6 @@ def render_template(rel: str, context: dict, root: Path | None = None) -> str:
     return _environment(root).get_template(rel).render(**context)
 
 
-# Stand-ins for the bench link's files, used only while they are not in the template tree
-# (the bench link is developed in parallel; its real files replace these as they land).
-_FALLBACK_BENCH_C = """\
-/* bench_link.c - STAND-IN (the bench link is not in this shapegen installation): no link. */
-#include "bench_link.h"
-
-void bench_link_init(sg_core_t *core) { (void)core; }
-void bench_link_poll(sg_core_t *core) { (void)core; }
-sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical) { (void)core; return physical; }
-void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out) { (void)core; (void)out; }
-uint16_t bench_link_frame_errors(void) { return 0u; }
-uint8_t bench_link_flags(void) { return 0u; }
-"""
-_FALLBACK_BENCH_H = """\
-/* bench_link.h - STAND-IN (the bench link is not in this shapegen installation). */
-#ifndef BENCH_LINK_H
-#define BENCH_LINK_H
-#include <stdint.h>
-#include <stdbool.h>
-#include "shaper_core.h"
-void bench_link_init(sg_core_t *core);
-void bench_link_poll(sg_core_t *core);
-sg_inputs_t bench_link_tick_inputs(sg_core_t *core, sg_inputs_t physical);
-void bench_link_tick_outputs(const sg_core_t *core, sg_outputs_t out);
-uint16_t bench_link_frame_errors(void);
-uint8_t bench_link_flags(void);
-#endif
-"""
-_FALLBACK_HOST_UART_H = """\
-/* host_uart.h - STAND-IN (the bench link's host UART is not in this installation). */
-#ifndef HOST_UART_H
-#define HOST_UART_H
-#endif
-"""
-
-
 def render_psoc5lp(out_dir: Path, table: ToggleTable, opts: PsocOptions) -> dict:
     """Write the PSoC 5LP tree into the (empty, existing) ``out_dir``; returns the context."""
     opts.validate()
@@ -215,11 +179,5 @@ def render_psoc5lp(out_dir: Path, table: ToggleTable, opts: PsocOptions) -> dict
         else:
             shutil.copyfile(src, dst)
         written.append(dst.relative_to(out_dir).as_posix())
-    for rel, text in (("bench_link.h", _FALLBACK_BENCH_H), ("bench_link.c", _FALLBACK_BENCH_C),
-                      ("host/host_uart.h", _FALLBACK_HOST_UART_H)):
-        if not (out_dir / rel).exists():
-            (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
-            (out_dir / rel).write_text(text, encoding="utf-8")
-            written.append(rel)
     context["files"] = sorted(written)
     return context
