@@ -627,6 +627,7 @@ class Demo:
         opts.validate()
         out: dict = {"tick_us": tick_us, "trees": {}, "builds": {}}
         rows = []
+        ignored: set[str] = set()
         for name, (t, a, label) in self.commands.items():
             for target in ("psoc5lp", "s7-200"):
                 rel = f"firmware/{name}/{target}"
@@ -643,6 +644,13 @@ class Demo:
                     "v_max_quantised": q.get("v_max_quantised") if q else None}
                 self.results["files"].append(rel + "/")
                 rows.append((name, target, rel, manifest))
+                if target == "s7-200":
+                    used = (_read_json(dest / "shapegen_project.json") or {}).get("io_map")
+                    out["trees"][f"{name}/{target}"]["io_map"] = used
+                    if used != cfg.s7_io_map():
+                        ignored.add(f"the S7-200 listing uses the I/O map {used}, not the configured "
+                                    f"{cfg.s7_io_map()} ([io_s7200]): the renderer does not take an I/O "
+                                    f"map yet")
         table = []
         for name, target, rel, m in rows:
             p = f"/steps/firmware/trees/{name}~1{target}"
@@ -658,6 +666,9 @@ class Demo:
         s.table(["command", "target", "directory", "toggles", "CRC", "min safe hold (ticks)",
                  "V max after quantisation", "files"], table, caption="Rendered firmware trees",
                 table_id="firmware-trees")
+        for msg in sorted(ignored):
+            s.unavailable("Part of the configuration", msg)
+        out["configuration_not_applied"] = sorted(ignored)
 
         # Build the PSoC trees (host + Cortex-M3) and measure the tick ISR against an FIR.
         try:
