@@ -451,7 +451,7 @@ def load_config(path: str | Path) -> Config:
     """Read and validate a configuration file (UserError naming the file on any problem)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is not TOML
     except FileNotFoundError:
         raise UserError(f"--config: file {path} not found") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -148,6 +148,13 @@ def test_line_numbers_survive_multiline_arrays_and_dotted_tables(tmp_path):
     assert "bad.toml:10: [drive] relay_operate_ms" in _error(tmp_path, fixed)
 
 
+def test_windows_line_ends_and_bom_are_read_with_correct_lines(tmp_path):
+    p = tmp_path / "win.toml"
+    p.write_bytes(b"\xef\xbb\xbf# rig\r\n[payload]\r\ncontainer_mass_kg = 1000.0\r\nfoo_m = 1\r\n")
+    with pytest.raises(UserError, match=r"win.toml:4: \[payload\] foo_m: unknown key"):
+        C.load_config(p)
+
+
 def test_invalid_toml_and_missing_file(tmp_path):
     assert "not valid TOML" in _error(tmp_path, "[payload\ncontainer_mass_kg = 1\n")
     with pytest.raises(UserError, match="not found"):
