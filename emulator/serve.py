@@ -11,10 +11,12 @@ reset").
 The first line on stdout is ``PORT <path>``; ``shapegen bench --port <path> ...`` (or any
 serial terminal) then talks to it exactly as to hardware. It runs until interrupted.
 
-After every maneuver the output edges go, if the emulator's relay and lab-rig models are
-available (:mod:`emulator.relay`, :mod:`emulator.plant_lab`), through the relay stage and
-the rig in a worker process, and one line on stderr reports relay operations and the
-residual swing: the same C, the same plant as ``shapegen emulate``.
+After every maneuver the output edges go, if the emulator's models are available, through
+the relay stage (:mod:`emulator.relay`) and the plant that ``--plant`` names (``lab``:
+:mod:`emulator.plant_lab`, ``crane``: :mod:`emulator.plant_crane`, built from the same options
+as ``shapegen emulate``; ``none``: relays only) in a worker process, and one line on stderr
+reports relay operations and the residual swing: the same C, the same plant as
+``shapegen emulate``. ``python -m emulator.serve`` attaches the lab rig by default.
 """
 
 from __future__ import annotations
@@ -98,12 +100,7 @@ class _PlantMonitor:
         except ImportError:
             return
         from concurrent.futures import ProcessPoolExecutor
-        prm = prm_mod.load_params(getattr(args, "params", None))
-        operate = _ms_option(args, "relay_operate_ms")
-        release = _ms_option(args, "relay_release_ms")
-        self.models = {"run": prm_mod.relay_model(prm, "run", operate, release),
-                       "dir": prm_mod.relay_model(prm, "direction", operate, release),
-                       "rig": prm_mod.lab_rig(prm)}
+        self.models = _plant_models(args, prm_mod)
         import multiprocessing
         # spawn: the worker must not inherit the pty or the loaded firmware (fork would);
         # it ignores SIGINT, so Ctrl-C in a terminal stops the server cleanly.
@@ -163,11 +160,38 @@ def _ms_option(args, name: str) -> float | None:
     return v * 1e-3
 
 
+def _plant_models(args, prm_mod) -> dict:
+    """Relay and plant models for the worker, from the options ``shapegen emulate`` takes.
+
+    Through ``shapegen emulate --serve`` every emulate option is present and is validated by
+    the emulate command itself (so ``--plant crane --length 30 --offset 1.5 --speed 2`` means
+    what it means for ``shapegen emulate``); ``python -m emulator.serve`` has none of the
+    plant options and gets the lab rig of the parameter file.
+    """
+    if hasattr(args, "plant") and hasattr(args, "hold"):
+        from shapegen.commands.emulate import build
+        kw = build(args)["setup_kw"]
+        return {"run": kw["relay_run"], "dir": kw["relay_dir"], "plant": kw["plant"],
+                "crane": kw["crane"], "drive": kw["drive"], "rig": kw["lab"],
+                "window_s": kw["window_s"], "max_step_s": kw["max_step_s"]}
+    prm = prm_mod.load_params(getattr(args, "params", None))
+    operate = _ms_option(args, "relay_operate_ms")
+    release = _ms_option(args, "relay_release_ms")
+    return {"run": prm_mod.relay_model(prm, "run", operate, release),
+            "dir": prm_mod.relay_model(prm, "direction", operate, release),
+            "plant": getattr(args, "plant", None) or "lab", "rig": prm_mod.lab_rig(prm),
+            "window_s": float(prm["residual"]["window_s"])}
+
+
 def _evaluate(edges, tick_s: float, models: dict) -> str:
-    """Worker: controller edges -> relay contacts (with the interlock) -> lab rig; one line."""
+    """Worker: controller edges -> relay contacts (with the interlock) -> plant; one line.
+
+    The residual window starts when the drive has settled after the last contact edge, as in
+    :func:`emulator.run.attach_plant`, so the figure is the one ``shapegen emulate`` reports.
+    """
     import numpy as np
 
-    from . import plant_lab, relay
+    from . import relay
     t = np.array([e[0] for e in edges], float) * tick_s
     bits = np.array([e[1] for e in edges], int)
     names = ("run", "dir_fwd", "dir_rev")
@@ -176,12 +200,28 @@ def _evaluate(edges, tick_s: float, models: dict) -> str:
     traces = relay.simulate_relays(commands, relays, np.random.default_rng(0),
                                    interlock=("dir_fwd", "dir_rev"))
     times, levels = relay.drive_level(traces)
-    t_end = float(t[-1]) + 10.0
-    resp = plant_lab.simulate_rig(models["rig"], times, levels, t_end)
     ops = sum(tr.operations for tr in traces.values())
-    return (f"{len(edges)} output edges over {t[-1]:.3f} s; relay operations {ops}; lab rig "
-            f"residual swing {resp.residual_pp_m(float(t[-1])) * 1e3:.1f} mm p-p over the 10 s after "
-            f"standstill")
+    head = f"{len(edges)} output edges over {t[-1]:.3f} s; relay operations {ops}"
+    plant, window = models["plant"], models["window_s"]
+    last = float(times[-1]) if len(times) else float(t[-1])
+    if plant == "crane":
+        from . import plant_crane
+        drive = models["drive"]
+        t_stop = last + drive.settle_s()
+        profile = drive.profile(times, levels, t_stop + window)
+        batch = plant_crane.integrate_payload(models["crane"], [profile], models["max_step_s"])
+        pp_m = float(batch.residual_pp_m(np.array([t_stop]))[0])
+        return f"{head}; crane residual sway {pp_m:.3f} m p-p over the {window:g} s after standstill"
+    if plant == "lab":
+        from . import plant_lab
+        rig = models["rig"]
+        settle = (10.0 * rig.mechanical_time_constant_s
+                  + 10.0 * rig.armature_inductance_h / rig.armature_resistance_ohm)
+        t_stop = last + settle
+        resp = plant_lab.simulate_rig(rig, times, levels, t_stop + window)
+        return (f"{head}; lab rig residual swing {resp.residual_pp_m(t_stop) * 1e3:.1f} mm p-p "
+                f"over the {window:g} s after standstill")
+    return head
 
 
 def serve(args) -> int:
@@ -292,6 +332,8 @@ def main(argv=None) -> int:
     p.add_argument("--tick-us", type=int, default=1000)
     p.add_argument("--baud", type=int, default=115200)
     p.add_argument("--eeprom", metavar="FILE", help="file backing the EEPROM")
+    p.add_argument("--plant", default="lab", choices=("none", "lab"),
+                   help="model after each maneuver (default lab; crane: shapegen emulate --serve)")
     args = p.parse_args(argv)
     try:
         return serve(args)
