@@ -355,7 +355,7 @@ class Demo:
             self.bands_hz = [list(b) for b in cfg["shaper.bands_hz"]]
         if not self.bands_hz:
             raise StepUnavailable("no design bands: bands_hz = [] and step 1 did not produce any")
-        residual_vibration, worst_in_band = _need("sensitivity", "residual_vibration", "worst_in_band")
+        worst_in_band = _need("sensitivity", "worst_in_band")
         shaper_document, save_shaper, is_um = _need("shaperdoc", "shaper_document", "save_shaper",
                                                     "is_unity_magnitude")
         quantize_to_ticks, min_safe_hold, hold_is_safe = _need("ticks", "quantize_to_ticks", "min_safe_hold",
@@ -886,17 +886,10 @@ def _maneuver_task(params, times, amps, distance_m, speed_m_s, settle_s) -> floa
     return maneuver_residual(params, times, amps, distance_m, speed_m_s, settle_s)
 
 
-def _bands(rows: list[dict]) -> dict:
-    return {k: [min(r[k] for r in rows), max(r[k] for r in rows)] for k in ("f1_hz", "f2_hz")}
-
-
-def _as_pair(x):
-    """A shaper as (times, amps): accepts a tuple or anything with .times_s/.amplitudes."""
-    if isinstance(x, tuple) and len(x) >= 2:
-        return np.asarray(x[0], float), np.asarray(x[1], float)
-    if isinstance(x, dict) and "impulses" in x:
-        return (np.array([i["time_s"] for i in x["impulses"]]), np.array([i["amplitude"] for i in x["impulses"]]))
-    return np.asarray(x.times_s, float), np.asarray(x.amplitudes, float)
+def _as_pair(shaper) -> tuple[np.ndarray, np.ndarray]:
+    """A shaper ``(times_s, amplitudes)`` as float arrays."""
+    t, a = shaper[0], shaper[1]
+    return np.asarray(t, float), np.asarray(a, float)
 
 
 def _normal_permissions(root: Path) -> None:
