@@ -235,6 +235,7 @@ def _bad_cases():
         ("design --shaper um-ei --freq 0.5 --out nodir/o.json", "--out"),
         ("convolve garbage.csv " + t4 + " --out o.json", "garbage.csv"),
         ("simulate missing.json --length 30 --offset 1.5", "missing.json"),
+        ("simulate sum2.json --length 30 --offset 1.5", "sum2.json"),   # amplitudes sum to 2
         ("render " + t4 + " --target foo --out outdir", "--target"),
         ("render garbage.csv --target psoc5lp --out outdir", "garbage.csv"),
         ("render " + t4 + " --target psoc5lp --tick-us 100000 --out outdir", "--tick-us"),
@@ -252,6 +253,8 @@ def _bad_cases():
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path, argv, names):
     (tmp_path / "garbage.csv").write_text("amplitude,time_s\n1,0\nx,y\n")
     (tmp_path / "plain_dir").mkdir()
+    (tmp_path / "sum2.json").write_text(json.dumps({"format": "shapegen.shaper/1", "impulses": [
+        {"time_s": 0.0, "amplitude": 1.0}, {"time_s": 1.0, "amplitude": 1.0}]}))
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     p = sg(*argv.split(" "), cwd=tmp_path)
     after = sorted(p_.relative_to(tmp_path) for p_ in tmp_path.rglob("*"))

@@ -3,6 +3,7 @@ on the nonlinear multibody model, unshaped and shaped."""
 
 from __future__ import annotations
 
+from ..errors import UserError
 from ._common import add_crane_options, add_standard_options, positive_float
 from .sweep import grid_from_args
 
@@ -38,6 +39,13 @@ def run(args) -> int:
     if args.shaper:
         from ..shaperdoc import load_shaper
         times, amps, _meta = load_shaper(args.shaper, "SHAPER")
+        # A shaper must leave the commanded speed unchanged (sum of amplitudes 1, the
+        # constraint of every shaper in the paper); otherwise the "shaped" maneuver travels
+        # another distance at another speed and its residual is no comparison at all.
+        total = float(sum(amps))
+        if abs(total - 1.0) > 1e-6:
+            raise UserError(f"SHAPER {args.shaper}: the amplitudes sum to {total:g}, not 1 "
+                            f"(the shaped command would not reach the commanded speed)")
     rows = simulate_sweep(base, lengths, offsets, times, amps, distance, speed, hold,
                           workers=args.workers, progress=True)
     if args.csv:
