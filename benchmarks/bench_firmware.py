@@ -70,6 +70,7 @@ def main() -> None:
                          "bss_bytes": m["bss_bytes"], "fir_bss_bytes": m["fir_image_bytes"]["bss"],
                          **{k: m[k] for k in ("handler_worst", "handler_mean", "isr_worst", "isr_mean",
                                               "fir_handler_worst", "fir_handler_mean", "fir_isr_worst")},
+                         "worst_by_phase": m["worst_by_phase"], "commit": m["commit"],
                          "scenario_ticks": m["scenario_ticks"], "render_s": t_render,
                          "host_build_s": t_host, "measure_s": t_measure})
             r = rows[-1]
@@ -80,6 +81,13 @@ def main() -> None:
                   flush=True)
     t4 = rows[0]
     print()
+    print("toggle handler sg_core_tick_bits, worst instructions per phase of the scenario "
+          "(Table 4; identical for every table):")
+    for phase, worst in t4["worst_by_phase"].items():
+        print(f"  {phase:50s} {worst:3d}")
+    c = t4["commit"]
+    print(f"table commit over the bench link: tick ISR {c['commit_isr']} (per uploaded size; a "
+          f"plain tick {c['plain_isr']}), shape + CRC in the main loop {c['commit_main_loop']}")
     print(f"at {CPU_HZ / 1e6:.0f} MHz and 1 instruction/cycle, a 1 ms tick: toggle ISR worst "
           f"{100 * t4['isr_worst'] / (CPU_HZ * 1e-3):.3f} % of the CPU, FIR ISR worst "
           f"{100 * t4['fir_isr_worst'] / (CPU_HZ * 1e-3):.3f} % (Table 4)")
@@ -93,7 +101,7 @@ def main() -> None:
         n = np.array([r["toggles"] for r in rows])
         order = np.argsort(n)
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        for key, lab, mk in (("handler_worst", "toggle core sg_core_tick (worst)", "o-"),
+        for key, lab, mk in (("handler_worst", "toggle core sg_core_tick_bits (worst)", "o-"),
                              ("fir_handler_worst", "FIR convolution fir_shaper_tick (worst)", "s-"),
                              ("isr_worst", "toggle tick ISR incl. pins + bench link (worst)", "o--"),
                              ("fir_isr_worst", "FIR tick ISR incl. pins (worst)", "s--")):
