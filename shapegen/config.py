@@ -37,7 +37,7 @@ else:  # pragma: no cover - Python 3.10
 
 TEMPLATES = {"crane": "crane.toml", "lab": "lab.toml"}
 
-SHAPER_KINDS = ("band", "convolved", "um-zv", "um-zvd", "um-ei", "um-2ei", "zv", "zvd", "ei")
+SHAPER_KINDS = ("band", "convolved", "um-zv", "um-zvd", "um-ei", "um-2ei", "zv", "zvd", "ei", "2ei")
 TARGETS = ("psoc5lp", "s7-200")
 S7_TIMINGS = ("scan", "interrupt")
 RIG_KINDS = ("crane", "lab")

@@ -628,7 +628,14 @@ class Demo:
         out: dict = {"tick_us": tick_us, "trees": {}, "builds": {}}
         rows = []
         ignored: set[str] = set()
-        for name, (t, a, label) in self.commands.items():
+        from .shaperdoc import is_unity_magnitude
+        for name, (t, a, label) in list(self.commands.items()):
+            if not is_unity_magnitude(a):
+                # A positive shaper's command has intermediate levels: a relay cannot switch it.
+                s.unavailable(f"Firmware for {label}", "it is not a unity-magnitude (0/1) command; "
+                              "the generated controllers switch the drive on and off only")
+                del self.commands[name]
+                continue
             for target in ("psoc5lp", "s7-200"):
                 rel = f"firmware/{name}/{target}"
                 meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": self.bands_hz,
