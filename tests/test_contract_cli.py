@@ -245,6 +245,9 @@ def _bad_cases():
         ("emulate --firmware plain_dir", "--firmware"),
         ("build plain_dir", "DIR"),
         ("bench --port /dev/nonexistent-shapegen identify", "--port"),
+        # every subcommand takes --config; an unknown key is named with the file's line
+        ("bench --port /dev/nonexistent-shapegen identify --config badkey.toml", "badkey.toml:"),
+        ("modes --length 20 --offset 2 --config badkey.toml", "badkey.toml:"),
     ]
 
 
@@ -253,6 +256,7 @@ def _bad_cases():
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path, argv, names):
     (tmp_path / "garbage.csv").write_text("amplitude,time_s\n1,0\nx,y\n")
     (tmp_path / "plain_dir").mkdir()
+    (tmp_path / "badkey.toml").write_text("[payload]\ncontainer_mass_kgs = 22000\n")
     (tmp_path / "sum2.json").write_text(json.dumps({"format": "shapegen.shaper/1", "impulses": [
         {"time_s": 0.0, "amplitude": 1.0}, {"time_s": 1.0, "amplitude": 1.0}]}))
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))

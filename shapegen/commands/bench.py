@@ -35,9 +35,12 @@ def register(subparsers) -> None:
 
     def action(name, help_):
         a = actions.add_parser(name, help=help_)
-        # --json is accepted after the action too (shapegen bench --port P status --json).
+        # --json and --config are accepted after the action too (shapegen bench --port P
+        # status --json): every subcommand takes them, wherever a script puts them.
         a.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
                        help="machine-readable result on stdout")
+        a.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
+                       help="crane/rig TOML file (options override it)")
         return a
 
     action("identify", "protocol and firmware version, tick, table capacity, active table")
