@@ -169,3 +169,16 @@ def test_report_renders_in_headless_chromium(quick_demo, tmp_path):
     import matplotlib.image as mpimg
     px = mpimg.imread(shot)[..., :3]
     assert (px.mean(axis=2) < 0.9).mean() > 0.05      # text, tables and figures, not a white page
+
+
+def test_human_summary_quotes_the_results(quick_demo):
+    from shapegen.demo import summary_lines
+    out, results, _ = quick_demo
+    lines = summary_lines(results, out)
+    assert lines[0].endswith("report.html")
+    assert [ln.split()[0] for ln in lines[1:]] == sorted(ln.split()[0] for ln in lines[1:])  # steps 1..6 in order
+    text = "\n".join(lines)
+    paper = results["steps"]["shapers"]["commands"]["paper"]
+    assert f"{paper['toggles']:3d} toggles, {paper['duration_s']:.3f} s" in text
+    b = results["steps"]["modes"]["multibody"]["bands"]
+    assert f"f1 {b['f1_hz'][0]:.4f}-{b['f1_hz'][1]:.4f} Hz" in text
