@@ -226,6 +226,9 @@ def _bad_cases():
         ("modes --length 20 --offset 2 --container-mass -1", "--container-mass"),
         ("sweep --length , --offset 2", "--length"),
         ("sweep --length 10,-5 --offset 2", "--length"),
+        # the second output cannot be written: the first must not be left behind
+        ("sweep --length 10 --offset 2 --csv c.csv --plot plain_dir", "--plot"),
+        ("simulate --length 10 --offset 2 --csv c.csv --plot plain_dir", "--plot"),
         ("design --shaper um-ei --freq 0 --out o.json", "--freq"),
         ("design --shaper um-ei --freq nan --out o.json", "--freq"),
         ("design --shaper um-ei --freq 0.5 --damping 1 --out o.json", "--damping"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..errors import UserError
 from ._common import add_crane_options, add_standard_options, positive_float
-from .sweep import grid_from_args
+from .sweep import check_output_files, grid_from_args
 
 COLUMNS = ("length_m", "offset_m", "unshaped_pp_m", "shaped_pp_m", "reduction_pct")
 
@@ -35,6 +35,7 @@ def run(args) -> int:
     distance = positive_float("--distance", args.distance)
     speed = positive_float("--speed", args.speed)
     hold = positive_float("--hold", args.hold)
+    check_output_files(args)
     times = amps = None
     if args.shaper:
         from ..shaperdoc import load_shaper

@@ -37,9 +37,36 @@ def grid_from_args(args):
     return base, lengths, offsets
 
 
+def check_output_files(args, options=("csv", "plot")) -> None:
+    """Fail before any work if an output file cannot be written (and so never leave the first
+    of two outputs behind when the second fails): a directory in the way, a missing or
+    unwritable parent (probed by creating and removing a temporary file there, which also
+    catches pseudo file systems such as /proc that refuse new files)."""
+    import os
+    import tempfile
+    from pathlib import Path
+    for name in options:
+        value = getattr(args, name, None)
+        if not value:
+            continue
+        option, path = f"--{name}", Path(value)
+        if path.is_dir():
+            raise UserError(f"{option}: {path} is a directory")
+        parent = path.resolve().parent
+        if not parent.is_dir():
+            raise UserError(f"{option}: directory {parent} does not exist")
+        try:
+            fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", dir=parent)
+        except OSError as exc:
+            raise UserError(f"{option}: cannot write in {parent} ({exc.strerror})") from None
+        os.close(fd)
+        os.unlink(probe)
+
+
 def run(args) -> int:
     from ..envelope import frequency_sweep
     base, lengths, offsets = grid_from_args(args)
+    check_output_files(args)
     # Progress of the pooled multibody work goes to stderr (stdout stays one JSON document).
     sw = frequency_sweep(base, lengths, offsets, args.method, workers=args.workers, progress=True)
     rows = sw.rows()
