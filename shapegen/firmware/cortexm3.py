@@ -4,9 +4,11 @@ execute its tick handlers in an emulated Cortex-M3 (unicorn) to count instructio
 
 The tree's PSoC Creator API calls are bound to a stand-in (firmware_templates/psoc5lp/cm3)
 whose pin functions do what the generated PSoC code does on memory-mapped port registers,
-so the measured tick handler is the firmware's own ISR: input pins in, sg_core_tick(),
-output pins out, bench-link hooks included. Each tick the harness writes the input pins'
-PS registers, calls the ISR as a function and reads the output pins' DR registers back.
+so the measured ISR is the firmware's own: input pins in, sg_core_tick_bits(), output pins
+out, bench-link hooks included. Each tick the harness writes the input pins' PS registers,
+calls the ISR as a function and reads the output pins' DR registers back; a second harness
+calls the tick handler sg_core_tick_bits() alone. The table commit is measured by driving
+the bench link through the stand-in UART registers (:func:`measure_commit`).
 
 Instruction counting uses unicorn's basic-block hook: every block executed adds its number
 of Thumb-2 instructions (16- or 32-bit, told apart by the first halfword's top five bits).
@@ -438,11 +440,15 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
     """Build the toggle and the FIR images, run both over their scenarios, measure.
 
     Two numbers per implementation, each the worst case over every tick of the scenario:
-    the *handler* (``sg_core_tick(&g_core, in)`` / ``fir_shaper_tick(&g_fir, u)``: the
+    the *handler* (``sg_core_tick_bits(&g_core, in)`` / ``fir_shaper_tick(&g_fir, u)``: the
     per-tick computation of the command, which is what the two implementations differ in)
     and the whole *ISR* (``sg_tick_isr`` / ``sg_fir_tick_isr``: timer status, pin reads
     through the component API, the handler, pin writes, bench-link hooks). Handler and ISR
     run on separate machines over the same script; their outputs must agree tick for tick.
+    The toggle scenario runs twice, from ``now = 0`` and across the 2^32 wrap
+    (:func:`wrap_start_now`); the worst cases cover both, and the outputs must agree. The
+    result also holds the worst count of every phase and the commit tick
+    (:func:`measure_commit`).
     """
     own = work is None
     work = Path(work or tempfile.mkdtemp(prefix="shapegen-cm3-"))
