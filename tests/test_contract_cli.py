@@ -21,6 +21,7 @@ min-max definition of the sweep's bands.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -49,9 +50,14 @@ UM_EI_HIGH = REF / "um_ei_high_0.5070hz.csv"
 SHAPER_KEYS = {"format", "impulses", "duration_s", "unity_magnitude", "min_interval_s"}
 
 
+ROOT = Path(__file__).resolve().parents[1]
+# The checkout under test, whatever cwd and whatever else is installed.
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def sg(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "shapegen", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, timeout=timeout)
+                          text=True, cwd=cwd, timeout=timeout, env=ENV)
 
 
 def sg_json(*args, cwd=None):
@@ -239,6 +245,8 @@ def _bad_cases():
         ("convolve garbage.csv " + t4 + " --out o.json", "garbage.csv"),
         ("simulate missing.json --length 30 --offset 1.5", "missing.json"),
         ("simulate sum2.json --length 30 --offset 1.5", "sum2.json"),   # amplitudes sum to 2
+        # a 0.5 s press with Table 4 (safe hold 7.8 s) would drive the trolley backwards
+        ("simulate " + t4 + " --length 30 --offset 1.5 --distance 1", "--distance"),
         ("render " + t4 + " --target foo --out outdir", "--target"),
         ("render garbage.csv --target psoc5lp --out outdir", "garbage.csv"),
         ("render " + t4 + " --target psoc5lp --tick-us 100000 --out outdir", "--tick-us"),

@@ -9,10 +9,12 @@ reports, an independent run of the same C, relay and crane models without the pt
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -21,9 +23,13 @@ from shapegen.firmware.hostbuild import have_host_compiler
 pytestmark = pytest.mark.skipif(not have_host_compiler(), reason="needs a host C compiler")
 
 
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+
+
 def sg(*args, timeout=120):
     return subprocess.run([sys.executable, "-m", "shapegen", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, env=ENV)
 
 
 def test_serve_plant_crane_reports_the_emulate_figure(tmp_path):
@@ -33,7 +39,7 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path):
     env_err = open(tmp_path / "serve.err", "w")
     srv = subprocess.Popen([sys.executable, "-m", "shapegen", "emulate", str(shaper), "--serve",
                             "--target", "psoc5lp", *map(str, crane)],
-                           stdout=subprocess.PIPE, stderr=env_err, text=True)
+                           stdout=subprocess.PIPE, stderr=env_err, text=True, env=ENV)
     try:
         line = srv.stdout.readline()
         assert line.startswith("PORT "), line

@@ -29,6 +29,23 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _check_hold(times, amps, hold_s: float) -> None:
+    """A unity-magnitude press and release overlap into reverse motion for some short holds
+    (s(t) − s(t − T0) reaches −1: the trolley would be driven backwards at full speed). No
+    ON/OFF controller executes that (the generated firmware defers the release), so the
+    maneuver the figure would describe does not exist: refuse it, as ``design --hold`` does."""
+    import numpy as np
+
+    from ..ticks import hold_is_safe, min_safe_hold
+    a = np.asarray(amps, float)
+    alternating = np.allclose(a, np.where(np.arange(a.size) % 2 == 0, 1.0, -1.0))
+    if alternating and not hold_is_safe(times, hold_s):
+        raise UserError(f"--distance/--speed: the joystick is held {hold_s:.3f} s, and with this "
+                        f"unity-magnitude SHAPER the press and release transitions overlap into "
+                        f"reverse motion; every hold of at least {min_safe_hold(times):.3f} s "
+                        f"is safe (--distance ≥ {min_safe_hold(times):.3f} s × --speed)")
+
+
 def run(args) -> int:
     from ..envelope import simulate_sweep
     base, lengths, offsets = grid_from_args(args)
@@ -47,6 +64,7 @@ def run(args) -> int:
         if abs(total - 1.0) > 1e-6:
             raise UserError(f"SHAPER {args.shaper}: the amplitudes sum to {total:g}, not 1 "
                             f"(the shaped command would not reach the commanded speed)")
+        _check_hold(times, amps, distance / speed)
     rows = simulate_sweep(base, lengths, offsets, times, amps, distance, speed, hold,
                           workers=args.workers, progress=True)
     if args.csv:
