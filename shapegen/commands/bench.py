@@ -218,7 +218,12 @@ def _status_dict(P, st, tick_s: float) -> dict:
             "learned_hold_s": st.learned_hold_ticks * tick_s if st.learned_hold_ticks else None,
             "maneuvers_learned": st.maneuvers_learned,
             "last_hold_s": st.last_hold_ticks * tick_s if st.last_hold_ticks else None,
-            "remaining_to_release_s": st.remaining_ticks * tick_s,
+            # The controller's HMI figure (paper sec. 4.3) exists only while a shaped press is
+            # held and a hold has been learned; the wire's 0 otherwise means "no figure", not
+            # "release now".
+            "remaining_to_release_s": (st.remaining_ticks * tick_s
+                                       if st.learned_hold_ticks and st.state == P.State.PRESSED
+                                       else None),
             "bench_press": "fwd" if st.flags & P.FLAG_BENCH_FWD else ("rev" if st.flags & P.FLAG_BENCH_REV
                                                                        else None),
             "frame_errors": st.frame_errors, "rx_overflows": st.rx_overflows, **_flags(P, st.flags)}
@@ -228,9 +233,10 @@ def _status_text(P, st, tick_s: float) -> str:
     d = _status_dict(P, st, tick_s)
     out = "+".join(k for k, v in d["outputs"].items() if v) or "all off"
     learned = f"{d['learned_hold_s']:.3f} s" if d["learned_hold_s"] else "nothing yet"
+    release = ("" if d["remaining_to_release_s"] is None
+               else f", release in {d['remaining_to_release_s']:.3f} s")
     return (f"{d['state']} at {d['time_s']:.3f} s, outputs {out}, learned hold {learned} "
-            f"({d['maneuvers_learned']} maneuvers), release in {d['remaining_to_release_s']:.3f} s"
-            f"{', armed' if d['armed'] else ''}")
+            f"({d['maneuvers_learned']} maneuvers){release}{', armed' if d['armed'] else ''}")
 
 
 def _do_trace(client, ident, tick_s, shaper, args, P):
