@@ -243,6 +243,12 @@ def test_context_saved_around_interrupts():
     ("LD     I0.0\nTON    T5, +10", "line 6: TON: T5 is a TONR"),
     ("LD     I0.0\n=      Q99.0", "line 6: address Q99"),
     ("LD     I0.0\nCALL   SBR_3", "line 6: CALL SBR_3: no such subroutine"),
+    # instructions without operands reject stray ones (a hand edit that merged two lines)
+    ("LD     I0.0\nENI    ENI", "line 6: ENI takes 0 operand"),
+    ("LD     I0.0\nDISI   +1", "line 6: DISI takes 0 operand"),
+    ("LD     I0.0\nCRET   Q0.0", "line 6: CRET takes 0 operand"),
+    ("LD     I0.0\nAENO   M0.0", "line 6: AENO takes 0 operand"),
+    ("LD     I0.0\nEU     I0.1", "line 6: EU takes 0 operand"),
 ])
 def test_unsupported_or_invalid_instruction_names_its_line(body, msg):
     with pytest.raises(UserError, match=msg.replace("(", r"\(").replace("+", r"\+")):

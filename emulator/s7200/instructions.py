@@ -229,6 +229,12 @@ def _ed(c, st, labels):
 
 @op("AENO", "NOP")
 def _noop(c, st, labels):
+    # AENO has no operand; NOP N takes the repeat count N (0..255), which changes nothing
+    if st.mnemonic == "AENO":
+        _nops(st, 0)
+    elif len(st.operands) > 1:
+        raise err(st.line, f"NOP takes at most 1 operand, got {len(st.operands)}")
+
     def nop():
         return None
     return nop
@@ -669,6 +675,8 @@ def _jmp(c, st, labels):
 
 @op("CRET", "CRETI")
 def _cret(c, st, labels):
+    _nops(st, 0)
+
     def cret():
         if c.s & 1:
             return RETURN
@@ -678,6 +686,7 @@ def _cret(c, st, labels):
 
 @op("RET", "RETI", "END", "MEND")
 def _ret(c, st, labels):
+    _nops(st, 0)
     conditional = st.mnemonic == "END"
 
     def ret():
@@ -747,6 +756,8 @@ def _dtch(c, st, labels):
 
 @op("ENI")
 def _eni(c, st, labels):
+    _nops(st, 0)
+
     def eni():
         if c.s & 1:
             c.enable_interrupts(True)
@@ -755,6 +766,8 @@ def _eni(c, st, labels):
 
 @op("DISI")
 def _disi(c, st, labels):
+    _nops(st, 0)
+
     def disi():
         if c.s & 1:
             c.enable_interrupts(False)
