@@ -66,7 +66,9 @@ def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_resi
     out = []
     for i, em in zip(indices, ems):
         err = np.abs(em.timing_errors_s)
+        tog = np.abs(em.toggle_errors_s) if em.toggle_errors_s is not None else np.zeros(0)
         out.append({"run": int(i),
+                    "toggle_error_max_s": float(tog.max()) if tog.size else 0.0,
                     "timing_error_max_s": float(err.max()) if err.size else 0.0,
                     "timing_error_rms_s": float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0,
                     "interval_violations": len(em.violations),
@@ -114,6 +116,7 @@ class MonteCarloResult:
             "seed": self.seed,
             "percentiles": list(PERCENTILES),
             "timing_error_max_s": percentiles(x["timing_error_max_s"] for x in r),
+            "toggle_error_max_s": percentiles(x["toggle_error_max_s"] for x in r),
             "timing_error_rms_s": percentiles(x["timing_error_rms_s"] for x in r),
             "residual_pp_m": percentiles(x["residual_pp_m"] for x in r),
             "ideal_residual_pp_m": self.ideal_residual_pp_m,

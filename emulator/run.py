@@ -94,6 +94,10 @@ class Emulation:
     ideal_residual_pp_m: float | None = None
     plant_response: object = None
     ideal_response: object = None
+    # The same errors with each transition's detection latency taken out (see
+    # transition_errors): what the payload feels, since a common delay only shifts a transition.
+    toggle_errors_s: np.ndarray | None = None
+    latency_s: dict | None = None
 
     def summary(self) -> dict:
         """The ``emulate`` JSON keys (interfaces.md) plus a few extras."""
@@ -103,6 +107,8 @@ class Emulation:
             "edges": [{"time_s": _r(x), "level": int(bool(v))} for x, v in zip(t, lv)],
             "timing_error_s": {"max": _r(float(np.max(np.abs(err)))) if err.size else 0.0,
                                "rms": _r(float(np.sqrt(np.mean(err ** 2)))) if err.size else 0.0},
+            "toggle_error_s": _max_rms(self.toggle_errors_s),
+            "latency_s": self.latency_s,
             "interval_violations": self.violations,
             "relay_operations": int(self.relay_operations),
             "residual_pp_m": self.residual_pp_m,
@@ -115,6 +121,12 @@ class Emulation:
             "relay_contacts": {k: [{"time_s": _r(x), "level": int(bool(v))} for x, v in
                                    zip(c.times_s, c.levels)] for k, c in self.contacts.items()},
         }
+
+
+def _max_rms(err) -> dict:
+    err = np.zeros(0) if err is None else np.asarray(err, float)
+    return {"max": _r(float(np.max(np.abs(err)))) if err.size else 0.0,
+            "rms": _r(float(np.sqrt(np.mean(err ** 2)))) if err.size else 0.0}
 
 
 def _r(x: float) -> float:
@@ -140,6 +152,39 @@ def ideal_command(reference_ticks, tick_s: float, min_safe_hold_ticks: int, hold
     release_tick = max(release_tick, int(min_safe_hold_ticks))
     t, a = maneuver_toggles(ticks.astype(float), amps, float(release_tick))
     return np.rint(t).astype(np.int64) * tick_s, a
+
+
+def release_start_s(tick_s: float, min_safe_hold_ticks: int, hold_s: float, shaped: bool = True) -> float:
+    """When the ideal release transition starts (the same rule as :func:`ideal_command`)."""
+    release_tick = int(math.ceil(hold_s / tick_s - 1e-9))
+    return (max(release_tick, int(min_safe_hold_ticks)) if shaped else release_tick) * tick_s
+
+
+def transition_errors(errors_s, ideal_times_s, release_s: float):
+    """Split the edge errors into each transition's latency and its toggle errors.
+
+    A controller sees the press (and an operator's release) only when it next samples its inputs
+    — a PLC at its next input read, up to a scan later — and every toggle of that transition is
+    then late by the same amount. That common delay shifts the transition as a whole and leaves
+    the vibration cancellation intact; the toggle errors relative to the transition's first edge
+    are what degrade it (issue 5: "errors grow to about one scan and no further").
+
+    Returns (toggle_errors_s, {"press": s, "release": s | None}).
+    """
+    err = np.asarray(errors_s, float)
+    it = np.asarray(ideal_times_s, float)
+    if err.size == 0 or err.size != it.size:
+        return np.zeros(0), {"press": None, "release": None}
+    rel = it >= release_s - 1e-12
+    lat_press = float(err[~rel][0]) if np.any(~rel) else None
+    lat_release = float(err[rel][0]) if np.any(rel) else None
+    out = err.copy()
+    if lat_press is not None:
+        out[~rel] -= lat_press
+    if lat_release is not None:
+        out[rel] -= lat_release
+    return out, {"press": None if lat_press is None else _r(lat_press),
+                 "release": None if lat_release is None else _r(lat_release)}
 
 
 def timing_errors(edge_times, edge_levels, ideal_times, ideal_amplitudes) -> tuple[np.ndarray, bool]:
@@ -217,8 +262,13 @@ def emulate_controller(controller, setup: Setup, rng: np.random.Generator,
     models = {"run": setup.relay_run, "dir_fwd": setup.relay_dir, "dir_rev": setup.relay_dir}
     contacts = simulate_relays(commands, models, rng, interlock=("dir_fwd", "dir_rev"))
     lt, lv = drive_level(contacts)
+    toggle_errs, latency = None, None
     if script.simple_hold_s is not None:
         errs, mismatch = timing_errors(*edges["run"], ideal_t, ideal_a)
+        if not mismatch:
+            toggle_errs, latency = transition_errors(
+                errs, ideal_t, release_start_s(tick_s, controller.min_safe_hold_ticks, setup.hold_s,
+                                               setup.shaped))
     else:
         errs, mismatch = np.zeros(0), False
     if setup.min_interval_s is not None:
@@ -228,7 +278,7 @@ def emulate_controller(controller, setup: Setup, rng: np.random.Generator,
     viol = interval_violations(*edges["run"], on_lim, off_lim)
     ops = sum(c.operations for c in contacts.values())
     return Emulation(edges, contacts, lt, lv, ideal_t, ideal_a, errs, mismatch, viol, ops,
-                     run.lost_ticks, t_end)
+                     run.lost_ticks, t_end, toggle_errors_s=toggle_errs, latency_s=latency)
 
 
 def _stop_time(level_times, settle_s: float) -> float:

@@ -98,6 +98,14 @@ def test_s7_scan_strategy_errors_grow_to_about_one_scan_and_no_further(s7_t4, ta
             assert rel.max() < d_max + (d_max - d_min)            # about one scan ...
             assert rel[-6:].max() < d_max + (d_max - d_min)       # ... and no growth along the table
             worst.append(rel.max())
+        # the JSON reports the same split: each transition's detection latency, and the
+        # toggle errors relative to it (the figure that affects the payload)
+        s = em.summary()
+        assert s["latency_s"]["press"] == pytest.approx(err[0], abs=1e-9)
+        assert s["latency_s"]["release"] == pytest.approx(err[n], abs=1e-9)
+        rel_all = np.concatenate([err[:n] - err[0], err[n:] - err[n]])
+        assert s["toggle_error_s"]["max"] == pytest.approx(np.abs(rel_all).max(), abs=1e-9)
+        assert s["toggle_error_s"]["max"] < d_max + (d_max - d_min) < s["timing_error_s"]["max"] + d_max
     assert max(worst) > 0.6 * d_min                               # the effect is real
 
 
