@@ -641,7 +641,7 @@ class Demo:
                 meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": self.bands_hz,
                         "damping": cfg["shaper.damping"], "io_map": cfg.s7_io_map()}
                 dest = self.path(*rel.split("/"))
-                manifest = render_tree(t, a, meta, target, tick_us, dest, opts if target == "psoc5lp" else None)
+                manifest = render_tree(t, a, meta, target, tick_us, dest, opts)  # opts: dead time for both
                 files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
                 q = _read_json(dest / "quantization_report.json")
                 out["trees"][f"{name}/{target}"] = {

@@ -23,7 +23,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="generate firmware sources for a target",
                               description=__doc__.splitlines()[0])
     p.add_argument("shaper", metavar="SHAPER", help="shaper document (JSON) or CSV amplitude,time_s")
-    p.add_argument("--target", required=True, metavar="|".join(TARGETS))
+    p.add_argument("--target", default=None, metavar="|".join(TARGETS),
+                   help="controller target (required unless the --config file sets [controller] target)")
     p.add_argument("--tick-us", default="1000", metavar="US", help="timer tick period (default 1000)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (replaced atomically)")
     g = p.add_argument_group("psoc5lp schematic")
@@ -43,6 +44,9 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from ..cli import emit_json
 
+    if not args.target:
+        raise UserError("--target: required (psoc5lp or s7-200), on the command line or as "
+                        "[controller] target in the --config file")
     target = check_target(args.target)
     tick_us = parse_tick_us(args.tick_us)
     pins = dict(psoc5lp.DEFAULT_PINS)
