@@ -104,7 +104,9 @@ def plot_residual_maps(rows, path, option: str = "--plot") -> None:
                               color=c)
     ax_lines.set_xlabel("hoisting length ℓ [m]")
     ax_lines.set_ylabel("residual peak-to-peak [m]")
-    ax_lines.set_title("(b) unshaped (solid)" + (" vs shaped (dashed)" if shaped else ""))
+    # panel letters only when there are two panels (without SHAPER there is no (a) map)
+    ax_lines.set_title("(b) unshaped (solid) vs shaped (dashed)" if shaped
+                       else "residual sway of the unshaped maneuver")
     ax_lines.grid(True, which="both", alpha=0.3)
     ax_lines.legend(fontsize=8)
     fig.tight_layout()
