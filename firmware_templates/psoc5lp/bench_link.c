@@ -129,23 +129,12 @@ static uint8_t trace_prev_state;
 
 /* ---- little helpers ---------------------------------------------------------------- */
 
-static uint16_t crc16_update(uint16_t crc, uint8_t byte)
-{
-    uint8_t bit;
-    crc ^= (uint16_t)((uint16_t)byte << 8);
-    for (bit = 0u; bit < 8u; bit++) {
-        crc = ((crc & 0x8000u) != 0u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u)
-                                      : (uint16_t)(crc << 1);
-    }
-    return crc;
-}
-
 static uint16_t crc16(const uint8_t *p, uint16_t n)
 {
     uint16_t crc = 0xFFFFu;
     uint16_t i;
     for (i = 0u; i < n; i++) {
-        crc = crc16_update(crc, p[i]);
+        crc = sg_crc16_update(crc, p[i]);
     }
     return crc;
 }
@@ -804,7 +793,7 @@ static void store_table(const sg_table_t *t)
     uint8_t row[BENCH_EEPROM_ROW_SIZE];
     uint8_t r;
     for (i = 0u; i < body; i++) {
-        crc = crc16_update(crc, image_byte(t, i, 0u));
+        crc = sg_crc16_update(crc, image_byte(t, i, 0u));
     }
     (void)BENCH_EEPROM(UpdateTemperature)();
     for (r = 0u; (uint16_t)(r * BENCH_EEPROM_ROW_SIZE) < total; r++) {
@@ -829,7 +818,7 @@ static bool load_table(sg_core_t *core)
     bool blank0 = true, blank1 = true;
     for (i = 0u; i < IMAGE_HEAD; i++) {
         head[i] = BENCH_EEPROM(ReadByte)((uint16_t)(base + i));
-        image_crc = crc16_update(image_crc, head[i]);
+        image_crc = sg_crc16_update(image_crc, head[i]);
         blank0 = blank0 && (head[i] == 0x00u);
         blank1 = blank1 && (head[i] == 0xFFu);
     }
@@ -847,7 +836,7 @@ static bool load_table(sg_core_t *core)
     for (i = IMAGE_HEAD; i < body; i++) {
         uint8_t b = BENCH_EEPROM(ReadByte)((uint16_t)(base + i));
         uint16_t k = (uint16_t)(i - IMAGE_HEAD);
-        image_crc = crc16_update(image_crc, b);
+        image_crc = sg_crc16_update(image_crc, b);
         if ((k & 3u) == 0u) {
             table_ticks[0][k >> 2] = 0u;
         }

@@ -320,7 +320,7 @@ uint32_t sg_core_remaining_to_release_ticks(const sg_core_t *c)
     return (held < c->learned_hold_ticks) ? (c->learned_hold_ticks - held) : 0u;
 }
 
-static uint16_t sg_crc_byte(uint16_t crc, uint8_t byte)
+uint16_t sg_crc16_update(uint16_t crc, uint8_t byte)
 {
     uint8_t bit;
     crc ^= (uint16_t)((uint16_t)byte << 8);
@@ -336,11 +336,11 @@ uint16_t sg_table_crc(const uint32_t *toggle_ticks, uint16_t count)
     uint16_t crc = 0xFFFFu;
     uint16_t i;
     uint8_t shift;
-    crc = sg_crc_byte(crc, (uint8_t)(count & 0xFFu));
-    crc = sg_crc_byte(crc, (uint8_t)(count >> 8));
+    crc = sg_crc16_update(crc, (uint8_t)(count & 0xFFu));
+    crc = sg_crc16_update(crc, (uint8_t)(count >> 8));
     for (i = 0u; i < count; i++) {
         for (shift = 0u; shift < 32u; shift += 8u) {
-            crc = sg_crc_byte(crc, (uint8_t)((toggle_ticks[i] >> shift) & 0xFFu));
+            crc = sg_crc16_update(crc, (uint8_t)((toggle_ticks[i] >> shift) & 0xFFu));
         }
     }
     return crc;

@@ -201,6 +201,10 @@ uint32_t sg_core_sizeof(void);
 /* Table integrity: CRC-16/CCITT-FALSE over count (u16 LE) then each instant (u32 LE). */
 uint16_t sg_table_crc(const uint32_t *toggle_ticks, uint16_t count);
 
+/* One byte of CRC-16/CCITT-FALSE (poly 0x1021, MSB first; start from 0xFFFF): the table CRC
+ * and the bench link's frame and EEPROM-image CRCs are the same function. */
+uint16_t sg_crc16_update(uint16_t crc, uint8_t byte);
+
 /* Checks a table's shape (count odd, <= SG_TABLE_CAPACITY, t[0]==0, strictly increasing,
  * last instant < 2^31 so that wrap-safe comparisons hold). */
 bool sg_table_valid(const uint32_t *toggle_ticks, uint16_t count);
