@@ -39,23 +39,15 @@ def _check_parent(path: Path, option: str) -> None:
 
 def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
                       newline: str | None = None) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same directory."""
-    path = Path(path)
-    _check_parent(path, option)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
-    try:
-        _publish_mode(fd)
-        with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``text`` as UTF-8 atomically. ``newline`` as in :func:`open`: None or "" writes the
+    text as it is, "\\r\\n" translates every "\\n" (CRLF listings)."""
+    if newline:
+        text = text.replace("\n", newline)
+    return write_bytes_atomic(path, text.encode("utf-8"), option)
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--out") -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same directory."""
     path = Path(path)
     _check_parent(path, option)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
