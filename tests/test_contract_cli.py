@@ -256,6 +256,7 @@ def _bad_cases():
         ("emulate --firmware plain_dir", "--firmware"),
         ("build plain_dir", "DIR"),
         ("bench --port /dev/nonexistent-shapegen identify", "--port"),
+        ("bench --port /dev/nonexistent-shapegen trace --vcd t.vcd --plot plain_dir", "--plot"),
         # every subcommand takes --config; an unknown key is named with the file's line
         ("bench --port /dev/nonexistent-shapegen identify --config badkey.toml", "badkey.toml:"),
         ("modes --length 20 --offset 2 --config badkey.toml", "badkey.toml:"),

@@ -68,13 +68,9 @@ def _validate(args) -> None:
         raise UserError(f"--timeout: must be a positive number of seconds, got {args.timeout}")
     if args.retries < 0:
         raise UserError(f"--retries: must be 0 or more, got {args.retries}")
-    for option in ("vcd", "plot"):
-        path = getattr(args, option, None)
-        if path:
-            from pathlib import Path
-            parent = Path(path).resolve().parent
-            if not parent.is_dir():
-                raise UserError(f"--{option}: directory {parent} does not exist")
+    # before talking to the controller, and so that a failing --plot never leaves the --vcd
+    from .sweep import check_output_files
+    check_output_files(args, ("vcd", "plot"))
 
 
 def run(args) -> int:
