@@ -52,8 +52,12 @@ def convolve(*shapers):
     return t - t[0], a
 
 
-def unity_magnitude_report(amplitudes) -> dict:
-    """Is the command executable by an ON/OFF drive? If not, why and what to do instead."""
+def unity_magnitude_report(amplitudes, n_factors: int = 2) -> dict:
+    """Is the command executable by an ON/OFF drive? If not, why and what to do instead.
+
+    ``n_factors`` is how many shapers were convolved into ``amplitudes``; with one the note
+    speaks of "this command", not of a convolution that did not happen.
+    """
     a = np.asarray(amplitudes, float)
     levels = np.concatenate([[0.0], np.cumsum(a)])
     um = is_unity_magnitude(a)
@@ -63,7 +67,7 @@ def unity_magnitude_report(amplitudes) -> dict:
     if not um:
         bad = np.nonzero(~(np.isclose(levels, 0.0) | np.isclose(levels, 1.0)))[0]
         report["non_unity_note"] = (
-            f"the convolved command is not bang-off-bang: its level reaches "
+            f"{'the convolved' if n_factors > 1 else 'this'} command is not bang-off-bang: its level reaches "
             f"{report['level_min']:g}..{report['level_max']:g} (first after impulse {int(bad[0])}), "
             "which an ON/OFF drive cannot execute. Instead design one unity-magnitude command for "
             "all the frequencies directly (shapegen design --band LO:HI ... --vtol V), or convolve "

@@ -95,3 +95,13 @@ def test_plot_written(cli, tmp_path):
     r = cli("design", "--shaper", "um-ei", "--freq", "0.116", "--freq", "0.507", "--plot", str(png))
     assert r.returncode == 0, r.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_design_single_positive_shaper_note_does_not_speak_of_a_convolution(cli):
+    # One ZV shaper is not bang-off-bang (amplitudes 1/2, 1/2), but nothing was convolved.
+    r = cli("design", "--shaper", "zv", "--freq", "0.5", "--json")
+    assert r.returncode == 0, r.stderr
+    note = json.loads(r.stdout)["non_unity_note"]
+    assert note.startswith("this command is not bang-off-bang") and "convolved" not in note
+    r = cli("design", "--shaper", "zv", "--freq", "0.5", "--freq", "0.9", "--json")
+    assert json.loads(r.stdout)["non_unity_note"].startswith("the convolved command")

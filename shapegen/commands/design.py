@@ -166,7 +166,7 @@ def run(args) -> int:
     else:
         raise UserError("--shaper KIND --freq F, or --band LO:HI, is required")
 
-    um = unity_magnitude_report(a)
+    um = unity_magnitude_report(a, n_factors=len(extra.get("factors", ())) or 1)
     extra.update({k: v for k, v in um.items() if k != "unity_magnitude"})
     if bands:
         extra["worst_v_per_band"] = worst_per_band(t, a, bands, damping)
