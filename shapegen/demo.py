@@ -929,7 +929,7 @@ def run_demo(cfg: Config, out: str | os.PathLike, quick: bool = False,
     prepare_out_dir(out)
     progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
-    with atomic_directory(out, option="--out") as tmp:
+    with atomic_directory(out, option="--out", marker="results.json") as tmp:
         demo = Demo(cfg, Path(tmp), quick, progress)
         results = demo.run()
         _normal_permissions(Path(tmp))

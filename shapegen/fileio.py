@@ -50,12 +50,21 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--ou
     """Write ``data`` to ``path`` through a temporary file in the same directory."""
     path = Path(path)
     _check_parent(path, option)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
+    if path.is_dir():
+        raise UserError(f"{option}: {path} is a directory; give a file name")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.resolve().parent)
+    except OSError as exc:
+        raise UserError(f"{option}: cannot write {path} ({exc.strerror})") from None
     try:
         _publish_mode(fd)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise UserError(f"{option}: cannot write {path} ({exc.strerror or exc})") from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -68,17 +77,28 @@ def write_json_atomic(path: str | os.PathLike, obj: Any, option: str = "--out") 
 
 
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike, option: str = "--out") -> Iterator[Path]:
+def atomic_directory(path: str | os.PathLike, option: str = "--out",
+                     marker: str | None = None) -> Iterator[Path]:
     """Yield a temporary sibling directory; on success it replaces ``path`` as a whole.
 
     On any exception the temporary directory is removed and ``path`` is left untouched,
-    so a failed render never leaves a partial output tree.
+    so a failed render never leaves a partial output tree. An existing ``path`` is replaced
+    only if it is empty or holds ``marker`` (the manifest a previous run of the same command
+    wrote): a user's own directory given by mistake is never deleted.
     """
-    path = Path(path)
+    path = Path(path).resolve()
+    if path == Path(path.anchor) or Path.cwd().resolve().is_relative_to(path):
+        raise UserError(f"{option}: {path} is the current directory or one of its parents; "
+                        f"choose a new directory (it would be replaced as a whole)")
     _check_parent(path, option)
-    if path.exists() and not path.is_dir():
-        raise UserError(f"{option}: {path} exists and is not a directory")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.resolve().parent))
+    if path.exists():
+        if not path.is_dir():
+            raise UserError(f"{option}: {path} exists and is not a directory")
+        if any(path.iterdir()) and not (marker and (path / marker).is_file()):
+            what = f"a previous shapegen output (no {marker})" if marker else "empty"
+            raise UserError(f"{option}: {path} exists and is not {what}; choose a new directory "
+                            f"(it would be replaced as a whole)")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         _publish_mode(tmp, directory=True)
         yield tmp

@@ -68,7 +68,7 @@ def _validate(times: np.ndarray, amps: np.ndarray, where: str) -> None:
 def parse_shaper_text(text: str, where: str) -> tuple[np.ndarray, np.ndarray, dict]:
     """Parse a shaper document (JSON) or CSV; ``where`` names the file in errors."""
     stripped = text.lstrip()
-    if stripped.startswith("{"):
+    if stripped.startswith("{") or where.lower().endswith(".json"):
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:

@@ -144,10 +144,16 @@ def test_design_frequency_metadata_is_the_report_basis(tmp_path, cli):
 
 def test_rerender_replaces_the_directory_as_a_whole(tmp_path, reference_dir, cli):
     out = tmp_path / "fw"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
+    assert cli("render", str(reference_dir / T4), "--target", "psoc5lp", "--out", str(out)).returncode == 0
+    (out / "stale.txt").write_text("old")          # a previous render, with a leftover in it
     r = cli("render", str(reference_dir / T4), "--target", "psoc5lp", "--out", str(out))
     assert r.returncode == 0 and not (out / "stale.txt").exists() and (out / "main.c").exists()
+    # a directory that is not a previous render is never replaced
+    own = tmp_path / "mine"
+    own.mkdir()
+    (own / "notes.txt").write_text("keep")
+    r = cli("render", str(reference_dir / T4), "--target", "psoc5lp", "--out", str(own))
+    assert r.returncode == 2 and (own / "notes.txt").read_text() == "keep"
 
 
 def _long_csv(path, n):

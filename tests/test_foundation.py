@@ -149,3 +149,49 @@ def test_atomic_outputs_get_ordinary_permissions(tmp_path):
         os.umask(old)
     assert stat.S_IMODE(f.stat().st_mode) == 0o644
     assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
+
+
+def test_render_never_deletes_a_foreign_directory(tmp_path, reference_dir, cli):
+    """--out on a user's own directory is refused; a previous render is replaced."""
+    own = tmp_path / "work"
+    own.mkdir()
+    (own / "thesis.tex").write_text("precious")
+    shaper = str(reference_dir / "table_4_convolved_command.csv")
+    r = cli("render", shaper, "--target", "s7-200", "--out", str(own))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--out" in r.stderr and (own / "thesis.tex").read_text() == "precious"
+    out = tmp_path / "fw"
+    assert cli("render", shaper, "--target", "s7-200", "--out", str(out)).returncode == 0
+    assert cli("render", shaper, "--target", "s7-200", "--out", str(out)).returncode == 0
+    r = cli("render", shaper, "--target", "s7-200", "--out", ".", cwd=str(own))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert (own / "thesis.tex").exists()
+
+
+def test_output_file_errors_name_the_option(tmp_path):
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(UserError, match=r"^--plot: .* is a directory"):
+        write_text_atomic(tmp_path / "adir", "x", "--plot")
+    with pytest.raises(UserError, match=r"^--vcd: "):
+        write_text_atomic("/proc/x.vcd", "x", "--vcd")
+
+
+def test_grid_typos_are_errors():
+    from shapegen.commands._common import float_list
+    assert float_list("--length", "10, 20,30") == [10.0, 20.0, 30.0]
+    with pytest.raises(UserError, match="empty item"):
+        float_list("--length", "10,,20")
+    with pytest.raises(UserError, match="empty list"):
+        float_list("--length", ",")
+
+
+def test_a_json_file_that_is_not_json_says_so():
+    with pytest.raises(UserError, match="not valid JSON"):
+        parse_shaper_text("garbage{{", "SHAPER g.json")
+
+
+def test_templates_come_from_the_imported_checkout():
+    from shapegen.firmware import templates_root
+    import shapegen
+    from pathlib import Path
+    assert templates_root() == Path(shapegen.__file__).resolve().parents[1] / "firmware_templates"

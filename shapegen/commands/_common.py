@@ -35,9 +35,11 @@ def crane_from_args(args, length_m: float, offset_m: float) -> CraneParameters:
 
 def float_list(option: str, text: str) -> list[float]:
     """Parse ``"10,15,20"`` into floats; an empty list or a non-number is a UserError."""
-    items = [s.strip() for s in str(text).split(",") if s.strip()]
-    if not items:
+    items = [s.strip() for s in str(text).split(",")]
+    if not any(items):
         raise UserError(f"{option}: empty list")
+    if not all(items):
+        raise UserError(f"{option}: empty item in {text!r} (a typo in the grid?)")
     out = []
     for s in items:
         try:

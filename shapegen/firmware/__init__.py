@@ -15,7 +15,16 @@ from pathlib import Path
 
 
 def templates_root() -> Path:
-    """The firmware_templates directory (installed package data, or the source checkout)."""
+    """The firmware_templates directory that belongs to the imported shapegen.
+
+    A source checkout (editable install, or run from the tree) keeps them next to the package;
+    a wheel install ships them as the package data ``shapegen.firmware_templates``. The checkout
+    is tried first so that a tree never renders another tree's templates through a stale
+    editable-install mapping.
+    """
+    root = Path(__file__).resolve().parents[2] / "firmware_templates"
+    if (root / "psoc5lp").is_dir():
+        return root
     try:
         import shapegen.firmware_templates as pkg  # installed: package-dir mapping
         root = Path(pkg.__file__).resolve().parent
@@ -23,7 +32,4 @@ def templates_root() -> Path:
             return root
     except ImportError:
         pass
-    root = Path(__file__).resolve().parents[2] / "firmware_templates"
-    if (root / "psoc5lp").is_dir():
-        return root
     raise RuntimeError("firmware_templates not found (broken installation)")

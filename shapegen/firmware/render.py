@@ -68,7 +68,7 @@ def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out:
     table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity)
     out = Path(out)
     try:
-        with atomic_directory(out, "--out") as tmp:
+        with atomic_directory(out, "--out", marker=MANIFEST) as tmp:
             opts = psoc_options or psoc5lp.PsocOptions()
             if target == "psoc5lp":
                 ctx = psoc5lp.render_psoc5lp(tmp, table, opts)
