@@ -197,6 +197,10 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
     if not math.isfinite(d_min) or d_min < 0:
         raise UserError(f"--min-interval: must be a non-negative number of seconds, got {min_interval_s!r}")
     if max_impulses is not None:
+        if int(max_impulses) == max_impulses and max_impulses > 0 and max_impulses % 2 == 0:
+            # The level alternates 0, 1, 0, ... and must end at 1: the count is odd.
+            raise UserError(f"--max-impulses: a unity-magnitude command has an odd number of "
+                            f"impulses, got {int(max_impulses)}")
         if int(max_impulses) != max_impulses or max_impulses < 3:
             raise UserError(f"--max-impulses: need a whole number ≥ 3 (a UM command has an odd "
                             f"count ≥ 3), got {max_impulses!r}")

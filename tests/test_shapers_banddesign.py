@@ -168,3 +168,15 @@ def test_cli_bad_input_exit_2_nothing_written(cli, tmp_path, args):
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert r.stdout == ""
     assert not out.exists() and not png.exists()
+
+
+@pytest.mark.parametrize("n", [2, 4, 6])
+def test_even_max_impulses_is_refused_with_the_reason(cli, n):
+    # The level of a UM command alternates 0, 1, 0, ... and ends at 1: an odd impulse count.
+    r = cli("design", "--band", "0.45:0.55", "--vtol", "0.1", "--max-impulses", str(n))
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        f"shapegen design: error: --max-impulses: a unity-magnitude command has an odd number "
+        f"of impulses, got {n}"]
+    with pytest.raises(UserError, match="odd number"):
+        design_band_command([(0.45, 0.55)], 0.1, 0.2, max_impulses=n)
