@@ -28,6 +28,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from .crane import R_ROUNDING_TOLERANCE_M  # the same geometry tolerance as CraneParameters
 from .errors import UserError
 
 if sys.version_info >= (3, 11):
@@ -77,7 +78,6 @@ class Key:
         return f"[{self.section}] {self.name}"
 
 
-R_ROUNDING_TOLERANCE_M = 1e-3
 PAPER_BANDS_HZ = [[0.085449, 0.146484], [0.458620, 0.555420]]  # eqs. (21)-(22)
 PAPER_DESIGN_FREQUENCIES_HZ = [0.1160, 0.5070]                   # §3, mean of Table 2/3 ranges
 
