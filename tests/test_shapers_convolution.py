@@ -124,3 +124,13 @@ def test_cli_convolve_unreadable(cli, tmp_path, reference_dir):
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "bad.csv" in r.stderr
     assert not out.exists()
+
+
+def test_cli_convolve_one_file_is_refused(cli, tmp_path, reference_dir):
+    # interfaces.md: convolve FILE FILE [...]; one file is most likely a forgotten argument.
+    out = tmp_path / "o.json"
+    r = cli("convolve", str(reference_dir / "um_ei_high_0.5070hz.csv"), "--out", str(out))
+    assert r.returncode == 2 and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "at least two shaper files" in lines[0]
+    assert not out.exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..convolution import convolve, unity_magnitude_report
+from ..errors import UserError
 from ..sensitivity import residual_vibration
 from ..shaperdoc import load_shaper, save_shaper, shaper_document
 from ..ticks import min_safe_hold
@@ -28,6 +29,10 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from .. import shapers
+    if len(args.files) < 2:
+        # A convolution of one factor is that factor: most likely an argument was forgotten.
+        raise UserError(f"FILE: convolve needs at least two shaper files, got one "
+                        f"({args.files[0]}); for one shaper use it directly")
     damping = shapers._check_damping(args.damping)
     factors = [load_shaper(path, option=f"FILE {k + 1}") for k, path in enumerate(args.files)]
     t, a = convolve(*[(ft, fa) for ft, fa, _ in factors])
