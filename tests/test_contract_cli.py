@@ -292,3 +292,16 @@ def test_failed_render_leaves_previous_dir_untouched(tmp_path):
     assert p.returncode == 2
     assert {q.name: q.read_bytes() for q in out.iterdir() if q.is_file()} == snapshot
     assert sorted(q.name for q in tmp_path.iterdir()) == ["fw", "garbage.csv"]
+
+
+def test_render_never_replaces_a_foreign_directory_or_the_cwd(tmp_path):
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("precious")
+    p = sg("render", TABLE4, "--target", "s7-200", "--out", foreign, cwd=tmp_path)
+    assert p.returncode == 2 and "--out" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert [q.name for q in foreign.iterdir()] == ["thesis.tex"]
+    p = sg("render", TABLE4, "--target", "s7-200", "--out", ".", cwd=foreign)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "--out" in p.stderr
+    assert [q.name for q in foreign.iterdir()] == ["thesis.tex"]
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["thesis"]
