@@ -155,12 +155,13 @@ class PsocTarget:
 class RenderedShaper:
     """Render a shaper into a private temporary directory (removed by :meth:`cleanup`)."""
 
-    def __init__(self, times_s, amplitudes, meta: dict, target: str, tick_us: int, psoc_options=None):
+    def __init__(self, times_s, amplitudes, meta: dict, target: str, tick_us: int, psoc_options=None,
+                 **render_kw):
         self._tmp = Path(tempfile.mkdtemp(prefix="shapegen-emulate-"))
         self.directory = self._tmp / target
         try:
             self.manifest = render_tree(times_s, amplitudes, meta, target, tick_us, self.directory,
-                                        psoc_options=psoc_options)
+                                        psoc_options=psoc_options, **render_kw)
         except BaseException:
             self.cleanup()
             raise

@@ -223,3 +223,42 @@ def test_s7200_render_keeps_its_manifest_keys_and_shares_the_dead_time(cli, refe
                       10000, tmp_path / "io")
     assert man["io_map"]["joy_fwd"] == "I1.0" and man["io_map"]["run"] == "Q0.5"
     assert "I1.0" in (tmp_path / "io" / man["strategies"]["interrupt"]).read_text(encoding="utf-8")
+
+
+def _write_um_csv(path, n):
+    """n alternating ±1 impulses 50 ms apart: a valid unity-magnitude shaper file."""
+    rows = [f"{1 if k % 2 == 0 else -1},{0.05 * k:.3f}" for k in range(n)]
+    path.write_text("amplitude,time_s\n" + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("target", ["psoc5lp", "s7-200"])
+def test_table_errors_name_the_shaper_file(cli, tmp_path, target):
+    # A positive (non-UM) shaper, and a UM table longer than the PSoC's SG_TABLE_CAPACITY.
+    zv = tmp_path / "zv.csv"
+    zv.write_text("amplitude,time_s\n0.5,0\n0.5,1\n")
+    r = cli("render", zv, "--target", target, "--out", tmp_path / "o")
+    assert r.returncode == 2
+    assert f"SHAPER {zv}: not a unity-magnitude shaper" in r.stderr
+    r = cli("emulate", zv, "--target", target)
+    assert r.returncode == 2 and f"SHAPER {zv}: not a unity-magnitude shaper" in r.stderr
+    if target == "psoc5lp":
+        from shapegen.firmware.psoc5lp import table_capacity
+        n = table_capacity() + 1 + table_capacity() % 2      # the smallest odd count beyond it
+        long = _write_um_csv(tmp_path / "long.csv", n)
+        r = cli("render", long, "--target", target, "--out", tmp_path / "o")
+        assert r.returncode == 2
+        assert f"SHAPER {long}: {n} toggles exceed the target's table capacity" in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("target", ["psoc5lp", "s7-200"])
+def test_provenance_source_is_the_shaper_file_for_json_and_csv(cli, tmp_path, reference_dir, target):
+    doc = tmp_path / "d.json"
+    assert cli("design", "--shaper", "um-ei", "--freq", "0.5", "--out", doc).returncode == 0
+    for src in (doc, reference_dir / T4):
+        out = tmp_path / f"o-{src.suffix[1:]}"
+        r = cli("render", src, "--target", target, "--out", out, "--json")
+        assert r.returncode == 0, r.stderr
+        man = json.loads((out / "shapegen_project.json").read_text())
+        assert man["provenance"]["source"] == str(src)

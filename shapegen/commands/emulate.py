@@ -192,7 +192,8 @@ def run(args) -> int:
                 from ..firmware.psoc5lp import PsocOptions
                 opts = PsocOptions(dead_time_ms=positive_float("--dead-time-ms", args.dead_time_ms,
                                                                allow_zero=True))
-            rendered = RenderedShaper(times, amps, meta, target, tick_us, opts)
+            rendered = RenderedShaper(times, amps, meta, target, tick_us, opts,
+                                      where=f"SHAPER {args.shaper}", source=str(args.shaper))
             directory = rendered.directory
         controller = PsocTarget(directory) if target == "psoc5lp" else S7Target(directory)
         if target == "s7-200":

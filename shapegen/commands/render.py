@@ -62,7 +62,8 @@ def run(args) -> int:
     if target == "psoc5lp":
         opts.validate()
     times, amps, meta = load_shaper(args.shaper)
-    manifest = render_tree(times, amps, meta, target, tick_us, args.out, opts)
+    manifest = render_tree(times, amps, meta, target, tick_us, args.out, opts,
+                           where=f"SHAPER {args.shaper}", source=str(args.shaper))
     if args.json:
         emit_json({"out": str(args.out), **manifest})
     else:

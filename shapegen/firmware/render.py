@@ -55,17 +55,21 @@ S7_MANIFEST_KEYS = ("strategies", "default_strategy", "io_map")
 
 
 def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out: Path | str,
-                psoc_options: psoc5lp.PsocOptions | None = None) -> dict:
+                psoc_options: psoc5lp.PsocOptions | None = None, *, where: str = "SHAPER",
+                source: str | None = None) -> dict:
     """Quantise the shaper, render ``target`` into ``out`` (all or nothing); returns the manifest.
 
     ``psoc_options`` carries the schematic of the PSoC 5LP and the direction-change dead time
     (``dead_time_ms``), which the S7-200 listing gets too (as ``dead_time_ticks``), so both
     targets of one configuration interlock alike. ``meta["io_map"]`` (optional) is the S7-200
-    I/O map (signal -> I/Q bit).
+    I/O map (signal -> I/Q bit). ``where`` names the shaper in errors (``"SHAPER band.json"``);
+    ``source``, the file it was read from, goes into ``provenance.source`` (see
+    :func:`shapegen.firmware.table.build_table`).
     """
     check_target(target)
     capacity = psoc5lp.table_capacity() if target == "psoc5lp" else None
-    table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity)
+    table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity, where=where,
+                        source=source)
     out = Path(out)
     try:
         with atomic_directory(out, "--out", marker=MANIFEST) as tmp:

@@ -174,7 +174,7 @@ def quantisation_report(times_s, ticks, tick_s: float, basis: dict, damping: flo
 
 def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
                 capacity: int | None = None, where: str = "SHAPER",
-                option: str = "--tick-us") -> ToggleTable:
+                option: str = "--tick-us", source: str | None = None) -> ToggleTable:
     """Quantise a unity-magnitude shaper to the tick grid and describe the result.
 
     Parameters
@@ -187,6 +187,13 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
         Timer tick period in µs.
     capacity : int, optional
         Largest number of toggles the target stores; a longer table is a UserError.
+    where : str
+        Names the shaper in errors, e.g. ``"SHAPER band.json"``.
+    option : str
+        Names the tick in errors.
+    source : str, optional
+        The file the shaper was read from: ``provenance["source"]``. Without it, the
+        document's own ``source`` field (if any).
 
     Raises
     ------
@@ -218,7 +225,7 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
                 "band-guaranteed UM" if design.get("mode") == "band" else "unity-magnitude")
     provenance = {
         "shaper_kind": kind,
-        "source": str(meta.get("source", "")) or None,
+        "source": str(source if source is not None else meta.get("source", "")) or None,
         "design_basis": basis["basis"],
         "frequencies_hz": basis["frequencies_hz"],
         "bands_hz": [list(b) for b in basis["bands_hz"]],
