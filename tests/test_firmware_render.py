@@ -262,3 +262,27 @@ def test_provenance_source_is_the_shaper_file_for_json_and_csv(cli, tmp_path, re
         assert r.returncode == 0, r.stderr
         man = json.loads((out / "shapegen_project.json").read_text())
         assert man["provenance"]["source"] == str(src)
+
+
+def test_render_warns_once_when_quantisation_breaks_the_design_vtol(cli, tmp_path):
+    # The band designer's optimum sits on Vtol; rounding its toggles to 1 ms lifts V above it,
+    # while `design --tick-us 1000` optimises on the grid and keeps the guarantee.
+    bands = ["--band", "0.087:0.15", "--band", "0.485:0.557", "--vtol", "0.05"]
+    off, on = tmp_path / "off.json", tmp_path / "on.json"
+    assert cli("design", *bands, "--out", off).returncode == 0
+    assert cli("design", *bands, "--tick-us", "1000", "--out", on).returncode == 0
+    f = np.concatenate([np.linspace(0.087, 0.15, 400), np.linspace(0.485, 0.557, 400)])
+
+    def v_on_grid(path):
+        imp = json.loads(path.read_text())["impulses"]
+        t = np.round(np.array([i["time_s"] for i in imp]) * 1000) / 1000
+        return residual_vibration(t, np.array([i["amplitude"] for i in imp]), f).max()
+
+    assert v_on_grid(off) > 0.05 + 1e-4 and v_on_grid(on) <= 0.05 + 1e-9
+    r = cli("render", off, "--target", "s7-200", "--out", tmp_path / "o1", "--json")
+    assert r.returncode == 0
+    warn = [line for line in r.stderr.splitlines() if "warning" in line]
+    assert len(warn) == 1 and "design tolerance 0.05" in warn[0] and "--tick-us 1000" in warn[0]
+    assert json.loads(r.stdout)["count"] > 0             # stdout stays one JSON document
+    r = cli("render", on, "--target", "s7-200", "--out", tmp_path / "o2")
+    assert r.returncode == 0 and "warning" not in r.stderr

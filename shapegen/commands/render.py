@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..errors import UserError
 from ..firmware import psoc5lp
@@ -64,6 +65,7 @@ def run(args) -> int:
     times, amps, meta = load_shaper(args.shaper)
     manifest = render_tree(times, amps, meta, target, tick_us, args.out, opts,
                            where=f"SHAPER {args.shaper}", source=str(args.shaper))
+    _warn_if_quantisation_breaks_vtol(args.shaper, meta, manifest, tick_us)
     if args.json:
         emit_json({"out": str(args.out), **manifest})
     else:
@@ -74,3 +76,20 @@ def run(args) -> int:
         print(f"quantisation: max rounding error {rep['max_abs_error_s'] * 1e6:.1f} us, "
               f"V max after quantisation {rep['v_max_quantised']:.4f} ({rep['basis']})")
     return 0
+
+
+def _warn_if_quantisation_breaks_vtol(path, meta: dict, manifest: dict, tick_us: int) -> None:
+    """One stderr line when the tick grid lifts V above the tolerance the shaper was designed for.
+
+    Rounding each toggle to the tick moves the zeros of V(f); a design at exactly Vtol (the band
+    designer's optimum sits on it) can end slightly above it. ``design --tick-us`` optimises on
+    the grid itself and keeps the guarantee.
+    """
+    design = meta.get("design") if isinstance(meta.get("design"), dict) else {}
+    vtol = design.get("vtol")
+    v_q = manifest["quantization"].get("v_max_quantised")
+    if not isinstance(vtol, (int, float)) or v_q is None or v_q <= vtol:
+        return
+    sys.stderr.write(f"render: warning: SHAPER {path}: V max after quantisation to {tick_us} us is "
+                     f"{v_q:.4f}, above the design tolerance {vtol:g}; redesign on the grid with "
+                     f"shapegen design ... --tick-us {tick_us}\n")
