@@ -286,3 +286,28 @@ def test_render_warns_once_when_quantisation_breaks_the_design_vtol(cli, tmp_pat
     assert json.loads(r.stdout)["count"] > 0             # stdout stays one JSON document
     r = cli("render", on, "--target", "s7-200", "--out", tmp_path / "o2")
     assert r.returncode == 0 and "warning" not in r.stderr
+
+
+@pytest.mark.parametrize("target, tick_us", [("psoc5lp", "1000"), ("s7-200", "10000")])
+def test_manifest_states_the_table_capacity_and_render_enforces_it(cli, tmp_path, target, tick_us):
+    from shapegen.firmware.render import table_capacity
+    cap = table_capacity(target)
+    fits = cap - 1 + cap % 2                      # the largest odd count within the capacity
+    over = cap + 1 + cap % 2                      # the smallest odd count beyond it
+    out = tmp_path / "o"
+    ok = _write_um_csv(tmp_path / "fits.csv", fits)
+    r = cli("render", ok, "--target", target, "--tick-us", tick_us, "--out", out)
+    assert r.returncode == 0, r.stderr
+    man = json.loads((out / "shapegen_project.json").read_text())
+    assert man["table_capacity"] == cap and man["count"] == fits
+    if target == "psoc5lp":          # the C contract the firmware is compiled with
+        header = (out / "shaper_core.h").read_text()
+        assert re.search(rf"#define\s+SG_TABLE_CAPACITY\s+{cap}u?\b", header)
+    else:                            # every stored instant is one MOVW into the V-memory table
+        listing = (out / "shaper_interrupt.awl").read_text()
+        assert len(re.findall(r"MOVW\s+\+\d+,\s*VW\d+", listing)) >= fits
+    bad = _write_um_csv(tmp_path / "over.csv", over)
+    r = cli("render", bad, "--target", target, "--tick-us", tick_us, "--out", tmp_path / "o2")
+    assert r.returncode == 2
+    assert f"SHAPER {bad}: {over} toggles exceed the target's table capacity of {cap}" in r.stderr
+    assert not (tmp_path / "o2").exists()

@@ -31,6 +31,15 @@ def check_target(target: str, option: str = "--target") -> str:
     return target
 
 
+def table_capacity(target: str) -> int:
+    """Most toggles the target's table holds: SG_TABLE_CAPACITY of the C core (psoc5lp), the
+    listing's V-memory table and SBR_0 program budget (s7-200)."""
+    if target == "psoc5lp":
+        return psoc5lp.table_capacity()
+    from .s7200 import TABLE_CAPACITY
+    return TABLE_CAPACITY
+
+
 def _manifest(target: str, table: ToggleTable, extra: dict) -> dict:
     return {
         "format": MANIFEST_FORMAT,
@@ -40,6 +49,7 @@ def _manifest(target: str, table: ToggleTable, extra: dict) -> dict:
         "count": table.count,
         "crc": table.crc,
         "min_safe_hold_ticks": table.min_safe_hold_ticks,
+        "table_capacity": table_capacity(target),
         "provenance": table.provenance,
         "quantization": table.report,
         **extra,
@@ -67,7 +77,7 @@ def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out:
     :func:`shapegen.firmware.table.build_table`).
     """
     check_target(target)
-    capacity = psoc5lp.table_capacity() if target == "psoc5lp" else None
+    capacity = table_capacity(target)
     table = build_table(times_s, amplitudes, meta, tick_us, capacity=capacity, where=where,
                         source=source)
     out = Path(out)
