@@ -176,3 +176,24 @@ def test_build_rejects_what_is_not_a_rendered_psoc_tree(tmp_path, capsys):
                                                                 "target": "s7-200"}))
     with pytest.raises(UserError, match="s7-200"):
         build(tmp_path)
+
+
+def test_a_missing_probe_symbol_is_a_one_line_failure_not_a_traceback(trees, capsys, monkeypatch):
+    # A tree whose ISR is not the function the harness times (a stale tree, or a template
+    # renamed without the measurement): the build reports the missing symbol in one line.
+    real = cortexm3.build_image
+
+    def without_isr(*args, **kwargs):
+        image = real(*args, **kwargs)
+        del image.symbols["sg_tick_isr"]
+        return image
+    monkeypatch.setattr(cortexm3, "build_image", without_isr)
+    from shapegen.cli import main
+    assert main(["build", str(trees["5"]), "--json"]) == 1
+    cap = capsys.readouterr()
+    result = json.loads(cap.out)
+    assert result["host_ok"] is True and result["cortex_m3_ok"] is False
+    err = cap.err.strip().splitlines()
+    assert err == ["Cortex-M3 measurement failed: the linked image has no symbol 'sg_tick_isr' "
+                   "(the tree's sources and the measurement harness do not match; re-render the "
+                   "tree with this shapegen)"]

@@ -23,7 +23,8 @@ def run(args) -> int:
     ok = bool(result["host_ok"] and result["cortex_m3_ok"])
     for key in ("host_log", "cortex_m3_log"):
         if details.get(key) and not (key == "host_log" and result["host_ok"]):
-            sys.stderr.write(details[key])
+            log = details[key]
+            sys.stderr.write(log if log.endswith("\n") else log + "\n")
     if args.json:
         emit_json(result)
     else:

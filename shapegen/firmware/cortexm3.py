@@ -78,6 +78,16 @@ class Image:
     bss_bytes: int
 
 
+class SymbolTable(dict):
+    """The image's symbols (name -> address); a missing one is a :class:`MeasurementError`,
+    not a KeyError: the tree and the measurement harness disagree on a function's name."""
+
+    def __missing__(self, name: str):
+        raise MeasurementError(f"the linked image has no symbol {name!r} (the tree's sources and "
+                               f"the measurement harness do not match; re-render the tree with "
+                               f"this shapegen)")
+
+
 def have_toolchain() -> bool:
     return all(shutil.which(t) for t in (ARM_CC, ARM_SIZE, ARM_NM, ARM_OBJCOPY))
 
@@ -99,6 +109,14 @@ class BuildError(UserError):
     def __init__(self, message: str, log: str = ""):
         super().__init__(message)
         self.log = log
+
+
+class MeasurementError(BuildError):
+    """The image linked but could not be measured (a missing symbol, a harness that does not
+    return, outputs that disagree): the Cortex-M3 result is a failure with this one line."""
+
+    def __init__(self, message: str):
+        super().__init__(f"Cortex-M3 measurement failed: {message}")
 
 
 def write_support(tree: Path, manifest: dict, work: Path) -> Path:
@@ -135,7 +153,7 @@ def build_image(tree: Path, manifest: dict, work: Path, defines=(), name="firmwa
     _run(cmd, "Cortex-M3 build")
     size_line = _run([ARM_SIZE, str(elf)], "arm-none-eabi-size").splitlines()[1].split()
     text, data, bss = (int(v) for v in size_line[:3])
-    symbols = {}
+    symbols = SymbolTable()
     for line in _run([ARM_NM, str(elf)], "arm-none-eabi-nm").splitlines():
         parts = line.split()
         if len(parts) == 3:
@@ -450,66 +468,77 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
     result also holds the worst count of every phase and the commit tick
     (:func:`measure_commit`).
     """
+    from unicorn import UcError
+
     own = work is None
     work = Path(work or tempfile.mkdtemp(prefix="shapegen-cm3-"))
     try:
-        ticks = manifest["toggle_ticks"]
-        dead = int(manifest.get("dead_time_ticks", 0))
-        hold_min = int(manifest["min_safe_hold_ticks"])
-        rows, labels = maneuver_inputs(ticks, hold_min, dead, with_labels=True)
-        script = script_bytes(rows)
-        sized = build_image(tree, manifest, work / "size")
-        img = build_image(tree, manifest, work / "toggle", name="measure",
-                          keep=("sg_measure_handler", "sg_measure_isr", "sg_measure_set_now",
-                                "bench_link_poll"))
-        runs = {}
-        wrap_now = wrap_start_now(ticks, hold_min)
-        for kind, harness, probe in (("handler", "sg_measure_handler", "sg_core_tick_bits"),
-                                     ("isr", "sg_measure_isr", "sg_tick_isr")):
-            per_start = []
-            for start in (0, wrap_now):
-                m = Cm3Machine(img)
-                m.call("sg_app_init", max_instructions=50_000_000)
-                m.call("sg_measure_set_now", start)
-                per_start.append(m.timed_script(harness, probe, script))
-            if not np.array_equal(per_start[0][1], per_start[1][1]):
-                raise RuntimeError(f"{probe}: the run across the 2^32 wrap differs from the run from 0")
-            runs[kind] = per_start[0]
-            runs[f"{kind}_wrap"] = per_start[1]
-        if not np.array_equal(runs["handler"][1], runs["isr"][1]):
-            raise RuntimeError("the tick ISR and sg_core_tick_bits disagree on the outputs")
-        commit = measure_commit(img, manifest)
-
-        fir = build_image(tree, manifest, work / "fir", defines=("SG_FIR_COMPARISON=1",), name="fir",
-                          keep=("sg_measure_fir_handler", "sg_measure_isr"))
-        frows = fir_inputs(ticks, hold_min)
-        fscript = script_bytes(frows)
-        for kind, harness, probe in (("fir_handler", "sg_measure_fir_handler", "fir_shaper_tick"),
-                                     ("fir_isr", "sg_measure_isr", "sg_fir_tick_isr")):
-            m = Cm3Machine(fir)
-            m.call("sg_app_init", max_instructions=50_000_000)
-            runs[kind] = m.timed_script(harness, probe, fscript)
-        out = runs["handler"][1]
-        both = {k: np.maximum(runs[k][0], runs[f"{k}_wrap"][0]) for k in ("handler", "isr")}
-        return {
-            "text_bytes": sized.text_bytes, "data_bytes": sized.data_bytes, "bss_bytes": sized.bss_bytes,
-            "fir_image_bytes": {"text": fir.text_bytes, "data": fir.data_bytes, "bss": fir.bss_bytes},
-            **{f"{k}_worst": int(v[0].max()) for k, v in runs.items()},
-            **{f"{k}_mean": float(v[0].mean()) for k, v in runs.items()},
-            # worst over the run from 0 and the run across the wrap
-            "handler_worst": int(both["handler"].max()), "isr_worst": int(both["isr"].max()),
-            "labels": labels,
-            "wrap_start_now": wrap_now,
-            "scenario_ticks": int(len(rows)), "fir_scenario_ticks": int(len(frows)),
-            "inputs": rows,
-            "outputs": np.column_stack([out & 1, (out >> 1) & 1, (out >> 2) & 1]).astype(np.int8),
-            "fir_inputs": frows,
-            "fir_y": runs["fir_handler"][1].astype(np.int8),
-            "fir_run_pin": (runs["fir_isr"][1] & 1).astype(np.int8),
-            "counts": {k: v[0] for k, v in runs.items()},
-            "worst_by_phase": worst_by_phase(both["handler"], labels),
-            "commit": commit,
-        }
+        return _measure(tree, manifest, work)
+    except (RuntimeError, UcError) as exc:
+        # A harness that does not return, outputs that disagree, or a fault in the emulated
+        # code: the tree does not behave as measured, reported as one line, not a traceback.
+        raise MeasurementError(str(exc)) from None
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _measure(tree: Path, manifest: dict, work: Path) -> dict:
+    """:func:`measure` in the working directory ``work``."""
+    ticks = manifest["toggle_ticks"]
+    dead = int(manifest.get("dead_time_ticks", 0))
+    hold_min = int(manifest["min_safe_hold_ticks"])
+    rows, labels = maneuver_inputs(ticks, hold_min, dead, with_labels=True)
+    script = script_bytes(rows)
+    sized = build_image(tree, manifest, work / "size")
+    img = build_image(tree, manifest, work / "toggle", name="measure",
+                      keep=("sg_measure_handler", "sg_measure_isr", "sg_measure_set_now",
+                            "bench_link_poll"))
+    runs = {}
+    wrap_now = wrap_start_now(ticks, hold_min)
+    for kind, harness, probe in (("handler", "sg_measure_handler", "sg_core_tick_bits"),
+                                 ("isr", "sg_measure_isr", "sg_tick_isr")):
+        per_start = []
+        for start in (0, wrap_now):
+            m = Cm3Machine(img)
+            m.call("sg_app_init", max_instructions=50_000_000)
+            m.call("sg_measure_set_now", start)
+            per_start.append(m.timed_script(harness, probe, script))
+        if not np.array_equal(per_start[0][1], per_start[1][1]):
+            raise RuntimeError(f"{probe}: the run across the 2^32 wrap differs from the run from 0")
+        runs[kind] = per_start[0]
+        runs[f"{kind}_wrap"] = per_start[1]
+    if not np.array_equal(runs["handler"][1], runs["isr"][1]):
+        raise RuntimeError("the tick ISR and sg_core_tick_bits disagree on the outputs")
+    commit = measure_commit(img, manifest)
+
+    fir = build_image(tree, manifest, work / "fir", defines=("SG_FIR_COMPARISON=1",), name="fir",
+                      keep=("sg_measure_fir_handler", "sg_measure_isr"))
+    frows = fir_inputs(ticks, hold_min)
+    fscript = script_bytes(frows)
+    for kind, harness, probe in (("fir_handler", "sg_measure_fir_handler", "fir_shaper_tick"),
+                                 ("fir_isr", "sg_measure_isr", "sg_fir_tick_isr")):
+        m = Cm3Machine(fir)
+        m.call("sg_app_init", max_instructions=50_000_000)
+        runs[kind] = m.timed_script(harness, probe, fscript)
+    out = runs["handler"][1]
+    both = {k: np.maximum(runs[k][0], runs[f"{k}_wrap"][0]) for k in ("handler", "isr")}
+    return {
+        "text_bytes": sized.text_bytes, "data_bytes": sized.data_bytes, "bss_bytes": sized.bss_bytes,
+        "fir_image_bytes": {"text": fir.text_bytes, "data": fir.data_bytes, "bss": fir.bss_bytes},
+        **{f"{k}_worst": int(v[0].max()) for k, v in runs.items()},
+        **{f"{k}_mean": float(v[0].mean()) for k, v in runs.items()},
+        # worst over the run from 0 and the run across the wrap
+        "handler_worst": int(both["handler"].max()), "isr_worst": int(both["isr"].max()),
+        "labels": labels,
+        "wrap_start_now": wrap_now,
+        "scenario_ticks": int(len(rows)), "fir_scenario_ticks": int(len(frows)),
+        "inputs": rows,
+        "outputs": np.column_stack([out & 1, (out >> 1) & 1, (out >> 2) & 1]).astype(np.int8),
+        "fir_inputs": frows,
+        "fir_y": runs["fir_handler"][1].astype(np.int8),
+        "fir_run_pin": (runs["fir_isr"][1] & 1).astype(np.int8),
+        "counts": {k: v[0] for k, v in runs.items()},
+        "worst_by_phase": worst_by_phase(both["handler"], labels),
+        "commit": commit,
+    }
