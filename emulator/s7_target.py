@@ -77,10 +77,16 @@ class S7Target:
         from .s7200.cpu import CPU
         from .s7200.parser import parse
         path = self.directory / STRATEGY_FILES[strategy]
+        text = self.listing(strategy)        # its own errors already name --firmware
         try:
-            CPU(parse(self.listing(strategy), str(path)))
+            CPU(parse(text, str(path)))
         except UserError as exc:
-            raise UserError(f"--firmware: {path}: {exc}") from None
+            # The parser names its source (the path), the compiler says "listing": name the
+            # option and the file once, then the line and the reason.
+            msg = str(exc)
+            for prefix in (f"{path}: ", "listing: "):
+                msg = msg[len(prefix):] if msg.startswith(prefix) else msg
+            raise UserError(f"--firmware: {path}: {msg}") from None
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:

@@ -152,3 +152,31 @@ def test_bad_input_from_the_real_process(cli, reference_dir):
             "--target", "s7-200")
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.count("\n") == 1 and "--scan-ms" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("fault", ["missing-listing", "syntax", "operand"])
+def test_listing_errors_name_the_option_and_the_file_once(capsys, table4, tmp_path, fault):
+    with RenderedShaper(*table4, {}, "s7-200", 1000) as r:
+        d = tmp_path / "s7"
+        shutil.copytree(r.directory, d)
+    f = d / "shaper_interrupt.awl"
+    if fault == "missing-listing":
+        f.unlink()
+    else:
+        with open(f, encoding="utf-8", newline="") as fh:
+            lines = fh.read().split("\r\n")
+        i = next(n for n, ln in enumerate(lines) if ln.strip().startswith("MOVW"))
+        lines[i] = "BOGUS" if fault == "syntax" else "MOVW   +0, VW99999"
+        f.write_text("\r\n".join(lines), newline="")
+    from shapegen.cli import main
+    capsys.readouterr()
+    assert main(["emulate", "--firmware", str(d), "--target", "s7-200"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    msg = err[0]
+    assert msg.count("--firmware") == 1
+    if fault == "missing-listing":
+        assert msg.endswith(f"--firmware: {d} is not a rendered s7-200 directory (no shaper_interrupt.awl)")
+    else:
+        assert msg.count(str(f)) == 1 and f"--firmware: {f}: line {i + 1}: " in msg
+        assert "listing:" not in msg
