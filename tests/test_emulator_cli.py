@@ -180,3 +180,41 @@ def test_listing_errors_name_the_option_and_the_file_once(capsys, table4, tmp_pa
     else:
         assert msg.count(str(f)) == 1 and f"--firmware: {f}: line {i + 1}: " in msg
         assert "listing:" not in msg
+
+
+@pytest.mark.parametrize("target, option, value, other", [
+    ("psoc5lp", "--scan-ms", "8:12", "s7-200"),
+    ("psoc5lp", "--s7-timing", "scan", "s7-200"),
+    ("s7-200", "--jitter-us", "100", "psoc5lp"),
+])
+def test_a_disturbance_of_the_other_target_is_refused(capsys, reference_dir, tmp_path, target, option,
+                                                      value, other):
+    # Silently ignored, it would let a user believe they had tested that disturbance.
+    from shapegen.cli import main
+    t4 = str(reference_dir / "table_4_convolved_command.csv")
+    capsys.readouterr()
+    assert main(["emulate", t4, "--target", target, option, value]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.strip().splitlines() == [
+        f"shapegen emulate: error: {option}: applies to --target {other} only"]
+    with RenderedShaper(*np.loadtxt(t4, delimiter=",", skiprows=1)[:, ::-1].T, {}, target, 1000) as r:
+        assert main(["emulate", "--firmware", str(r.directory), option, value]) == 2
+    assert f"{option}: applies to --target {other} only" in capsys.readouterr().err
+
+
+def test_config_disturbances_of_both_targets_do_not_conflict(capsys, reference_dir, tmp_path):
+    # A configuration describes the PSoC's jitter and the S7-200's scan alike; only what the
+    # user types for the other target is an error.
+    from shapegen.cli import main
+    cfg = tmp_path / "c.toml"
+    assert main(["init", str(cfg)]) == 0
+    text = cfg.read_text()
+    assert 's7_timing = "interrupt"' in text and "jitter_us = 50.0" in text
+    cfg.write_text(text.replace('s7_timing = "interrupt"', 's7_timing = "scan"'))
+    t4 = str(reference_dir / "table_4_convolved_command.csv")
+    for target in ("psoc5lp", "s7-200"):
+        capsys.readouterr()
+        assert main(["emulate", t4, "--config", str(cfg), "--target", target, "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["target"] == target
+    assert main(["emulate", t4, "--config", str(cfg), "--target", "psoc5lp", "--scan-ms", "9:11"]) == 2
+    assert "--scan-ms: applies to --target s7-200 only" in capsys.readouterr().err

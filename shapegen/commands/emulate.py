@@ -109,6 +109,33 @@ def parse_scan_ms(text: str, option: str = "--scan-ms") -> tuple[float, float]:
     return lo, hi
 
 
+# Disturbance options that model one target's hardware: (option, dest, target, its no-op value).
+TARGET_OPTIONS = (("--jitter-us", "jitter_us", "psoc5lp", None),
+                  ("--scan-ms", "scan_ms", "s7-200", None),
+                  ("--s7-timing", "s7_timing", "s7-200", "interrupt"))
+
+
+def _from_config(args, option: str, value) -> bool:
+    """Did ``value`` come from the --config file (its [disturbances]/[controller] defaults
+    describe both targets, so they never conflict), rather than from the command line?"""
+    cfg = getattr(args, "config_data", None)
+    if cfg is None:
+        return False
+    from ..config import CLI_MAP
+    return any(m.option == option and (m.commands is None or "emulate" in m.commands)
+               and m.value(cfg) == value for m in CLI_MAP)
+
+
+def check_target_options(args, target: str) -> None:
+    """A disturbance of the other target would be silently ignored: the user would believe
+    they had tested, e.g., scan-time effects on the PSoC. Refuse it, naming the option."""
+    for option, dest, applies_to, noop in TARGET_OPTIONS:
+        value = getattr(args, dest, None)
+        if target != applies_to and value is not None and value != noop \
+                and not _from_config(args, option, value):
+            raise UserError(f"{option}: applies to --target {applies_to} only")
+
+
 def build(args):
     """Validate everything and return (controller factory pieces, Setup). Raises UserError."""
     from emulator import params as P
@@ -181,10 +208,12 @@ def run(args) -> int:
                                 f"not {target!r}")
             if args.tick_us is not None and int(float(args.tick_us)) != int(manifest.get("tick_us", 0)):
                 raise UserError(f"--tick-us: {args.firmware} was rendered for {manifest.get('tick_us')} us")
+            check_target_options(args, target)
             directory = args.firmware
         else:
             from ..firmware.table import parse_tick_us
             target = cfg["target"] or "psoc5lp"
+            check_target_options(args, target)
             tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
             times, amps, meta = load_shaper(args.shaper)
             opts = None
