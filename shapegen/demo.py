@@ -105,6 +105,50 @@ def _plt():
     return plt
 
 
+# Line style of each command in the maneuver figure: unshaped, then the shaped commands in order.
+MANEUVER_STYLES = (("-", "solid"), ("--", "dashed"), (":", "dotted"))
+
+
+def maneuvers_figure(plt, rows, names):
+    """Residual sway (left) and reduction (right) vs ℓ: one colour per R, one line style per
+    command. Each panel's legend names both encodings, so either panel reads alone."""
+    from matplotlib.lines import Line2D
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    offsets = sorted({r["offset_m"] for r in rows})
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
+    shaped_styles = [ls for ls, _ in MANEUVER_STYLES[1:len(names) + 1]]
+    for c, R in zip(colors, offsets):
+        sel = sorted((r for r in rows if r["offset_m"] == R), key=lambda r: r["length_m"])
+        L = [r["length_m"] for r in sel]
+        ax.semilogy(L, [r["unshaped_pp_m"] for r in sel], "-o", color=c, ms=3)
+        for nm, ls in zip(names, shaped_styles):
+            ax.semilogy(L, [max(r[f"{nm}_pp_m"], 1e-6) for r in sel], ls, color=c)
+            ax2.plot(L, [r[f"{nm}_reduction_pct"] for r in sel], ls + "o", color=c, ms=3)
+    by_colour = [Line2D([], [], color=c, lw=2, label=f"R = {R:.3g} m") for c, R in zip(colors, offsets)]
+
+    def by_style(commands):
+        return [Line2D([], [], color="0.35", ls=ls, label=f"{nm} ({word})")
+                for nm, (ls, word) in commands]
+    styled = list(zip(["unshaped", *names], MANEUVER_STYLES))
+    # R inside (where the left panel leaves room, as before), the line styles in one row
+    # above each panel.
+    for a, commands in ((ax2, styled[1:]), (ax, styled)):
+        a.legend(handles=by_style(commands), fontsize=7, ncol=len(commands), loc="lower left",
+                 bbox_to_anchor=(0, 1.0), frameon=False)
+    styles = ax.get_legend()
+    ax.legend(handles=by_colour, fontsize=7, loc="upper left")
+    ax.add_artist(styles)            # a second legend replaces the first unless re-added
+    styles.set_clip_on(False)        # add_artist clips to the axes; this one sits above them
+    ax.set_xlabel("hoisting length ℓ (m)")
+    ax.set_ylabel("residual sway p-p (m)")
+    ax.grid(alpha=0.3, which="both")
+    ax2.set_xlabel("hoisting length ℓ (m)")
+    ax2.set_ylabel("reduction (%)")
+    ax2.grid(alpha=0.3)
+    return fig
+
+
 @dataclass
 class Demo:
     """One run of the pipeline into ``out`` (a fresh directory)."""
@@ -573,7 +617,7 @@ class Demo:
         s.table(["command", "min p-p (m)", "max p-p (m)", "worst reduction (%)", "median reduction (%)"],
                 srows, caption="Summary over the envelope", table_id="maneuver-summary")
         s.figure(self._plot_maneuvers(rows), "Residual peak-to-peak sway vs hoisting length, one colour per R: "
-                 "unshaped (solid), " + ", ".join(f"{nm} ({ls})" for nm, ls in zip(names, ("dashed", "dotted"))))
+                 "unshaped (solid), " + ", ".join(f"{nm} ({word})" for nm, (_, word) in zip(names, MANEUVER_STYLES[1:])))
         try:
             plot_residual_maps = _need("dynplots", "plot_residual_maps")
             for nm in names:
@@ -590,24 +634,7 @@ class Demo:
 
     def _plot_maneuvers(self, rows) -> Path:
         plt = _plt()
-        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-        offsets = sorted({r["offset_m"] for r in rows})
-        colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
-        for c, R in zip(colors, offsets):
-            sel = sorted((r for r in rows if r["offset_m"] == R), key=lambda r: r["length_m"])
-            L = [r["length_m"] for r in sel]
-            ax.semilogy(L, [r["unshaped_pp_m"] for r in sel], "-o", color=c, ms=3, label=f"R = {R:.3g} m")
-            for nm, ls in zip(self.commands, ("--", ":")):
-                ax.semilogy(L, [max(r[f"{nm}_pp_m"], 1e-6) for r in sel], ls, color=c)
-                ax2.plot(L, [r[f"{nm}_reduction_pct"] for r in sel], ls + "o", color=c, ms=3)
-        ax.set_xlabel("hoisting length ℓ (m)")
-        ax.set_ylabel("residual sway p-p (m)")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-        ax2.set_xlabel("hoisting length ℓ (m)")
-        ax2.set_ylabel("reduction (%)")
-        ax2.set_title(" / ".join(f"{nm} {ls}" for nm, ls in zip(self.commands, ("dashed", "dotted"))), fontsize=9)
-        ax2.grid(alpha=0.3)
+        fig = maneuvers_figure(plt, rows, list(self.commands))
         p = self.path("fig_maneuvers.png")
         fig.savefig(p, dpi=110)
         plt.close(fig)

@@ -1,0 +1,53 @@
+"""The demo's maneuver figure: each panel names its line styles, and the styles it names are the
+ones its curves are drawn with."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.legend import Legend
+
+from shapegen.demo import _plt, maneuvers_figure
+
+
+def _rows():
+    rows = []
+    for R in (1.295, 3.295):
+        for L in (10.0, 20.0, 30.0):
+            un = 0.3 * L * R
+            rows.append({"length_m": L, "offset_m": R, "unshaped_pp_m": un,
+                         "paper_pp_m": un / 10, "paper_reduction_pct": 90.0 + R,
+                         "shapegen_pp_m": un / 40, "shapegen_reduction_pct": 97.5 - R})
+    return rows
+
+
+def _legend_styles(ax):
+    """{label: linestyle} over every legend of ``ax`` (a second legend is an added artist)."""
+    out = {}
+    for leg in (c for c in ax.get_children() if isinstance(c, Legend)):
+        for h, t in zip(leg.legend_handles, leg.get_texts()):
+            out[t.get_text()] = h.get_linestyle()
+    return out
+
+
+def test_left_panel_legend_names_the_line_style_of_each_command():
+    plt = _plt()
+    rows = _rows()
+    fig = maneuvers_figure(plt, rows, ["paper", "shapegen"])
+    try:
+        left, right = fig.axes
+        styles = _legend_styles(left)
+        labels = {lab.split(" (")[0]: ls for lab, ls in styles.items() if "(" in lab}
+        assert labels.keys() == {"unshaped", "paper", "shapegen"}
+        assert len(set(labels.values())) == 3
+        assert sum(lab.startswith("R = ") for lab in styles) == 2       # one colour per R
+        # Each named style is the one the command's curves are drawn with (by their data).
+        for cmd, ls in labels.items():
+            key = f"{cmd}_pp_m"
+            for R in (1.295, 3.295):
+                y = [r[key] for r in rows if r["offset_m"] == R]
+                drawn = [ln for ln in left.get_lines() if np.allclose(ln.get_ydata(), y)]
+                assert drawn and all(ln.get_linestyle() == ls for ln in drawn), cmd
+        right_labels = {lab.split(" (")[0] for lab in _legend_styles(right) if "(" in lab}
+        assert right_labels == {"paper", "shapegen"}
+    finally:
+        plt.close(fig)
