@@ -97,14 +97,15 @@ def run(args) -> int:
 
 def _load(path: str):
     from ..shaperdoc import load_shaper
-    return load_shaper(path, "SHAPER")
+    times, amps, meta = load_shaper(path, "SHAPER")
+    return times, amps, meta, str(path)
 
 
 def _table(shaper, ident):
     from ..firmware.table import build_table
-    times, amps, meta = shaper
+    times, amps, meta, path = shaper
     return build_table(times, amps, meta, ident.tick_us, capacity=ident.table_capacity,
-                       where="SHAPER", option="the controller's tick")
+                       where=f"SHAPER {path}", option="the controller's tick", source=path)
 
 
 def _flags(P, flags: int) -> dict:
