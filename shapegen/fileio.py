@@ -37,6 +37,25 @@ def _check_parent(path: Path, option: str) -> None:
         raise UserError(f"{option}: directory {parent} is not writable")
 
 
+def check_writable(path: str | os.PathLike, option: str) -> None:
+    """Fail before any work if ``path`` cannot be written: a directory in the way, a missing or
+    unwritable parent (probed by creating and removing a temporary file there, which also
+    catches pseudo file systems such as /proc that refuse new files). A command with two outputs
+    checks both first, so it never leaves the first behind when the second fails."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{option}: {path} is a directory")
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise UserError(f"{option}: directory {parent} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", dir=parent)
+    except OSError as exc:
+        raise UserError(f"{option}: cannot write in {parent} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
                       newline: str | None = None) -> Path:
     """Write ``text`` as UTF-8 atomically. ``newline`` as in :func:`open`: None or "" writes the

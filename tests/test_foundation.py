@@ -195,3 +195,15 @@ def test_templates_come_from_the_imported_checkout():
     import shapegen
     from pathlib import Path
     assert templates_root() == Path(shapegen.__file__).resolve().parents[1] / "firmware_templates"
+
+
+def test_a_failing_second_output_leaves_no_first_output(tmp_path, reference_dir, cli):
+    """emulate --vcd ok.vcd --plot DIR and design --out ok.json --plot DIR write nothing."""
+    (tmp_path / "adir").mkdir()
+    shaper = str(reference_dir / "table_4_convolved_command.csv")
+    r = cli("emulate", shaper, "--vcd", str(tmp_path / "ok.vcd"), "--plot", str(tmp_path / "adir"))
+    assert r.returncode == 2 and "--plot" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = cli("design", "--shaper", "um-ei", "--freq", "0.5", "--out", str(tmp_path / "ok.json"),
+            "--plot", str(tmp_path / "adir"))
+    assert r.returncode == 2 and "--plot" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir"]

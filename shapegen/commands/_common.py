@@ -61,3 +61,12 @@ def positive_float(option: str, value, allow_zero: bool = False) -> float:
         raise UserError(f"{option}: must be a {'non-negative' if allow_zero else 'positive'} "
                         f"finite number, got {value!r}")
     return v
+
+
+def check_output_files(args, options=("csv", "plot")) -> None:
+    """Check every output option (``--csv``, ``--plot``, ...) that is set before any work."""
+    from ..fileio import check_writable
+    for name in options:
+        value = getattr(args, name, None)
+        if value:
+            check_writable(value, f"--{name}")

@@ -69,7 +69,7 @@ def _validate(args) -> None:
     if args.retries < 0:
         raise UserError(f"--retries: must be 0 or more, got {args.retries}")
     # before talking to the controller, and so that a failing --plot never leaves the --vcd
-    from .sweep import check_output_files
+    from ._common import check_output_files
     check_output_files(args, ("vcd", "plot"))
 
 

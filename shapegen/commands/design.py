@@ -18,7 +18,7 @@ from ..errors import UserError
 from ..sensitivity import insensitivity_ranges, residual_vibration, worst_per_band
 from ..shaperdoc import save_shaper, shaper_document
 from ..ticks import hold_is_safe, maneuver_toggles, min_safe_hold
-from ._common import add_standard_options
+from ._common import add_standard_options, check_output_files
 
 
 def register(subparsers) -> None:
@@ -141,6 +141,7 @@ def _tick(args):
 
 
 def run(args) -> int:
+    check_output_files(args, ("out", "plot"))   # before the design: never leave --out when --plot fails
     damping = shapers._check_damping(_number("--damping", args.damping))
     vtol = shapers._check_vtol(_number("--vtol", args.vtol))
     hold = _positive("--hold", args.hold) if args.hold is not None else None

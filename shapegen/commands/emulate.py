@@ -15,7 +15,8 @@ import math
 import sys
 
 from ..errors import UserError
-from ._common import add_crane_options, add_standard_options, crane_from_args, positive_float
+from ._common import (add_crane_options, add_standard_options, check_output_files, crane_from_args,
+                      positive_float)
 
 TARGETS = ("psoc5lp", "s7-200")
 S7_TIMINGS = ("scan", "interrupt")
@@ -195,6 +196,7 @@ def run(args) -> int:
     from emulator.s7_target import S7Target
 
     cfg = build(args)
+    check_output_files(args, ("vcd", "plot"))   # before the run: never leave --vcd when --plot fails
     if (args.shaper is None) == (args.firmware is None):
         raise UserError("SHAPER: give either a shaper file or --firmware DIR (exactly one)")
     rendered = None

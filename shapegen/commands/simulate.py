@@ -4,8 +4,8 @@ on the nonlinear multibody model, unshaped and shaped."""
 from __future__ import annotations
 
 from ..errors import UserError
-from ._common import add_crane_options, add_standard_options, positive_float
-from .sweep import check_output_files, grid_from_args
+from ._common import add_crane_options, add_standard_options, check_output_files, positive_float
+from .sweep import grid_from_args
 
 COLUMNS = ("length_m", "offset_m", "unshaped_pp_m", "shaped_pp_m", "reduction_pct")
 

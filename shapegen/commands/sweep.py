@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from ..errors import UserError
-from ._common import add_crane_options, add_standard_options, crane_from_args, float_list
+from ._common import (add_crane_options, add_standard_options, check_output_files, crane_from_args,
+                      float_list)
 
 COLUMNS = ("length_m", "offset_m", "f1_hz", "f2_hz")
 
@@ -35,32 +36,6 @@ def grid_from_args(args):
         for r in offsets:
             crane_from_args(args, ell, r)
     return base, lengths, offsets
-
-
-def check_output_files(args, options=("csv", "plot")) -> None:
-    """Fail before any work if an output file cannot be written (and so never leave the first
-    of two outputs behind when the second fails): a directory in the way, a missing or
-    unwritable parent (probed by creating and removing a temporary file there, which also
-    catches pseudo file systems such as /proc that refuse new files)."""
-    import os
-    import tempfile
-    from pathlib import Path
-    for name in options:
-        value = getattr(args, name, None)
-        if not value:
-            continue
-        option, path = f"--{name}", Path(value)
-        if path.is_dir():
-            raise UserError(f"{option}: {path} is a directory")
-        parent = path.resolve().parent
-        if not parent.is_dir():
-            raise UserError(f"{option}: directory {parent} does not exist")
-        try:
-            fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", dir=parent)
-        except OSError as exc:
-            raise UserError(f"{option}: cannot write in {parent} ({exc.strerror})") from None
-        os.close(fd)
-        os.unlink(probe)
 
 
 def run(args) -> int:
