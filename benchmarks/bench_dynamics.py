@@ -30,14 +30,7 @@ sys.path.insert(0, str(ROOT))
 from shapegen import envelope as env  # noqa: E402
 from shapegen import identify, linear, multibody  # noqa: E402
 from shapegen.crane import CraneParameters  # noqa: E402
-
-
-def _reference() -> Path:
-    for base in [ROOT, *ROOT.parents]:
-        for cand in (base / "shared" / "reference", base.parent / "shared" / "reference"):
-            if cand.is_dir():
-                return cand
-    raise SystemExit("cannot find shared/reference")
+from _reference import reference_dir as _reference  # noqa: E402
 
 
 def best_of(n: int, fn):

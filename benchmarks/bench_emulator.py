@@ -30,14 +30,7 @@ from emulator.s7_target import S7Target  # noqa: E402
 from emulator.plant_crane import SpeedDrive  # noqa: E402
 from emulator.timer import TimerModel  # noqa: E402
 from shapegen.shaperdoc import load_shaper  # noqa: E402
-
-
-def _reference() -> Path:
-    for base in [ROOT, *ROOT.parents]:
-        for cand in (base / "shared" / "reference", base.parent / "shared" / "reference"):
-            if cand.is_dir():
-                return cand
-    raise SystemExit("cannot find shared/reference")
+from _reference import reference_dir as _reference  # noqa: E402
 
 
 def realistic_setup(**kw) -> Setup:

@@ -22,16 +22,9 @@ sys.path.insert(0, str(ROOT))
 
 from shapegen.firmware import cortexm3, hostbuild  # noqa: E402
 from shapegen.firmware.render import render_tree  # noqa: E402
+from _reference import reference_dir as _reference  # noqa: E402
 
 CPU_HZ = 67_000_000      # PSoC 5LP typical BUS_CLK (max 80 MHz)
-
-
-def _reference() -> Path:
-    for base in [ROOT, *ROOT.parents]:
-        for cand in (base / "shared" / "reference", base.parent / "shared" / "reference"):
-            if cand.is_dir():
-                return cand
-    raise SystemExit("shared/reference not found")
 
 
 def _alternating(n):

@@ -29,16 +29,13 @@ from shapegen.crc import table_crc  # noqa: E402
 from shapegen.firmware.render import render_tree  # noqa: E402
 from shapegen.firmware.table import build_table  # noqa: E402
 from shapegen.shaperdoc import load_shaper  # noqa: E402
+from _reference import reference_dir  # noqa: E402
 
 BAUD = 115200
 
 
 def reference(name: str) -> Path:
-    for base in [ROOT, *ROOT.parents]:
-        for cand in (base / "shared" / "reference" / name, base.parent / "shared" / "reference" / name):
-            if cand.is_file():
-                return cand
-    raise SystemExit(f"cannot find shared/reference/{name}")
+    return reference_dir() / name
 
 
 # ---- computed -----------------------------------------------------------------------------

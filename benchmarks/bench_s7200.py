@@ -12,15 +12,7 @@ import numpy as np
 
 from emulator.s7200 import run_listing
 from shapegen.firmware.s7200 import render_listing
-
-
-def _reference() -> Path:
-    here = Path(__file__).resolve()
-    for base in here.parents:
-        for cand in (base / "shared" / "reference", base.parent / "shared" / "reference"):
-            if cand.is_dir():
-                return cand
-    raise SystemExit("shared/reference not found")
+from _reference import reference_dir as _reference  # noqa: E402
 
 
 def main() -> None:

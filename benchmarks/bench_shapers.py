@@ -27,16 +27,9 @@ from shapegen.banddesign import design_band_command, pareto_table  # noqa: E402
 from shapegen.convolution import convolve  # noqa: E402
 from shapegen.sensitivity import residual_vibration, worst_per_band  # noqa: E402
 from shapegen.shaperdoc import load_shaper  # noqa: E402
+from _reference import reference_dir  # noqa: E402
 
 BANDS = [(0.085449, 0.146484), (0.458620, 0.555420)]
-
-
-def reference_dir() -> Path:
-    for base in [ROOT, *ROOT.parents]:
-        for cand in (base / "shared" / "reference", base.parent / "shared" / "reference"):
-            if cand.is_dir():
-                return cand
-    raise SystemExit("cannot find shared/reference")
 
 
 def timed(fn, repeat):
