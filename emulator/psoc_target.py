@@ -80,10 +80,7 @@ class PsocTarget:
 
     def __init__(self, directory: Path | str, option: str = "--firmware"):
         d = Path(directory)
-        manifest = load_manifest(d, option)
-        if manifest.get("target") != "psoc5lp":
-            raise UserError(f"{option}: {d} was rendered for {manifest.get('target')!r}, not psoc5lp "
-                            f"(use --target {manifest.get('target')})")
+        manifest = load_manifest(d, option, target="psoc5lp")
         for name in ("shaper_core.c", "shaper_core.h", "shaper_table.h"):
             if not (d / name).is_file():
                 raise UserError(f"{option}: {d} is not a rendered psoc5lp tree (no {name})")

@@ -38,10 +38,7 @@ class S7Target:
 
     def __init__(self, directory: Path | str, option: str = "--firmware"):
         d = Path(directory)
-        manifest = load_manifest(d, option)
-        if manifest.get("target") != "s7-200":
-            raise UserError(f"{option}: {d} was rendered for {manifest.get('target')!r}, not s7-200 "
-                            f"(use --target {manifest.get('target')})")
+        manifest = load_manifest(d, option, target="s7-200")
         self.directory = d
         self.manifest = manifest
         self.tick_us = int(manifest.get("tick_us", 1000))

@@ -110,8 +110,9 @@ def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out:
     return manifest
 
 
-def load_manifest(directory: Path | str, option: str = "DIR") -> dict:
-    """The manifest of a rendered directory; a UserError if ``directory`` is not one."""
+def load_manifest(directory: Path | str, option: str = "DIR", target: str | None = None) -> dict:
+    """The manifest of a rendered directory; a UserError if ``directory`` is not one (or,
+    with ``target``, was rendered for another target)."""
     d = Path(directory)
     path = d / MANIFEST
     if not d.is_dir():
@@ -124,4 +125,7 @@ def load_manifest(directory: Path | str, option: str = "DIR") -> dict:
         raise UserError(f"{option}: {path} is unreadable ({exc.__class__.__name__})") from None
     if not isinstance(doc, dict) or doc.get("format") != MANIFEST_FORMAT:
         raise UserError(f"{option}: {path} is not a {MANIFEST_FORMAT} manifest")
+    if target is not None and doc.get("target") != target:
+        raise UserError(f"{option}: {d} was rendered for {doc.get('target')!r}, not {target} "
+                        f"(use --target {doc.get('target')})")
     return doc
