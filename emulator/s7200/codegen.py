@@ -33,6 +33,17 @@ def _bit(text):
     return f"M_{area}", byte, 1 << bit
 
 
+def _sized(text, size):
+    """(memory array name, byte address) of a plain sized operand inside its area, or None."""
+    m = _SIZED_RE.match(text)
+    if not m or m.group(2).upper() != size:
+        return None
+    area, a = m.group(1).upper(), int(m.group(3))
+    if a + {"B": 1, "W": 2, "D": 4}[size] > AREA_SIZES[area]:
+        return None
+    return f"M_{area}", a
+
+
 def _value(text, size):
     """Source expression of a readable operand, or None."""
     try:
@@ -44,14 +55,10 @@ def _value(text, size):
     m = _AC_RE.match(text)
     if m:
         return f"AC[{int(m.group(1))}]" if size == "D" else None
-    m = _SIZED_RE.match(text)
-    if not m or m.group(2).upper() != size:
+    sized = _sized(text, size)
+    if sized is None:
         return None
-    area, a = m.group(1).upper(), int(m.group(3))
-    n = {"B": 1, "W": 2, "D": 4}[size]
-    if a + n > AREA_SIZES[area]:
-        return None
-    mem = f"M_{area}"
+    mem, a = sized
     if size == "B":
         return f"{mem}[{a}]"
     if size == "W":
@@ -67,14 +74,10 @@ def _store(text, size, expr):
         i = int(m.group(1))
         return [f"_v = (({expr}) & 4294967295 ^ 2147483648) - 2147483648",
                 f"if AC[{i}] != _v:", f"    AC[{i}] = _v", "    c.dirty += 1"]
-    m = _SIZED_RE.match(text)
-    if not m or m.group(2).upper() != size:
+    sized = _sized(text, size)
+    if sized is None:
         return None
-    area, a = m.group(1).upper(), int(m.group(3))
-    n = {"B": 1, "W": 2, "D": 4}[size]
-    if a + n > AREA_SIZES[area]:
-        return None
-    mem = f"M_{area}"
+    mem, a = sized
     if size == "B":
         return [f"_v = ({expr}) & 255", f"if {mem}[{a}] != _v:", f"    {mem}[{a}] = _v",
                 "    c.dirty += 1"]
