@@ -31,7 +31,7 @@ import time
 import tty
 from pathlib import Path
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, as_number
 
 from .virtual_bench import VirtualController, check_tree
 
@@ -151,10 +151,7 @@ def _ms_option(args, name: str) -> float | None:
     if value is None:
         return None
     option = "--" + name.replace("_", "-")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {value!r} is not a number") from None
+    v = as_number(option, value)
     if not (v >= 0 and v != float("inf")):
         raise UserError(f"{option}: a delay must be a non-negative number of ms, got {value!r}")
     return v * 1e-3

@@ -35,7 +35,7 @@ from scipy.optimize import minimize
 
 from . import shapers
 from .convolution import convolve
-from .errors import UserError
+from .errors import UserError, as_number
 from .sensitivity import residual_vibration, worst_per_band
 from .shaperdoc import is_unity_magnitude
 
@@ -190,10 +190,7 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
             raise UserError(f"--band: {lo:g}:{hi:g} is {'empty' if hi == lo else 'inverted'} (need LO < HI)")
     vtol = shapers._check_vtol(vtol)
     zeta = shapers._check_damping(damping)
-    try:
-        d_min = float(min_interval_s)
-    except (TypeError, ValueError):
-        raise UserError(f"--min-interval: {min_interval_s!r} is not a number") from None
+    d_min = as_number("--min-interval", min_interval_s)
     if not math.isfinite(d_min) or d_min < 0:
         raise UserError(f"--min-interval: must be a non-negative number of seconds, got {min_interval_s!r}")
     if max_impulses is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from .errors import UserError
+from .errors import UserError, as_number
 
 # The paper's Panamax quay crane (interfaces.md, "The default crane").
 DEFAULT_CONTAINER_MASS_KG = 22000.0
@@ -29,10 +29,7 @@ R_ROUNDING_TOLERANCE_M = 1e-3
 
 
 def _positive_finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{name}: must be a number, got {value!r}") from None
+    v = as_number(name, value)
     if not math.isfinite(v) or v <= 0.0:
         raise UserError(f"{name}: must be a positive finite number, got {value!r}")
     return v

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import root
 
-from .errors import UserError
+from .errors import UserError, as_number
 
 TWO_PI = 2.0 * math.pi
 
@@ -49,30 +49,21 @@ TWO_PI = 2.0 * math.pi
 # --------------------------------------------------------------------------- validation
 
 def _check_freq(freq_hz, option: str = "--freq") -> float:
-    try:
-        f = float(freq_hz)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {freq_hz!r} is not a number") from None
+    f = as_number(option, freq_hz)
     if not math.isfinite(f) or f <= 0.0:
         raise UserError(f"{option}: the frequency must be a positive finite number of Hz, got {freq_hz!r}")
     return f
 
 
 def _check_damping(damping, option: str = "--damping") -> float:
-    try:
-        z = float(damping)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {damping!r} is not a number") from None
+    z = as_number(option, damping)
     if not (math.isfinite(z) and 0.0 <= z < 1.0):
         raise UserError(f"{option}: the damping ratio must be in [0, 1), got {damping!r}")
     return z
 
 
 def _check_vtol(vtol, option: str = "--vtol") -> float:
-    try:
-        v = float(vtol)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {vtol!r} is not a number") from None
+    v = as_number(option, vtol)
     if not (math.isfinite(v) and 0.0 < v < 1.0):
         raise UserError(f"{option}: the tolerable vibration must be in (0, 1) (a fraction, 0.05 = 5 %), "
                         f"got {vtol!r}")

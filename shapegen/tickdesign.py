@@ -14,17 +14,14 @@ import math
 
 import numpy as np
 
-from .errors import UserError
+from .errors import UserError, as_number
 from .sensitivity import residual_vibration, worst_per_band
 from .ticks import quantize_to_ticks
 
 
 def tick_seconds(tick_us, option: str = "--tick-us") -> float:
     """Validate a tick given in microseconds (a positive integer) and return it in seconds."""
-    try:
-        v = float(tick_us)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {tick_us!r} is not a number") from None
+    v = as_number(option, tick_us)
     if not math.isfinite(v) or v <= 0 or v != int(v):
         raise UserError(f"{option}: the tick must be a positive whole number of microseconds, got {tick_us!r}")
     return int(v) * 1e-6

@@ -7,7 +7,7 @@ import math
 
 from ..crane import (CraneParameters, DEFAULT_CONTAINER_HEIGHT_M, DEFAULT_CONTAINER_MASS_KG,
                      DEFAULT_CONTAINER_WIDTH_M, DEFAULT_G, DEFAULT_SPREADER_MASS_KG)
-from ..errors import UserError
+from ..errors import UserError, as_number
 
 
 def add_standard_options(p: argparse.ArgumentParser) -> None:
@@ -42,10 +42,7 @@ def float_list(option: str, text: str) -> list[float]:
         raise UserError(f"{option}: empty item in {text!r} (a typo in the grid?)")
     out = []
     for s in items:
-        try:
-            v = float(s)
-        except ValueError:
-            raise UserError(f"{option}: {s!r} is not a number") from None
+        v = as_number(option, s)
         if not math.isfinite(v):
             raise UserError(f"{option}: {s!r} is not a finite number")
         out.append(v)
@@ -53,10 +50,7 @@ def float_list(option: str, text: str) -> list[float]:
 
 
 def positive_float(option: str, value, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {value!r} is not a number") from None
+    v = as_number(option, value)
     if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         raise UserError(f"{option}: must be a {'non-negative' if allow_zero else 'positive'} "
                         f"finite number, got {value!r}")

@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import shapers
 from ..convolution import convolve, unity_magnitude_report
-from ..errors import UserError
+from ..errors import UserError, as_number
 from ..sensitivity import insensitivity_ranges, residual_vibration, worst_per_band
 from ..shaperdoc import save_shaper, shaper_document
 from ..ticks import hold_is_safe, maneuver_toggles, min_safe_hold
@@ -51,10 +51,7 @@ def register(subparsers) -> None:
 # ----------------------------------------------------------------------------- parsing
 
 def _number(option, text) -> float:
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {text!r} is not a number") from None
+    v = as_number(option, text)
     if not math.isfinite(v):
         raise UserError(f"{option}: {text!r} is not a finite number")
     return v

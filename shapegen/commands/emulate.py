@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import sys
 
-from ..errors import UserError
+from ..errors import UserError, as_number
 from ._common import (add_crane_options, add_standard_options, check_output_files, crane_from_args,
                       positive_float)
 
@@ -83,10 +83,7 @@ def _int(option: str, value, minimum: int) -> int:
 def _delay_ms(option: str, value) -> float | None:
     if value is None:
         return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {value!r} is not a number") from None
+    v = as_number(option, value)
     if not math.isfinite(v) or v < 0:
         raise UserError(f"{option}: a delay must be a non-negative number of ms, got {value!r}")
     return v

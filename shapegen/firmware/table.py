@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import __version__
 from ..crc import table_crc
-from ..errors import UserError
+from ..errors import UserError, as_number
 from ..sensitivity import residual_vibration, worst_in_band
 from ..ticks import min_safe_hold, quantize_to_ticks
 
@@ -81,10 +81,7 @@ class ToggleTable:
 
 def parse_tick_us(value, option: str = "--tick-us") -> int:
     """A positive whole number of microseconds (the generated C carries it as an integer)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{option}: {value!r} is not a number") from None
+    v = as_number(option, value)
     if not math.isfinite(v) or v <= 0 or v != int(v):
         raise UserError(f"{option}: must be a positive whole number of microseconds, got {value!r}")
     return int(v)
