@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from shapegen.errors import UserError
+from shapegen.fileio import read_user_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -78,13 +79,7 @@ def load_params(path: str | Path | None = None, option: str = "--params") -> dic
     if path is None:
         return params
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{option}: file {p} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{option}: cannot read {p} ({exc.__class__.__name__})") from None
-    user = _read_toml(text, f"{option} {p}")
+    user = _read_toml(read_user_text(p, option), f"{option} {p}")
     params = copy.deepcopy(params)
     _merge(params, user, f"{option} {p}")
     return params

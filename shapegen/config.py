@@ -30,6 +30,7 @@ import numpy as np
 
 from .crane import R_ROUNDING_TOLERANCE_M  # the same geometry tolerance as CraneParameters
 from .errors import UserError
+from .fileio import read_user_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -449,14 +450,8 @@ def _check_consistency(cfg: Config) -> None:
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a configuration file (UserError naming the file on any problem)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is not TOML
-    except FileNotFoundError:
-        raise UserError(f"--config: file {path} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"--config: cannot read {path} ({exc.__class__.__name__})") from None
-    return parse_config(text, p)
+    text = read_user_text(path, "--config", encoding="utf-8-sig")  # a BOM (Windows editors) is not TOML
+    return parse_config(text, Path(path))
 
 
 def template_text(rig: str = "crane") -> str:

@@ -37,6 +37,16 @@ def _check_parent(path: Path, option: str) -> None:
         raise UserError(f"{option}: directory {parent} is not writable")
 
 
+def read_user_text(path: str | os.PathLike, option: str, encoding: str = "utf-8") -> str:
+    """The text of a file the user named; a UserError naming ``option`` and the file otherwise."""
+    try:
+        return Path(path).read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise UserError(f"{option}: file {path} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{option}: cannot read {path} ({exc.__class__.__name__})") from None
+
+
 def check_writable(path: str | os.PathLike, option: str) -> None:
     """Fail before any work if ``path`` cannot be written: a directory in the way, a missing or
     unwritable parent (probed by creating and removing a temporary file there, which also

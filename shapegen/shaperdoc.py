@@ -16,7 +16,7 @@ import numpy as np
 
 from . import __version__
 from .errors import UserError
-from .fileio import write_json_atomic
+from .fileio import read_user_text, write_json_atomic
 
 FORMAT = "shapegen.shaper/1"
 # Impulses closer than this are the same instant (merging after convolution, reading files).
@@ -102,14 +102,7 @@ def parse_shaper_text(text: str, where: str) -> tuple[np.ndarray, np.ndarray, di
 
 def load_shaper(path: str | Path, option: str = "SHAPER") -> tuple[np.ndarray, np.ndarray, dict]:
     """Read a shaper file (JSON document or CSV). Errors name ``option`` and the file."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{option}: file {path} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{option}: cannot read {path} ({exc.__class__.__name__})") from None
-    return parse_shaper_text(text, f"{option} {path}")
+    return parse_shaper_text(read_user_text(path, option), f"{option} {path}")
 
 
 def save_shaper(path: str | Path, doc: dict, option: str = "--out") -> None:
