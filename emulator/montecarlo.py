@@ -6,6 +6,13 @@ so a study is reproducible whatever the chunking or the executor. Runs are split
 a chunk runs its controllers one by one (the compiled core or the interpreter) and then
 integrates all its crane plants in ONE vectorised batch (:func:`emulator.plants.crane.integrate_payload`).
 
+Over the envelope (:class:`Envelope`): run i also draws its hoisting length ℓ and offset R,
+uniformly over the envelope, from its own stream ``np.random.default_rng([seed, i, 1])`` (the
+disturbance stream is untouched, so run i sees the same disturbances with or without the
+envelope, and two controllers studied with one seed see the same (ℓ, R) run by run). A
+scheduled controller's hoist encoder reads that ℓ; each run's plant has its own geometry, so
+the plants of such a chunk are integrated one by one.
+
 Any :class:`concurrent.futures.Executor` can run the chunks — by default a
 :class:`~concurrent.futures.ProcessPoolExecutor` over both cores; a ``dask.distributed``
 client's ``client.get_executor()`` takes a large study to a cluster unchanged. The workers
@@ -16,7 +23,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,15 +70,55 @@ class ControllerSpec:
         return c
 
 
-def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_residual: float | None
-              ) -> list[dict]:
+@dataclass(frozen=True)
+class Envelope:
+    """Draw each run's hoisting length and offset uniformly over these ranges (m)."""
+
+    hoisting_length_m: tuple
+    offset_m: tuple
+    hoist_fault: str = "none"
+
+    def __post_init__(self) -> None:
+        for name in ("hoisting_length_m", "offset_m"):
+            lo, hi = (float(x) for x in getattr(self, name))
+            if not (0 < lo <= hi and np.isfinite(hi)):
+                raise UserError(f"envelope.{name}: need 0 < min ≤ max, got [{lo:g}, {hi:g}]")
+
+    def draw(self, seed: int, run: int) -> tuple[float, float]:
+        rng = np.random.default_rng([int(seed), int(run), 1])
+        length = float(rng.uniform(*self.hoisting_length_m))
+        offset = float(rng.uniform(*self.offset_m))
+        return length, offset
+
+
+def _envelope_runs(controller, setup: Setup, seed: int, indices, envelope: Envelope):
+    ems, draws = [], []
+    for i in indices:
+        length, offset = envelope.draw(seed, i)
+        s = replace(setup, crane=replace(setup.crane, hoisting_length_m=length, offset_m=offset))
+        segment = None
+        if getattr(controller, "schedule", None) is not None:
+            segment = controller.set_hoist(length, envelope.hoist_fault)
+        em = emulate_controller(controller, s, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+        attach_plant(s, [em], with_ideal=False)
+        ems.append(em)
+        draws.append({"length_m": length, "offset_m": offset, "segment": segment})
+    return ems, draws
+
+
+def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_residual: float | None,
+              envelope: Envelope | None = None) -> list[dict]:
     """Emulate runs ``indices`` (controller one by one, plants in one batch); their figures."""
     controller = spec.load()
-    ems = [emulate_controller(controller, setup, np.random.default_rng([seed, int(i)]), monte_carlo=True)
-           for i in indices]
-    attach_plant(setup, ems, with_ideal=False, ideal_residual=ideal_residual)
+    if envelope is not None:
+        ems, draws = _envelope_runs(controller, setup, seed, indices, envelope)
+    else:
+        ems = [emulate_controller(controller, setup, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+               for i in indices]
+        attach_plant(setup, ems, with_ideal=False, ideal_residual=ideal_residual)
+        draws = [{} for _ in indices]
     out = []
-    for i, em in zip(indices, ems):
+    for i, em, draw in zip(indices, ems, draws):
         err = np.abs(em.timing_errors_s)
         tog = np.abs(em.toggle_errors_s) if em.toggle_errors_s is not None else np.zeros(0)
         out.append({"run": int(i),
@@ -82,7 +129,7 @@ def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_resi
                     "relay_operations": int(em.relay_operations),
                     "lost_ticks": int(em.lost_ticks),
                     "edge_count_mismatch": bool(em.edge_count_mismatch),
-                    "residual_pp_m": em.residual_pp_m})
+                    "residual_pp_m": em.residual_pp_m, **draw})
     return out
 
 
@@ -137,16 +184,17 @@ class MonteCarloResult:
 
 def run_monte_carlo(spec: ControllerSpec, setup: Setup, runs: int, seed: int = 0,
                     executor: cf.Executor | None = None, chunks: int | None = None,
-                    progress=None) -> MonteCarloResult:
+                    progress=None, envelope: Envelope | None = None) -> MonteCarloResult:
     """``runs`` emulations with disturbances drawn per run; chunks go to ``executor``.
 
     Without an executor a process pool of :data:`DEFAULT_WORKERS` is used (small studies run
     in-process: a pool costs more than it saves below a few runs). ``progress(done, total)``
-    is called as chunks complete.
+    is called as chunks complete. ``envelope``: draw ℓ and R per run (no single ideal residual
+    then: each run has its own geometry).
     """
     if not (isinstance(runs, int) and runs >= 1):
         raise UserError(f"--runs: must be a positive integer, got {runs!r}")
-    ideal = ideal_residual(spec, setup)
+    ideal = ideal_residual(spec, setup) if envelope is None else None
     if chunks is None:
         workers = getattr(executor, "_max_workers", None) or DEFAULT_WORKERS
         # Enough chunks for progress every 5 % (and, at ~100 runs a chunk, every second or two)
@@ -161,11 +209,11 @@ def run_monte_carlo(spec: ControllerSpec, setup: Setup, runs: int, seed: int = 0
     try:
         if executor is None:
             for p in parts:
-                results += run_chunk(spec, setup, seed, p, ideal)
+                results += run_chunk(spec, setup, seed, p, ideal, envelope)
                 if progress:
                     progress(len(results), runs)
         else:
-            futures = [executor.submit(run_chunk, spec, setup, seed, p, ideal) for p in parts]
+            futures = [executor.submit(run_chunk, spec, setup, seed, p, ideal, envelope) for p in parts]
             for f in cf.as_completed(futures):
                 results += f.result()
                 if progress:

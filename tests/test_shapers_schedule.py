@@ -78,7 +78,7 @@ def test_boundaries_are_equal_f1_ratios():
 def test_hoisting_during_the_move_widens_each_segments_design_range():
     fake_calls = []
 
-    def fake_design(bands, vtol, min_interval_s, damping=0.0, tick_s=None):
+    def fake_design(bands, vtol, min_interval_s, damping=0.0, tick_s=None, reference=None):
         fake_calls.append(bands)
         n = 5
         t = np.linspace(0.0, 1.0 / bands[0][0], n)
@@ -94,7 +94,7 @@ def test_hoisting_during_the_move_widens_each_segments_design_range():
 
 
 def test_auto_keeps_adding_segments_only_while_the_worst_duration_falls():
-    def fake_design(bands, vtol, min_interval_s, damping=0.0, tick_s=None):
+    def fake_design(bands, vtol, min_interval_s, damping=0.0, tick_s=None, reference=None):
         width = bands[0][1] / bands[0][0]          # duration grows with the f1 band's ratio
         d = 4.0 + 10.0 * (width - 1.0)
         return (np.array([0.0, d / 4, d / 2, 3 * d / 4, d]), np.array([1, -1, 1, -1, 1.0]),
@@ -135,3 +135,35 @@ def test_cli_schedule_bad_values_are_one_line(cli):
                        (["--schedule", "hoist", "--band", "0.1:0.2"], "--band")):
         r = cli("design", *argv)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and word in r.stderr, r.stderr
+
+
+def test_each_segment_command_leaves_no_more_f1_residual_than_the_fallback(schedule):
+    # Issue 15's criterion, on the linear model: at every configuration of a segment the
+    # segment's command leaves no more pendular (f1) residual than the fixed full-envelope
+    # command would (within the design's absolute floor), whatever the fixed command's V
+    # happens to be there. Frequencies from CraneParameters, not from the design's bands.
+    ratio, floor = schedule["design"]["fallback_dominance"]["ratio"], schedule["design"]["fallback_dominance"]["floor"]
+    tf, af = _command(schedule["fallback"])
+    for seg in schedule["segments"]:
+        t, a = _command(seg)
+        lo, hi = seg["hoisting_length_m"]
+        for length in np.linspace(lo, hi, 9):
+            for offset in np.linspace(*ENV_R, 9):
+                f1, _ = crane_frequencies_hz(CraneParameters(hoisting_length_m=length, offset_m=offset))
+                v_seg = residual_vibration(t, a, f1)
+                v_fix = residual_vibration(tf, af, f1)
+                assert v_seg <= ratio * v_fix + floor + 1e-5, (length, offset, v_seg, v_fix)
+
+
+def test_without_dominance_a_segment_spends_its_whole_tolerance_where_the_fallback_does_not():
+    # The cause of the criterion's failures before the dominance cap: the narrower-band command
+    # meets 5 % but sits above the fixed command where the latter happens to be far inside it.
+    doc = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=3, dominance=None)
+    tf, af = _command(doc["fallback"])
+    worse = 0
+    for seg in doc["segments"]:
+        t, a = _command(seg)
+        for length in np.linspace(*seg["hoisting_length_m"], 5):
+            f1, _ = crane_frequencies_hz(CraneParameters(hoisting_length_m=length, offset_m=3.295))
+            worse += residual_vibration(t, a, f1) > 1.1 * residual_vibration(tf, af, f1)
+    assert worse > 0

@@ -29,6 +29,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,8 +55,9 @@ EXCHANGE_ROUNDS = 6
 
 # ----------------------------------------------------------------------------- V² and gradient
 
-def _v2_and_grad(gaps, amps, w, zeta):
-    """V(ω_k)² at every node and its gradient w.r.t. the gaps (K × (n−1))."""
+def _v2_and_grad(gaps, amps, w, zeta, scale2=None):
+    """V(ω_k)² at every node and its gradient w.r.t. the gaps (K × (n−1)); with ``scale2``
+    (one factor per node) the weighted (s_k·V_k)² of a frequency-dependent tolerance."""
     t = np.concatenate([[0.0], np.cumsum(gaps)])
     tau = t - t[-1]
     c = complex(zeta, math.sqrt(1.0 - zeta * zeta))
@@ -67,6 +69,8 @@ def _v2_and_grad(gaps, amps, w, zeta):
     g_t = 2.0 * np.real(np.conj(z)[:, None] * dz)
     # t_i = Σ_{j<i} g_j: ∂/∂g_j = Σ_{i>j} ∂/∂t_i (reverse cumulative sum)
     g_gaps = np.cumsum(g_t[:, ::-1], axis=1)[:, ::-1][:, 1:]
+    if scale2 is not None:
+        return scale2 * np.abs(z) ** 2, scale2[:, None] * g_gaps
     return np.abs(z) ** 2, g_gaps
 
 
@@ -74,12 +78,15 @@ def _band_nodes(bands, per_band):
     return np.concatenate([np.linspace(lo, hi, per_band) for lo, hi in bands])
 
 
-def _dense_violations(times, amps, bands, zeta, vtol):
-    """Worst V on the dense grid and the local maxima above (1 − 2·margin)·Vtol (new nodes)."""
+def _dense_violations(times, amps, bands, zeta, vtol, weight=None):
+    """Worst (weighted) V on the dense grid and the local maxima above (1 − 2·margin)·Vtol
+    (new nodes)."""
     new, worst = [], 0.0
     for lo, hi in bands:
         f = np.linspace(lo, hi, DENSE_POINTS_PER_BAND)
         v = residual_vibration(times, amps, f, zeta)
+        if weight is not None:
+            v = v * weight(f)
         worst = max(worst, float(v.max()))
         i = np.arange(1, f.size - 1)
         peak = np.concatenate([[v[0] >= v[1]], (v[i] >= v[i - 1]) & (v[i] >= v[i + 1]), [v[-1] >= v[-2]]])
@@ -90,19 +97,19 @@ def _dense_violations(times, amps, bands, zeta, vtol):
 
 # ----------------------------------------------------------------------------- local solves
 
-def _minimax(gaps0, amps, w, zeta, d_min):
+def _minimax(gaps0, amps, w, zeta, d_min, scale2=None):
     """Minimise max V² over nodes at fixed duration (epigraph form) — spreads a seed's zeros."""
     from scipy.optimize import minimize   # scipy on first use: start-up of other commands
     n = gaps0.size
     total = float(gaps0.sum())
 
     def cons(x):
-        return x[-1] - _v2_and_grad(x[:-1], amps, w, zeta)[0]
+        return x[-1] - _v2_and_grad(x[:-1], amps, w, zeta, scale2)[0]
 
     def cons_jac(x):
-        return np.hstack([-_v2_and_grad(x[:-1], amps, w, zeta)[1], np.ones((w.size, 1))])
+        return np.hstack([-_v2_and_grad(x[:-1], amps, w, zeta, scale2)[1], np.ones((w.size, 1))])
 
-    x0 = np.concatenate([gaps0, [float(_v2_and_grad(gaps0, amps, w, zeta)[0].max())]])
+    x0 = np.concatenate([gaps0, [float(_v2_and_grad(gaps0, amps, w, zeta, scale2)[0].max())]])
     res = minimize(lambda x: x[-1], x0, jac=lambda x: np.concatenate([np.zeros(n), [1.0]]),
                    bounds=[(d_min, None)] * n + [(0.0, None)], method="SLSQP",
                    constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac},
@@ -112,29 +119,34 @@ def _minimax(gaps0, amps, w, zeta, d_min):
     return np.maximum(res.x[:-1], d_min)
 
 
-def _shortest(gaps0, amps, w, zeta, d_min, vtol):
+def _shortest(gaps0, amps, w, zeta, d_min, vtol, scale2=None):
     """Minimise the duration subject to V² ≤ ((1 − margin)·Vtol)² at the nodes."""
     from scipy.optimize import minimize
     cap = (vtol * (1.0 - NODE_MARGIN)) ** 2
     res = minimize(lambda g: g.sum(), gaps0, jac=lambda g: np.ones_like(g),
                    bounds=[(d_min, None)] * gaps0.size, method="SLSQP",
                    constraints=[{"type": "ineq",
-                                 "fun": lambda g: cap - _v2_and_grad(g, amps, w, zeta)[0],
-                                 "jac": lambda g: -_v2_and_grad(g, amps, w, zeta)[1]}],
+                                 "fun": lambda g: cap - _v2_and_grad(g, amps, w, zeta, scale2)[0],
+                                 "jac": lambda g: -_v2_and_grad(g, amps, w, zeta, scale2)[1]}],
                    options={"maxiter": 250, "ftol": 1e-12})
     return np.maximum(res.x, d_min)
 
 
-def _optimise_seed(times0, amps, bands, vtol, d_min, zeta):
-    """Seed → (times, worst dense V) of the shortest feasible command near it, or None."""
+def _scale2(weight, nodes):
+    return None if weight is None else weight(nodes) ** 2
+
+
+def _optimise_seed(times0, amps, bands, vtol, d_min, zeta, weight=None):
+    """Seed → (times, worst dense V) of the shortest feasible command near it, or None.
+    ``weight(f_hz)``: a frequency-dependent tolerance Vtol / weight(f) (V is weighted)."""
     nodes = _band_nodes(bands, NODES_PER_BAND)
     gaps = np.maximum(np.diff(times0), d_min)
-    gaps = _minimax(gaps, amps, 2 * np.pi * nodes, zeta, d_min)
+    gaps = _minimax(gaps, amps, 2 * np.pi * nodes, zeta, d_min, _scale2(weight, nodes))
     previous = math.inf
     for _ in range(EXCHANGE_ROUNDS):
-        gaps = _shortest(gaps, amps, 2 * np.pi * nodes, zeta, d_min, vtol)
+        gaps = _shortest(gaps, amps, 2 * np.pi * nodes, zeta, d_min, vtol, _scale2(weight, nodes))
         times = np.concatenate([[0.0], np.cumsum(gaps)])
-        worst, extra = _dense_violations(times, amps, bands, zeta, vtol)
+        worst, extra = _dense_violations(times, amps, bands, zeta, vtol, weight)
         if worst <= vtol:
             return times, worst
         if extra.size == 0 or (worst > 1.5 * vtol and worst > 0.9 * previous):
@@ -222,6 +234,69 @@ MAX_SEEDS_PER_SEARCH = 24
 SAFETY_STOP_S = 600.0
 
 
+DETUNING_POINTS = 17      # samples of f·(1 ± detuning) for ReferenceCap's neighbourhood minimum
+
+
+@dataclass(frozen=True)
+class ReferenceCap:
+    """Never leave more residual than a reference command: V(f) ≤ min(Vtol, ratio·V_ref(f) + floor).
+
+    A command designed for a narrower band (a hoist-schedule segment) otherwise spends its whole
+    Vtol where the reference (the full-envelope command) happens to sit far below it, and a
+    configuration then sways more with the shorter command than with the longer one. ``floor``
+    (absolute V) keeps the cap away from zero at the reference's own zeros, where no other
+    command could follow it.
+    """
+
+    times_s: tuple
+    amplitudes: tuple
+    ratio: float = 1.0
+    floor: float = 0.0
+    #: the cap applies inside these (lo, hi) ranges (Hz) only, Vtol elsewhere; None: everywhere
+    within_hz: tuple | None = None
+    #: relative detuning: the cap at f is the reference's smallest V within f·(1 ± detuning),
+    #: so the command stays below the reference even when the two see the mode at slightly
+    #: different effective frequencies (the payload's amplitude-dependent softening)
+    detuning: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ratio) and self.ratio > 0):
+            raise UserError(f"reference ratio: must be positive, got {self.ratio!r}")
+        if not (math.isfinite(self.floor) and self.floor > 0):
+            raise UserError(f"reference floor: must be positive (the cap at the reference's zeros), "
+                            f"got {self.floor!r}")
+
+    def cap(self, f_hz, vtol: float, zeta: float) -> np.ndarray:
+        f = np.asarray(f_hz, float)
+        t_ref, a_ref = np.asarray(self.times_s, float), np.asarray(self.amplitudes, float)
+        v_ref = residual_vibration(t_ref, a_ref, f, zeta)
+        if self.detuning > 0:
+            for k in np.linspace(-1.0, 1.0, DETUNING_POINTS):
+                v_ref = np.minimum(v_ref, residual_vibration(t_ref, a_ref, f * (1.0 + k * self.detuning), zeta))
+        cap = np.minimum(vtol, self.ratio * v_ref + self.floor)
+        if self.within_hz is None:
+            return cap
+        inside = np.zeros(f.shape, bool)
+        for lo, hi in self.within_hz:
+            inside |= (f >= lo) & (f <= hi)
+        return np.where(inside, cap, vtol)
+
+    def weight(self, vtol: float, zeta: float):
+        """f ↦ Vtol / cap(f) ≥ 1: the weighted V·weight ≤ Vtol is the capped V ≤ cap."""
+        return lambda f: vtol / self.cap(f, vtol, zeta)
+
+    def report(self, times_s, amps, bands, vtol: float, zeta: float, points: int = DENSE_POINTS_PER_BAND) -> dict:
+        """Per band the worst V / cap (≤ 1 when the command keeps to the cap) and where."""
+        out = []
+        for lo, hi in bands:
+            f = np.linspace(lo, hi, points)
+            r = residual_vibration(times_s, amps, f, zeta) / self.cap(f, vtol, zeta)
+            k = int(np.argmax(r))
+            out.append({"band_hz": [lo, hi], "worst_v_over_cap": float(r[k]), "at_hz": float(f[k])})
+        return {"ratio": self.ratio, "floor": self.floor, "per_band": out,
+                "meets_cap": bool(max(b["worst_v_over_cap"] for b in out) <= 1.0 + 1e-9)}
+
+
 class DesignSafetyStop(UserError):
     """The band design hit its wall-clock safety stop; no result is returned."""
 
@@ -240,23 +315,33 @@ class _Clock:
                 f"less loaded machine or with fewer bands")
 
 
-def _ranked_seeds(bands, vtol, zeta, cap):
+def _ranked_seeds(bands, vtol, zeta, cap, weight=None):
     """The seeds of ≤ cap impulses, most promising first: fewest impulses, then smallest seed
-    V over the band nodes (name breaks ties, so the order never depends on sort stability)."""
+    (weighted) V over the band nodes (name breaks ties, so the order never depends on sort
+    stability)."""
     nodes = _band_nodes(bands, NODES_PER_BAND)
+    s_n = np.ones(nodes.size) if weight is None else weight(nodes)
     seeds = _seeds(bands, vtol, zeta, cap)
-    seeds.sort(key=lambda s: (s[1].size, float(np.max(residual_vibration(s[1], s[2], nodes, zeta))), s[0]))
+    seeds.sort(key=lambda s: (s[1].size, float(np.max(s_n * residual_vibration(s[1], s[2], nodes, zeta))),
+                              s[0]))
     return seeds
 
 
-def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH):
+def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH, weight=None,
+            reference=None):
     """Optimise the seeds of ≤ cap impulses, most promising first; stop once SEEDS_AGREEING of
     them have reached feasible designs (in practice they converge to the same optimum) or
     ``max_seeds`` have been tried."""
     results = []
-    for name, t0, a in _ranked_seeds(bands, vtol, zeta, cap)[:max_seeds]:
+    seeds = _ranked_seeds(bands, vtol, zeta, cap, weight)[:max_seeds]
+    if reference is not None and len(reference.times_s) <= cap:
+        # The reference keeps to its own cap: a seed that is feasible from the start, tried
+        # last so the structured seeds (usually shorter) are preferred when they succeed.
+        seeds.append(("reference", np.asarray(reference.times_s, float),
+                      np.asarray(reference.amplitudes, float)))
+    for name, t0, a in seeds:
         clock.check()
-        out = _optimise_seed(t0, a, bands, vtol, d_min, zeta)
+        out = _optimise_seed(t0, a, bands, vtol, d_min, zeta, weight)
         if out is not None:
             results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
             if len(results) >= SEEDS_AGREEING:
@@ -267,7 +352,8 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
 @single_threaded("scipy.optimize")
 def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
                         tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
-                        safety_stop_s: float | None = SAFETY_STOP_S):
+                        safety_stop_s: float | None = SAFETY_STOP_S,
+                        reference: ReferenceCap | None = None):
     """The shortest UM command with V ≤ Vtol in every band; returns (times_s, amplitudes, report).
 
     Parameters
@@ -286,6 +372,9 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     tick_s : float, optional
         Controller tick: the returned times are on this grid, optimised on the grid itself,
         and the report gives V before and after quantisation.
+    reference : ReferenceCap, optional
+        Also keep V ≤ ratio·V_ref + floor of a reference command everywhere in the bands (the
+        report's ``reference`` gives the worst V / cap per band).
 
     Returns
     -------
@@ -299,10 +388,11 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     if int(max_seeds) != max_seeds or max_seeds < 1:
         raise UserError(f"max_seeds: need a whole number ≥ 1, got {max_seeds!r}")
     clock = _Clock(safety_stop_s)
+    weight = None if reference is None else reference.weight(vtol, zeta)
     caps = [max_imp] if max_imp is not None else [DEFAULT_MAX_IMPULSES, EXTENDED_MAX_IMPULSES]
     results = []
     for cap in caps:
-        results = _search(bands, vtol, d_min, zeta, cap, clock, int(max_seeds))
+        results = _search(bands, vtol, d_min, zeta, cap, clock, int(max_seeds), weight, reference)
         if results:
             break
     if not results:
@@ -310,6 +400,7 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
             f"--min-interval/--vtol/--max-impulses: no unity-magnitude command with at most "
             f"{caps[-1]} impulses, no interval below {d_min:g} s and V ≤ {vtol:g} in "
             + ", ".join(f"{lo:g}-{hi:g} Hz" for lo, hi in bands)
+            + (" within the reference command's residual" if reference is not None else "")
             + " was found; relax the minimum interval or the tolerance, or allow more impulses")
     best = min(results, key=lambda r: (round(float(r["times"][-1]), 6), r["times"].size))
     times, amps = best["times"], best["amps"]
@@ -326,7 +417,7 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     }
     if tick_s is not None:
         from shapegen.shaping.tickdesign import quantisation_report
-        ticks, worst = grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta)
+        ticks, worst = grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta, weight=weight)
         internal = vtol
         # Rounding ate the margin: design continuous commands with a tighter internal tolerance
         # (room for the grid), put each on the grid, keep the shortest that meets Vtol there.
@@ -334,10 +425,10 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
             if worst <= vtol:
                 break
             clock.check()
-            base = _optimise_seed(times, amps, bands, k * vtol, d_min, zeta)
+            base = _optimise_seed(times, amps, bands, k * vtol, d_min, zeta, weight)
             if base is None:
                 continue
-            t_k, w_k = grid_refine(base[0], amps, bands, vtol, tick_s, d_min, zeta)
+            t_k, w_k = grid_refine(base[0], amps, bands, vtol, tick_s, d_min, zeta, weight=weight)
             if w_k < worst or (w_k <= vtol and t_k[-1] < ticks[-1]):
                 ticks, worst, internal = t_k, w_k, k * vtol
         q = quantisation_report(times, amps, tick_s, bands, zeta, grid_ticks=ticks)
@@ -349,13 +440,16 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
         report["min_interval_s"] = float(np.min(np.diff(times)))
         report["worst_v_per_band"] = worst_per_band(times, amps, bands, zeta)
         report["meets_spec"] = bool(max(w["worst_v"] for w in report["worst_v_per_band"]) <= vtol)
+    if reference is not None:
+        report["reference"] = reference.report(times, amps, bands, vtol, zeta)
+        report["meets_spec"] = bool(report["meets_spec"] and report["reference"]["meets_cap"])
     report["paper_comparison"] = convolved_um_ei_comparison(bands, vtol, zeta)
     # Timing only (not a design result): callers comparing reports for reproducibility drop it.
     report["design_time_s"] = time.monotonic() - clock.start
     return times, amps, report
 
 
-def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
+def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40, scale=None):
     """Discrete descent on integer ticks: single and pair moves of ±1 tick, minimising max V².
 
     Pair moves matter: on a coarse grid a single toggle cannot move without raising V at some
@@ -365,9 +459,11 @@ def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
     c = complex(zeta, math.sqrt(1.0 - zeta * zeta))
     p = w[:, None] * c
 
+    s_n = np.ones(w.size) if scale is None else scale
+
     def cost(k):
         tau = (k - k[-1]) * tick_s
-        return float(np.max(np.abs(np.exp(p * tau[None, :]) @ amps)))
+        return float(np.max(s_n * np.abs(np.exp(p * tau[None, :]) @ amps)))
 
     best = cost(ticks)
     n = ticks.size
@@ -389,31 +485,37 @@ def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
 
 
 def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
-                stretch=(0.0, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16)):
+                stretch=(0.0, 0.0025, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16), weight=None):
     """Put a continuous design on the tick grid, optimising on the grid itself.
 
     For each stretch of the duration (whole ticks): re-spread the continuous design by minimax
     at that duration (margin below Vtol), round to the grid, and descend on the integer ticks
     (:func:`_grid_search`). The first stretch whose dense-grid worst V is ≤ Vtol wins; if none
-    is, the best found is returned and flagged by the caller. Returns (ticks, worst V).
+    is, the best found is returned and flagged by the caller. Returns (ticks, worst V);
+    with ``weight`` (a frequency-dependent tolerance, :class:`ReferenceCap`) V is weighted.
     """
     amps = np.asarray(amps, float)
     nodes = _band_nodes(bands, 3 * NODES_PER_BAND)
     w = 2 * np.pi * nodes
+    scale = None if weight is None else weight(nodes)
     min_gap = max(1, int(math.ceil(d_min / tick_s - 1e-9)))
     t_end = float(np.asarray(times)[-1])
     best = None
     for extra in sorted({int(round(x * t_end / tick_s)) for x in stretch}):
         last = int(math.ceil(t_end / tick_s - 1e-9)) + extra
         t = np.asarray(times, float) * (last * tick_s / t_end)
-        gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s))
+        gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s),
+                        None if scale is None else scale ** 2)
         t = np.concatenate([[0.0], np.cumsum(gaps)])
         t *= last * tick_s / t[-1]
         ticks = np.rint(t / tick_s).astype(np.int64)
         for i in range(1, ticks.size):        # rounding may close a gap below the minimum
             ticks[i] = max(ticks[i], ticks[i - 1] + min_gap)
-        ticks, _ = _grid_search(ticks, amps, w, tick_s, zeta, min_gap)
-        worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))
+        ticks, _ = _grid_search(ticks, amps, w, tick_s, zeta, min_gap, scale=scale)
+        if weight is None:
+            worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))
+        else:
+            worst, _ = _dense_violations(ticks * tick_s, amps, bands, zeta, vtol, weight)
         if best is None or worst < best[1] or (best[1] > vtol and worst <= vtol):
             best = (ticks, worst)
         if worst <= vtol:

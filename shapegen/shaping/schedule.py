@@ -35,6 +35,8 @@ GRID_POINTS = 17            # ℓ and R points per segment for its band (the lin
                             # and monotone enough that the corners dominate; 17 catches curvature)
 AUTO_SAVING_MIN = 0.01      # one more segment must shorten the worst duration by ≥ 1 %
 BOUNDARY_TOL_M = 1e-6       # contiguity tolerance of a hand-edited schedule
+#: Each segment's command keeps V ≤ ratio·V_fallback + floor in its bands (see design_schedule).
+DOMINANCE = (1.0, 0.0002)
 
 
 def segment_bands_hz(base: CraneParameters, length_range_m: Sequence[float],
@@ -90,10 +92,12 @@ def segment_boundaries_m(length_range_m: Sequence[float], segments: int) -> list
     return [float(x) for x in edges]
 
 
-def _design(design_fn: Callable, bands, vtol, min_interval_s, damping, tick_s, cache: dict):
-    key = tuple(round(x, 9) for b in bands for x in b)
+def _design(design_fn: Callable, bands, vtol, min_interval_s, damping, tick_s, cache: dict,
+            reference=None):
+    key = (tuple(round(x, 9) for b in bands for x in b), reference is not None)
     if key not in cache:
-        cache[key] = design_fn(bands, vtol, min_interval_s, damping=damping, tick_s=tick_s)
+        kw = {} if reference is None else {"reference": reference}
+        cache[key] = design_fn(bands, vtol, min_interval_s, damping=damping, tick_s=tick_s, **kw)
     return cache[key]
 
 
@@ -108,6 +112,8 @@ def _segment_entry(lo_m, hi_m, design_range, bands, result, vtol) -> dict:
              "worst_v_per_band": report["worst_v_per_band"]}
     if "quantisation" in report:
         entry["quantisation"] = report["quantisation"]
+    if "reference" in report:
+        entry["fallback_dominance"] = report["reference"]
     return entry
 
 
@@ -116,7 +122,8 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                     max_total_toggles: int | None = None, max_hoist_speed_m_s: float = 0.0,
                     maneuver_time_s: float = 8.0, band_margin_pct: float = 0.0, damping: float = 0.0,
                     tick_s: float | None = None, progress: Callable[[str], None] | None = None,
-                    design_fn: Callable | None = None) -> dict:
+                    design_fn: Callable | None = None,
+                    dominance: tuple[float, float] | None = DOMINANCE) -> dict:
     """A hoist-length schedule of band-guaranteed UM commands, with the full-envelope fallback.
 
     Parameters
@@ -146,6 +153,10 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
         Damping ratio ζ of the modes.
     tick_s : float, optional
         Controller tick: commands designed on the grid and V checked after quantisation.
+    dominance : (ratio, floor) or None
+        Each segment's command also keeps V(f) ≤ ratio·V_fallback(f) + floor everywhere in its
+        bands (:class:`~shapegen.shaping.banddesign.ReferenceCap`): the scheduled command never
+        leaves more residual than the fixed one would at the same configuration. None: Vtol only.
 
     Returns
     -------
@@ -163,6 +174,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     say("fallback: the full envelope")
     fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, cache)
     fallback = _segment_entry(lo_env, hi_env, (lo_env, hi_env), fallback_bands, fb, vtol)
+    fb_times, fb_amps = tuple(float(x) for x in fb[0]), tuple(float(x) for x in fb[1])
     # ℓ can move by this much while one latched command runs (press → end of the release transition)
     dl = max_hoist_speed_m_s * (maneuver_time_s + fallback["duration_s"])
 
@@ -173,7 +185,15 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
             design_range = (max(lo_env, lo - dl), min(hi_env, hi + dl))
             bands = segment_bands_hz(base, design_range, offset_range_m, band_margin_pct)
             say(f"{n} segment{'s' if n > 1 else ''}: segment {i + 1}/{n}, ℓ {lo:.2f}-{hi:.2f} m")
-            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, cache)
+            reference = None
+            if dominance is not None:
+                from shapegen.shaping.banddesign import ReferenceCap
+                # f₁'s band only: the pendular mode carries the residual sway (its share of
+                # the container's sway is ≥ 97 % at every configuration of the default crane);
+                # f₂ keeps the plain Vtol.
+                reference = ReferenceCap(fb_times, fb_amps, float(dominance[0]), float(dominance[1]),
+                                         within_hz=(tuple(bands[0]),))
+            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, cache, reference)
             out.append(_segment_entry(lo, hi, design_range, bands, res, vtol))
         return out
 
@@ -222,7 +242,9 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
             "design": {"vtol": vtol, "min_interval_s": min_interval_s, "damping": damping,
                        "band_margin_pct": band_margin_pct, "max_hoist_speed_m_s": max_hoist_speed_m_s,
                        "maneuver_time_s": maneuver_time_s, "hoist_widening_m": dl,
-                       "tick_s": tick_s, "boundaries": "equal f1 ratio (geometric in hoisting length)"},
+                       "tick_s": tick_s, "boundaries": "equal f1 ratio (geometric in hoisting length)",
+                       "fallback_dominance": None if dominance is None else
+                       {"ratio": float(dominance[0]), "floor": float(dominance[1])}},
             "fallback": fallback,
             "segments": chosen,
             "worst_duration_s": chosen_row["worst_duration_s"],

@@ -250,7 +250,7 @@ def run(args) -> int:
     given = [x for x in (args.shaper, args.firmware, args.schedule) if x is not None]
     if len(given) != 1:
         raise UserError("SHAPER: give exactly one of a shaper file, --firmware DIR or --schedule SCHEDULE")
-    rendered = None
+    rendered = rendered_fixed = schedule_study = None
     try:
         if args.firmware is not None:
             from shapegen.firmware.render import load_manifest
@@ -275,8 +275,9 @@ def run(args) -> int:
             if cfg["cpu"] != "host":
                 raise UserError("--cpu: the hoist-encoder input is emulated on the host build "
                                 "(--cpu host) only")
-            if cfg["runs"] > 1:
-                raise UserError("--runs: a Monte Carlo over a schedule is not implemented yet (use --runs 1)")
+            if cfg["runs"] > 1 and args.hoist_profile:
+                raise UserError("--hoist-profile: the Monte Carlo over a schedule draws the hoisting "
+                                "length per run (constant during the move); drop --hoist-profile or use --runs 1")
             doc = peek_schedule(args.schedule, "--schedule")
             if doc is None:
                 raise UserError(f"--schedule: {args.schedule} is not a shapegen.schedule/1 document")
@@ -290,6 +291,16 @@ def run(args) -> int:
             rendered = RenderedSchedule(doc, tick_us, opts, where=f"--schedule {args.schedule}",
                                         source=str(args.schedule))
             directory = rendered.directory
+            if cfg["runs"] > 1:
+                # the fixed full-envelope command alone (the schedule's fallback table), for
+                # the scheduled-vs-fixed comparison over the envelope
+                fb = doc["fallback"]
+                rendered_fixed = RenderedShaper([i["time_s"] for i in fb["impulses"]],
+                                                [i["amplitude"] for i in fb["impulses"]],
+                                                {"bands_hz": fb["bands_hz"]}, "psoc5lp", tick_us, opts,
+                                                where=f"--schedule {args.schedule}: fallback",
+                                                source=str(args.schedule))
+                schedule_study = {"doc": doc, "fixed_dir": rendered_fixed.directory}
         else:
             from shapegen.firmware.table import parse_tick_us
             target = cfg["target"] or "psoc5lp"
@@ -313,8 +324,9 @@ def run(args) -> int:
         if target == "s7-200":
             controller.check(args.s7_timing)
         if getattr(controller, "schedule", None) is not None and cfg["cpu"] == "host":
-            if cfg["runs"] > 1:
-                raise UserError("--runs: a Monte Carlo over a schedule is not implemented yet (use --runs 1)")
+            if cfg["runs"] > 1 and schedule_study is None:
+                raise UserError("--runs: the Monte Carlo over a schedule needs the schedule document "
+                                "(--schedule FILE), not a rendered tree")
             controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault)
         elif args.hoist_fault != "none":
             raise UserError("--hoist-fault: needs a hoist-length-scheduled controller (--schedule, "
@@ -322,10 +334,11 @@ def run(args) -> int:
         timer = P.timer_model(cfg["params"], controller.tick_s,
                               None if cfg["jitter_us"] is None else cfg["jitter_us"] * 1e-6)
         setup = cfg["Setup"](timer=timer, **cfg["setup_kw"])
-        result, em = _emulate(controller, setup, cfg, directory, target, args)
+        result, em = _emulate(controller, setup, cfg, directory, target, args, schedule_study)
     finally:
-        if rendered is not None:
-            rendered.cleanup()
+        for r in (rendered, rendered_fixed):
+            if r is not None:
+                r.cleanup()
     if args.json:
         emit_json(result)
     else:
@@ -340,14 +353,26 @@ def _check_ticks(args, cfg, tick_us: int) -> None:
                  "--hold / --tick-us")
 
 
-def _emulate(controller, setup, cfg, directory, target, args):
+def _emulate(controller, setup, cfg, directory, target, args, schedule_study=None):
     from emulator.montecarlo import ControllerSpec, run_monte_carlo
     from emulator.run import emulate
     from emulator import trace
 
     em = emulate(controller, setup, seed=cfg["seed"], keep_response=bool(args.plot or args.trace))
     result = {"target": target, **em.summary()}
-    if cfg["runs"] > 1:
+    if cfg["runs"] > 1 and schedule_study is not None:
+        from shapegen.executors import open_executor
+        from shapegen.progress import Counter
+        from emulator.montecarlo import Envelope
+        from emulator.schedule_study import envelope_monte_carlo
+        env = schedule_study["doc"]["envelope"]
+        envelope = Envelope(tuple(env["hoisting_length_m"]), tuple(env["offset_m"]), args.hoist_fault)
+        progress = Counter("emulate: Monte Carlo over the envelope (scheduled, fixed)", 2 * cfg["runs"]).update
+        with open_executor(args.executor, "--executor") as ex:
+            result["schedule_monte_carlo"] = envelope_monte_carlo(
+                directory, schedule_study["fixed_dir"], setup, cfg["runs"], envelope, cfg["seed"],
+                executor=ex, progress=lambda done, _total: progress(done))
+    elif cfg["runs"] > 1:
         from shapegen.progress import Counter
         progress = Counter("emulate: Monte Carlo", cfg["runs"]).update
         spec = ControllerSpec(target, str(directory), getattr(controller, "cpu", "host"),
@@ -395,6 +420,20 @@ def _print_human(r: dict, target: str, setup) -> None:
     if r["residual_pp_m"] is not None:
         out(f"  residual sway ({setup.plant}): {r['residual_pp_m']:.4g} m pp emulated, "
             f"{r['ideal_residual_pp_m']:.4g} m pp ideal actuator\n")
+    smc = r.get("schedule_monte_carlo")
+    if smc:
+        env = smc["envelope"]
+        out(f"  Monte Carlo over the envelope: {smc['runs']} runs (seed {smc['seed']}), ℓ "
+            f"{env['hoisting_length_m'][0]:g}-{env['hoisting_length_m'][1]:g} m, R {env['offset_m'][0]:g}-"
+            f"{env['offset_m'][1]:g} m uniform, hold {smc['hold_s']:g} s\n")
+        for key in ("scheduled", "fixed"):
+            p = smc[key]["residual_pp_m"]
+            out(f"    residual {key:9s}: p5 {p['p5']:.4g}, p50 {p['p50']:.4g}, p95 {p['p95']:.4g}, "
+                f"max {p['max']:.4g} m\n")
+        q = smc["ratio_scheduled_to_fixed"]
+        out(f"    scheduled / fixed: p5 {q['p5']:.3g}, p50 {q['p50']:.3g}, p95 {q['p95']:.3g}; worse than "
+            f"fixed by more than {100 * smc['criterion_margin']:g} % in {smc['criterion_failures']} of "
+            f"{smc['runs']} runs\n")
     mc = r.get("monte_carlo")
     if mc:
         out(f"  Monte Carlo: {mc['runs']} runs (seed {mc['seed']})\n")

@@ -1,0 +1,190 @@
+"""Scheduled vs fixed on the emulator: the same press, the generated firmware of both, the crane.
+
+Issue 15's criterion: at every configuration (ℓ, R) the scheduled controller's residual sway may
+exceed the fixed controller's by at most 10 % of the fixed residual, and on average it is lower.
+Both controllers are the generated PSoC 5LP cores (the schedule's tree with the hoist-encoder
+input fed the configuration's ℓ, and a tree of the schedule's fallback table alone, which is
+the fixed full-envelope command), run through the relay and drive models into the nonlinear
+crane payload.
+
+The hold. An operator's press shorter than a command's minimum safe hold is stretched by the
+firmware (the release waits until the running sum of press and release can stay 0 or 1): with
+an 8 s press the 9.4 s fixed command releases at its end, 1.4 s late, and travels 2.9 m
+farther than the scheduled one. The residual of a move is then V × |2 sin(π f T_release)| per
+mode, and the two controllers compare different moves — at some ℓ the late release happens to
+cancel the fixed command's pendulum sway, at others the on-time one cancels the scheduled
+command's. :func:`compare` therefore judges the commands at the same hold, long enough for
+both (``max(hold, every min safe hold)``: the same release instant, the same travel), and
+reports the as-pressed comparison beside it.
+
+:func:`hoist_latch_cost` is the hoisting-during-travel study: the segment is latched at the
+press (the firmware never switches tables mid-command) while ℓ follows a hoist profile on a
+rope model; the latched segment's residual against the segment of the final length and the
+fixed command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from shapegen.dynamics.crane import CraneParameters
+
+from emulator.run import Setup, attach_plant, emulate_controller, release_start_s
+
+#: The criterion: scheduled ≤ fixed + CRITERION_MARGIN × fixed at every configuration.
+CRITERION_MARGIN = 0.10
+
+
+@dataclass
+class Controllers:
+    """The two rendered, compiled controllers of one schedule (see :func:`render_pair`)."""
+
+    scheduled: object
+    fixed: object
+    _renders: tuple = ()
+
+    def cleanup(self) -> None:
+        for r in self._renders:
+            r.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.cleanup()
+
+    @property
+    def common_hold_ticks(self) -> int:
+        """The shortest hold (ticks) that neither controller stretches, in any segment."""
+        msh = [int(self.fixed.min_safe_hold_ticks)]
+        msh += [int(s["min_safe_hold_ticks"]) for s in self.scheduled.schedule["segments"]]
+        return max(msh)
+
+
+def render_pair(doc: dict, tick_us: int = 1000, psoc_options=None) -> Controllers:
+    """Render and build the schedule's tree and the fixed (fallback-only) tree, psoc5lp."""
+    from emulator.targets.psoc5lp import PsocTarget, RenderedSchedule, RenderedShaper
+    sched = RenderedSchedule(doc, tick_us, psoc_options)
+    try:
+        fb = doc["fallback"]
+        fixed = RenderedShaper([i["time_s"] for i in fb["impulses"]], [i["amplitude"] for i in fb["impulses"]],
+                               {"bands_hz": fb["bands_hz"]}, "psoc5lp", tick_us, psoc_options)
+    except BaseException:
+        sched.cleanup()
+        raise
+    try:
+        return Controllers(PsocTarget(sched.directory), PsocTarget(fixed.directory), (sched, fixed))
+    except BaseException:
+        sched.cleanup()
+        fixed.cleanup()
+        raise
+
+
+def _residual(controller, setup: Setup, rng_seed: int = 0):
+    em = emulate_controller(controller, setup, np.random.default_rng(rng_seed))
+    attach_plant(setup, [em], with_ideal=False)
+    return em
+
+
+def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = None) -> dict:
+    """Residual sway of the scheduled and the fixed controller at every configuration.
+
+    Parameters
+    ----------
+    pair : Controllers
+        From :func:`render_pair`.
+    configs : sequence of CraneParameters
+        The configurations (ℓ, R and the payload).
+    setup : Setup
+        The emulation (plant ``crane``, drive, relays, disturbances); its ``crane`` is replaced
+        per configuration and its ``hold_s`` is the operator's press.
+    hold_s : float, optional
+        The hold both are judged at; default ``max(setup.hold_s, every min safe hold)``.
+
+    Returns
+    -------
+    dict
+        ``rows`` (per configuration: ℓ, R, segment, fixed/scheduled residual at the common
+        hold and as pressed, PASS/FAIL of each), ``hold_s``, ``pressed_hold_s``, and the
+        summary (``failures``, means, ``passes``) of both.
+    """
+    tick = pair.fixed.tick_s
+    common = max(setup.hold_s, pair.common_hold_ticks * tick) if hold_s is None else float(hold_s)
+    rows = []
+    for c in configs:
+        seg = pair.scheduled.set_hoist(c.hoisting_length_m)
+        row = {"length_m": float(c.hoisting_length_m), "offset_m": float(c.offset_m), "segment": int(seg)}
+        for key, hold in (("", common), ("pressed_", setup.hold_s)):
+            s = replace(setup, crane=c, hold_s=hold)
+            em_s, em_f = _residual(pair.scheduled, s), _residual(pair.fixed, s)
+            row[f"{key}scheduled_pp_m"] = float(em_s.residual_pp_m)
+            row[f"{key}fixed_pp_m"] = float(em_f.residual_pp_m)
+            row[f"{key}scheduled_release_s"] = _release_s(pair.scheduled, hold)
+            row[f"{key}fixed_release_s"] = _release_s(pair.fixed, hold)
+            row[f"{key}pass"] = bool(em_s.residual_pp_m <= (1.0 + CRITERION_MARGIN) * em_f.residual_pp_m)
+        rows.append(row)
+    out = {"hold_s": common, "pressed_hold_s": float(setup.hold_s), "criterion_margin": CRITERION_MARGIN,
+           "rows": rows}
+    for key in ("", "pressed_"):
+        fixed = np.array([r[f"{key}fixed_pp_m"] for r in rows])
+        sched = np.array([r[f"{key}scheduled_pp_m"] for r in rows])
+        fails = [i for i, r in enumerate(rows) if not r[f"{key}pass"]]
+        out[f"{key}summary"] = {"failures": len(fails), "failing_rows": fails,
+                                "mean_fixed_pp_m": float(fixed.mean()), "mean_scheduled_pp_m": float(sched.mean()),
+                                "better_on_average": bool(sched.mean() < fixed.mean()),
+                                "passes": bool(not fails and sched.mean() < fixed.mean())}
+    return out
+
+
+def _release_s(controller, hold_s: float) -> float:
+    """When the release transition starts (the firmware's stretch of a short press)."""
+    return float(release_start_s(controller.tick_s, controller.min_safe_hold_ticks, hold_s))
+
+
+def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, envelope, seed: int = 0,
+                         executor=None, progress=None) -> dict:
+    """A Monte Carlo over ℓ and R (:class:`emulator.montecarlo.Envelope`) of the scheduled and
+    the fixed controller: the same seed, so run i of both has the same (ℓ, R) and the same
+    disturbances; residual percentiles of each, of their ratio, and the criterion run by run.
+
+    ``progress(done, total)`` counts the runs of both studies (2 × runs).
+    """
+    from emulator.montecarlo import ControllerSpec, percentiles, run_monte_carlo
+    done = {"scheduled": 0, "fixed": 0}
+
+    def step(which):
+        def cb(n, _total):
+            done[which] = n
+            if progress:
+                progress(done["scheduled"] + done["fixed"], 2 * runs)
+        return cb
+    res = {}
+    for which, directory in (("scheduled", scheduled_dir), ("fixed", fixed_dir)):
+        res[which] = run_monte_carlo(ControllerSpec("psoc5lp", str(directory)), setup, runs, seed,
+                                     executor=executor, progress=step(which), envelope=envelope)
+    rs, rf = res["scheduled"].runs, res["fixed"].runs
+    ratio = [s["residual_pp_m"] / f["residual_pp_m"] for s, f in zip(rs, rf) if f["residual_pp_m"] > 0]
+    fails = [s["run"] for s, f in zip(rs, rf)
+             if s["residual_pp_m"] > (1.0 + CRITERION_MARGIN) * f["residual_pp_m"]]
+    segments = {}
+    for s, f in zip(rs, rf):
+        g = segments.setdefault(str(s["segment"]), {"runs": 0, "scheduled": [], "fixed": []})
+        g["runs"] += 1
+        g["scheduled"].append(s["residual_pp_m"])
+        g["fixed"].append(f["residual_pp_m"])
+    return {"runs": runs, "seed": seed,
+            "envelope": {"hoisting_length_m": list(envelope.hoisting_length_m),
+                         "offset_m": list(envelope.offset_m), "distribution": "uniform"},
+            "hold_s": float(setup.hold_s),
+            "scheduled": res["scheduled"].summary(), "fixed": res["fixed"].summary(),
+            "ratio_scheduled_to_fixed": percentiles(ratio),
+            "criterion_margin": CRITERION_MARGIN, "criterion_failures": len(fails),
+            "criterion_failing_runs": fails[:50],
+            "by_segment": {k: {"runs": g["runs"], "scheduled_p50_pp_m": float(np.median(g["scheduled"])),
+                               "fixed_p50_pp_m": float(np.median(g["fixed"]))}
+                           for k, g in sorted(segments.items(), key=lambda kv: int(kv[0]))},
+            "draws": [{"run": s["run"], "length_m": s["length_m"], "offset_m": s["offset_m"],
+                       "segment": s["segment"], "scheduled_pp_m": s["residual_pp_m"],
+                       "fixed_pp_m": f["residual_pp_m"]} for s, f in zip(rs, rf)]}
