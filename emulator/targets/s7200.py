@@ -22,7 +22,7 @@ from shapegen.errors import UserError
 from shapegen.fileio import read_user_text
 from shapegen.firmware.render import load_manifest
 from shapegen.firmware.s7200 import STRATEGY_FILES
-from shapegen.shaping.grid import min_safe_hold
+from shapegen.shaping.grid import min_safe_hold_ticks
 
 from emulator.operator import OperatorScript
 from emulator.targets.psoc5lp import ControllerRun
@@ -49,7 +49,7 @@ class S7Target:
             raise UserError(f"{option}: {d / 'shapegen_project.json'} lists no toggle_ticks")
         self.reference_ticks = ticks
         msh = manifest.get("min_safe_hold_ticks")
-        self.min_safe_hold_ticks = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
+        self.min_safe_hold_ticks = min_safe_hold_ticks(ticks) if msh is None else int(msh)
         self.io_map = manifest.get("io_map")
         self._listings: dict[str, str] = {}
 

@@ -85,7 +85,7 @@ def _listing(args, stack: contextlib.ExitStack) -> tuple[str, dict]:
         shaper = getattr(args, "shaper", None)
         if not shaper:
             raise UserError("--serve: give a SHAPER file or --firmware DIR")
-        from shapegen.firmware.table import parse_tick_us
+        from shapegen.shaping.grid import parse_tick_us
         from shapegen.shaping.document import load_shaper
         times, amps, meta = load_shaper(shaper)
         d = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-s7-"))) / "fw"

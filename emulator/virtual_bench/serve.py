@@ -60,7 +60,7 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
     from shapegen.shaping.document import load_shaper
     times, amps, meta = load_shaper(shaper)
     tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
-    from shapegen.firmware.table import parse_tick_us
+    from shapegen.shaping.grid import parse_tick_us
     tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
     render_tree(times, amps, meta, "psoc5lp", tick_us, tmp / "fw")
     return tmp / "fw"

@@ -33,7 +33,7 @@ from shapegen._version import __version__
 from shapegen.errors import UserError
 from shapegen.fileio import write_json_atomic, write_text_atomic
 from shapegen.crc import table_crc
-from shapegen.shaping.grid import min_safe_hold
+from shapegen.shaping.grid import min_safe_hold_ticks
 from shapegen.firmware.templating import stl_environment
 from shapegen.firmware import modbus_map
 
@@ -157,7 +157,7 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
     ticks, tick_ms = check_representable(toggle_ticks, tick_us)
     io = resolve_io_map(prov.get("io_map"))
     msh = prov.get("min_safe_hold_ticks")
-    msh = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
+    msh = min_safe_hold_ticks(ticks) if msh is None else int(msh)
     if not 0 <= msh <= TIMER_MAX_COUNT:
         raise UserError(f"--tick-us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}")
     if "dead_time_ticks" in prov:

@@ -4,9 +4,9 @@ The paper's implementation (§3, §5) keeps only the switching instants t_i of t
 transition; the controller toggles its run output when press + t_i (and, for the release,
 release + t_i) is reached. On a timer of period Δ the instants become integer ticks
 k_i = round(t_i / Δ), so the executed command is the shaper with impulses at k_i Δ. This
-module builds that table (ticks, CRC, minimum safe hold) and the quantisation report: the
-rounding error of each toggle and the residual vibration V that the *quantised* command
-leaves, next to the ideal one, at the frequencies the shaper was designed for.
+module builds that table (ticks, CRC, minimum safe hold, the controller's acceptance rule) and
+finds the design basis its quantisation report is evaluated on; the grid itself (rounding,
+safe hold, the report) is :mod:`shapegen.shaping.grid`.
 """
 
 from __future__ import annotations
@@ -18,14 +18,10 @@ import numpy as np
 
 from shapegen._version import __version__
 from shapegen.crc import table_crc
-from shapegen.errors import UserError, as_number
-from shapegen.shaping.sensitivity import residual_vibration, worst_in_band
-from shapegen.shaping.grid import min_safe_hold, quantize_to_ticks
+from shapegen.errors import UserError
+from shapegen.shaping.grid import min_safe_hold_ticks, quantise_to_ticks, table_quantisation_report
 
 from shapegen.settings.config import PAPER_BANDS_HZ  # the paper's eqs. (21)-(22), defined once
-
-# A band/frequency counts as "suppressed by design" when the ideal shaper leaves V <= this.
-SUPPRESSED_V = 0.5
 
 # Wrap-safe tick comparisons ((int32_t)(a - b) < 0) hold for spans below 2^31 ticks.
 MAX_SPAN_TICKS = 2**31 - 1
@@ -53,7 +49,8 @@ class ToggleTable:
     provenance : dict
         Shaper kind, design basis, source, shapegen version.
     report : dict
-        The quantisation report (see :func:`quantisation_report`).
+        The quantisation report
+        (:func:`shapegen.shaping.grid.table_quantisation_report`).
     """
 
     toggle_ticks: tuple
@@ -97,19 +94,11 @@ def table_refusal(ticks, capacity: int | None = None) -> str | None:
     bad = next((i for i in range(1, len(k)) if k[i] <= k[i - 1]), None)
     if bad is not None:
         return f"toggles {bad - 1} and {bad} are not strictly increasing ({k[bad - 1]}, {k[bad]})"
-    hold = int(round(min_safe_hold(k)))
+    hold = min_safe_hold_ticks(k)
     if k[-1] + hold > MAX_SPAN_TICKS:
         return (f"the table spans {k[-1]} ticks (plus a {hold}-tick safe hold), beyond the "
                 f"2^31-tick range of wrap-safe tick arithmetic")
     return None
-
-
-def parse_tick_us(value, option: str = "--tick-us") -> int:
-    """A positive whole number of microseconds (the generated C carries it as an integer)."""
-    v = as_number(option, value)
-    if not math.isfinite(v) or v <= 0 or v != int(v):
-        raise UserError(f"{option}: must be a positive whole number of microseconds, got {value!r}")
-    return int(v)
 
 
 def _check_unity_magnitude(amplitudes: np.ndarray, where: str) -> None:
@@ -154,46 +143,6 @@ def design_basis(meta: dict) -> dict:
             "frequencies_hz": [], "bands_hz": [list(b) for b in PAPER_BANDS_HZ]}
 
 
-def quantisation_report(times_s, ticks, tick_s: float, basis: dict, damping: float = 0.0) -> dict:
-    """Rounding error per toggle and V of the ideal vs the quantised command on ``basis``."""
-    t = np.asarray(times_s, float)
-    tq = np.asarray(ticks, float) * tick_s
-    a = np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0)
-    err = tq - t
-    out = {
-        "tick_s": tick_s,
-        "toggle_error_s": [float(e) for e in err],
-        "max_abs_error_s": float(np.max(np.abs(err))),
-        "rms_error_s": float(np.sqrt(np.mean(err ** 2))),
-        "basis": basis["basis"],
-        "frequencies": [],
-        "bands": [],
-    }
-    if basis["frequencies_hz"]:
-        f = np.asarray(basis["frequencies_hz"], float)
-        v_ideal = residual_vibration(t, a, f, damping)
-        v_q = residual_vibration(tq, a, f, damping)
-        out["frequencies"] = [{"f_hz": float(fi), "v_ideal": float(vi), "v_quantised": float(vq)}
-                              for fi, vi, vq in zip(f, v_ideal, v_q)]
-    for lo, hi in basis["bands_hz"]:
-        out["bands"].append({"band_hz": [float(lo), float(hi)],
-                             "v_max_ideal": worst_in_band(t, a, (lo, hi), damping),
-                             "v_max_quantised": worst_in_band(tq, a, (lo, hi), damping)})
-    # The headline: the worst V after quantisation where the shaper is meant to suppress
-    # (ideal V <= SUPPRESSED_V). A paper band a single-mode shaper does not address is
-    # still listed, but it would only report that shaper's design choice, not quantisation.
-    pairs = ([(r["v_ideal"], r["v_quantised"]) for r in out["frequencies"]]
-             + [(r["v_max_ideal"], r["v_max_quantised"]) for r in out["bands"]])
-    kept = [vq for vi, vq in pairs if vi <= SUPPRESSED_V] or [vq for _, vq in pairs]
-    out["v_max_quantised"] = float(max(kept)) if kept else None
-    out["v_max_ideal"] = float(max((vi for vi, _ in pairs if vi <= SUPPRESSED_V),
-                                   default=max((vi for vi, _ in pairs), default=0.0))) if pairs else None
-    out["headline_excludes"] = [p for p, (vi, _) in zip(
-        [f"{r['f_hz']:g} Hz" for r in out["frequencies"]]
-        + [f"{r['band_hz'][0]:g}-{r['band_hz'][1]:g} Hz" for r in out["bands"]], pairs) if vi > SUPPRESSED_V]
-    return out
-
-
 def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
                 capacity: int | None = None, where: str = "SHAPER",
                 option: str = "--tick-us", source: str | None = None) -> ToggleTable:
@@ -231,8 +180,8 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
         raise UserError(f"{where}: {t.size} toggles exceed the target's table capacity of "
                         f"{capacity}")
     tick_s = tick_us * 1e-6
-    ticks = quantize_to_ticks(t, tick_s, option)
-    hold = int(round(min_safe_hold(ticks)))
+    ticks = quantise_to_ticks(t, tick_s, option)
+    hold = min_safe_hold_ticks(ticks)
     if ticks[-1] + hold > MAX_SPAN_TICKS:
         raise UserError(f"{option}: at {tick_us} us the table spans {int(ticks[-1])} ticks "
                         f"(plus a {hold}-tick safe hold), beyond the 2^31-tick range of wrap-safe "
@@ -244,7 +193,7 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
     design = meta.get("design") if isinstance(meta.get("design"), dict) else {}
     damping = design.get("damping", meta.get("damping", 0.0))
     damping = float(damping) if isinstance(damping, (int, float)) and 0 <= damping < 1 else 0.0
-    report = quantisation_report(t, ticks, tick_s, basis, damping)
+    report = table_quantisation_report(t, ticks, tick_s, basis, damping)
     kind_src = {**meta, **design}
     kind = next((str(kind_src[k]) for k in _KIND_KEYS if kind_src.get(k) and k != "method"),
                 "band-guaranteed UM" if design.get("mode") == "band" else "unity-magnitude")

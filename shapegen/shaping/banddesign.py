@@ -37,6 +37,8 @@ from shapegen.shaping.convolution import convolve
 from shapegen.errors import UserError, as_number
 from shapegen.shaping.sensitivity import residual_vibration, worst_per_band
 from shapegen.shaping.document import is_unity_magnitude
+from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, open_gaps,
+                                   quantisation_report)
 from shapegen.threads import single_threaded
 
 # Without an explicit cap, look for designs of at most this many impulses first (the paper's
@@ -204,8 +206,8 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
             raise UserError(f"--max-impulses: need a whole number ≥ 3 (a UM command has an odd "
                             f"count ≥ 3), got {max_impulses!r}")
         max_impulses = int(max_impulses)
-    if tick_s is not None and not (math.isfinite(tick_s) and tick_s > 0):
-        raise UserError(f"--tick-us: the tick must be positive, got {tick_s!r} s")
+    if tick_s is not None:
+        check_tick_s(tick_s)
     # There is no cheap general infeasibility bound for d_min; an impossible minimum interval
     # is reported when the search finds nothing (design_band_command).
     return sorted(bands), vtol, d_min, max_impulses, zeta
@@ -325,7 +327,6 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
                              key=lambda r: r["duration_s"]),
     }
     if tick_s is not None:
-        from shapegen.shaping.tickdesign import quantisation_report
         ticks, worst = grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta)
         internal = vtol
         # Rounding ate the margin: design continuous commands with a tighter internal tolerance
@@ -355,37 +356,16 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     return times, amps, report
 
 
-def _grid_search(ticks, amps, w, tick_s, zeta, min_gap, max_sweeps=40):
-    """Discrete descent on integer ticks: single and pair moves of ±1 tick, minimising max V².
-
-    Pair moves matter: on a coarse grid a single toggle cannot move without raising V at some
-    frequency, while two moved together can trade phase between them.
-    """
-    ticks = np.asarray(ticks, np.int64).copy()
+def _worst_v_on_nodes(amps, w, tick_s, zeta):
+    """The grid descent's objective: the largest V over the nodes, |Σ A_i e^{p τ_i}| with τ
+    from the last toggle (not normalised: Σ A_i = 1 for a UM command)."""
     c = complex(zeta, math.sqrt(1.0 - zeta * zeta))
     p = w[:, None] * c
 
     def cost(k):
         tau = (k - k[-1]) * tick_s
         return float(np.max(np.abs(np.exp(p * tau[None, :]) @ amps)))
-
-    best = cost(ticks)
-    n = ticks.size
-    moves = [(i,) for i in range(1, n)] + [(i, j) for i in range(1, n) for j in range(i + 1, n)]
-    for _ in range(max_sweeps):
-        improved = False
-        for mv in moves:
-            for signs in ((1,), (-1,), (2,), (-2,)) if len(mv) == 1 else ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                trial = ticks.copy()
-                trial[list(mv)] += signs
-                if trial[1] < min_gap or np.any(np.diff(trial) < min_gap):
-                    continue
-                v = cost(trial)
-                if v < best - 1e-12:
-                    ticks, best, improved = trial, v, True
-        if not improved:
-            break
-    return ticks, best
+    return cost
 
 
 def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
@@ -394,13 +374,15 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
 
     For each stretch of the duration (whole ticks): re-spread the continuous design by minimax
     at that duration (margin below Vtol), round to the grid, and descend on the integer ticks
-    (:func:`_grid_search`). The first stretch whose dense-grid worst V is ≤ Vtol wins; if none
-    is, the best found is returned and flagged by the caller. Returns (ticks, worst V).
+    (:func:`shapegen.shaping.grid.descend_on_grid`, single and pair moves). The first stretch
+    whose dense-grid worst V is ≤ Vtol wins; if none is, the best found is returned and
+    flagged by the caller. Returns (ticks, worst V).
     """
     amps = np.asarray(amps, float)
     nodes = _band_nodes(bands, 3 * NODES_PER_BAND)
     w = 2 * np.pi * nodes
-    min_gap = max(1, int(math.ceil(d_min / tick_s - 1e-9)))
+    min_gap = min_gap_ticks(d_min, tick_s)
+    cost = _worst_v_on_nodes(amps, w, tick_s, zeta)
     t_end = float(np.asarray(times)[-1])
     best = None
     for extra in sorted({int(round(x * t_end / tick_s)) for x in stretch}):
@@ -409,10 +391,8 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
         gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s))
         t = np.concatenate([[0.0], np.cumsum(gaps)])
         t *= last * tick_s / t[-1]
-        ticks = np.rint(t / tick_s).astype(np.int64)
-        for i in range(1, ticks.size):        # rounding may close a gap below the minimum
-            ticks[i] = max(ticks[i], ticks[i - 1] + min_gap)
-        ticks, _ = _grid_search(ticks, amps, w, tick_s, zeta, min_gap)
+        ticks = open_gaps(np.rint(t / tick_s).astype(np.int64), min_gap)
+        ticks, _ = descend_on_grid(ticks, cost, min_gap, pair_moves=True, max_sweeps=40)
         worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))
         if best is None or worst < best[1] or (best[1] > vtol and worst <= vtol):
             best = (ticks, worst)

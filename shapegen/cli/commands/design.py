@@ -149,7 +149,7 @@ def _band_mode(args, damping, vtol):
 def _tick(args):
     if args.tick_us is None:
         return None
-    from shapegen.shaping.tickdesign import tick_seconds
+    from shapegen.shaping.grid import tick_seconds
     return tick_seconds(args.tick_us)
 
 
@@ -241,7 +241,7 @@ def run(args) -> int:
         t, a, extra, bands, curves = _shaper_mode(args, damping, vtol)
         tick_s = _tick(args)
         if tick_s is not None:
-            from shapegen.shaping.tickdesign import optimise_on_grid, quantisation_report
+            from shapegen.shaping.grid import optimise_on_grid, quantisation_report
             ticks, _ = optimise_on_grid(t, a, tick_s, bands, damping)
             extra["quantisation"] = quantisation_report(t, a, tick_s, bands, damping, grid_ticks=ticks)
             extra["exact_times_s"] = t.tolist()

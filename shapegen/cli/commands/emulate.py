@@ -266,7 +266,7 @@ def run(args) -> int:
             directory = args.firmware
         elif args.schedule is not None:
             from shapegen.firmware.schedule import peek_schedule
-            from shapegen.firmware.table import parse_tick_us
+            from shapegen.shaping.grid import parse_tick_us
             from emulator.targets.psoc5lp import RenderedSchedule
             target = cfg["target"] or "psoc5lp"
             if target != "psoc5lp":
@@ -291,7 +291,7 @@ def run(args) -> int:
                                         source=str(args.schedule))
             directory = rendered.directory
         else:
-            from shapegen.firmware.table import parse_tick_us
+            from shapegen.shaping.grid import parse_tick_us
             target = cfg["target"] or "psoc5lp"
             check_target_options(args, target)
             tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")

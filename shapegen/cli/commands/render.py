@@ -12,7 +12,7 @@ from shapegen.errors import UserError
 from shapegen.firmware import psoc5lp
 from shapegen.firmware.render import TARGETS, check_target, render_schedule_tree, render_tree
 from shapegen.firmware.schedule import HoistEncoder, peek_schedule, vtol_warning
-from shapegen.firmware.table import parse_tick_us
+from shapegen.shaping.grid import parse_tick_us
 from shapegen.shaping.document import load_shaper
 from shapegen.cli.commands._common import add_standard_options, positive_float
 
