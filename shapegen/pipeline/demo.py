@@ -957,33 +957,7 @@ class Demo:
     # ------------------------------------------------------------------------------------
     def emulation_setup(self, strategy: str | None = None):
         """The emulator's :class:`~emulator.run.Setup` for this machine and its disturbances."""
-        cfg = self.cfg
-        Setup = _need("emulator.run", "Setup")
-        load_params, timer_model, relay_model, speed_drive, lab_rig = _need(
-            "emulator.params", "load_params", "timer_model", "relay_model", "speed_drive", "lab_rig")
-        pfile = cfg["drive.emulator_params_file"]
-        params = load_params(cfg.resolve_path(pfile) if pfile else None)
-        from dataclasses import replace
-        relays = {}
-        for which in ("run", "direction"):
-            r = relay_model(params, which, cfg["drive.relay_operate_ms"] * 1e-3, cfg["drive.relay_release_ms"] * 1e-3)
-            relays[which] = replace(r, operate_spread_s=cfg["drive.relay_operate_spread_ms"] * 1e-3,
-                                    release_spread_s=cfg["drive.relay_release_spread_ms"] * 1e-3)
-        # The lab rig's pendulum is the configured payload (rope ℓ + R to the centre of mass, hook
-        # plus payload mass); motor, gear and friction come from the emulator's parameters.
-        rig = replace(lab_rig(params),
-                      pendulum_length_m=cfg["envelope.nominal_hoisting_length_m"] + cfg["envelope.nominal_offset_m"],
-                      pendulum_mass_kg=cfg["payload.container_mass_kg"] + cfg["payload.spreader_mass_kg"],
-                      g=cfg["payload.g_m_s2"])
-        return Setup(hold_s=cfg.press_hold_s, shaped=True,
-                     timer=timer_model(params, self.tick_s, cfg["disturbances.jitter_us"] * 1e-6),
-                     s7_strategy=strategy or cfg["controller.s7_timing"],
-                     scan_ms=tuple(cfg["disturbances.scan_ms"]),
-                     relay_run=relays["run"], relay_dir=relays["direction"],
-                     min_interval_s=cfg["drive.min_switching_interval_ms"] * 1e-3,
-                     plant=cfg["rig.kind"], crane=cfg.crane(),
-                     drive=speed_drive(params, cfg["maneuver.trolley_speed_m_s"]), lab=rig,
-                     window_s=cfg["maneuver.settle_s"])
+        return _need("emulator.setup", "setup_from_config")(self.cfg, self.tick_s, strategy)
 
     def step_emulation(self, s: Section) -> dict:
         cfg = self.cfg

@@ -161,10 +161,11 @@ def check_target_options(args, target: str) -> None:
 
 
 def build(args):
-    """Validate everything and return (controller factory pieces, Setup). Raises UserError."""
+    """Validate every option and resolve it: the target, Monte Carlo and CPU choices, the emulator
+    parameters and the :class:`~emulator.setup.EmulationSettings` the Setup is built from once the
+    controller's tick is known. Raises UserError."""
     from emulator import params as P
-    from emulator.plants.crane import SpeedDrive
-    from emulator.run import Setup
+    from emulator.setup import EmulationSettings
 
     prm = P.load_params(args.params)
     target = _choice("--target", args.target, TARGETS) if args.target else None
@@ -205,41 +206,29 @@ def build(args):
     crane = crane_from_args(args, length, offset)
     if model != "multibody":
         check_geometry(crane, [length] if hoist is None else hoist.length_m)
-    relay_run = P.relay_model(prm, "run", None if operate is None else operate * 1e-3,
-                              None if release is None else release * 1e-3)
-    relay_dir = P.relay_model(prm, "direction", None if operate is None else operate * 1e-3,
-                              None if release is None else release * 1e-3)
-    drive: SpeedDrive = P.speed_drive(prm, speed)
-    lab = P.lab_rig(prm)
-    if plant == "lab" and args.length is not None:
-        from dataclasses import replace
-        lab = replace(lab, pendulum_length_m=length)
-    return dict(target=target, runs=runs, seed=seed, params=prm, jitter_us=jitter_us, cpu=cpu,
-                cpu_clock_hz=cpu_clock_hz,
-                setup_kw=dict(hold_s=hold_s, shaped=not args.unshaped, s7_strategy=args.s7_timing,
-                              scan_ms=scan, s7_instruction_us=positive_float(
-                                  "[s7] instruction_us", prm["s7"]["instruction_us"], allow_zero=True),
-                              relay_run=relay_run, relay_dir=relay_dir,
-                              min_interval_s=None if min_iv is None else min_iv * 1e-3, plant=plant,
-                              crane=crane, drive=drive, lab=lab, model=model, hoist=hoist,
-                              window_s=float(prm["residual"]["window_s"]),
-                              max_step_s=positive_float("[residual] max_step_ms",
-                                                        prm["residual"]["max_step_ms"]) * 1e-3,
-                              random_phase=bool(prm["timer"]["random_phase"])),
-                Setup=Setup)
+    lab = {"pendulum_length_m": length} if plant == "lab" and args.length is not None else {}
+    settings = EmulationSettings(
+        hold_s=hold_s, crane=crane, shaped=not args.unshaped, plant=plant, model=model, hoist=hoist,
+        s7_strategy=args.s7_timing, jitter_us=jitter_us, scan_ms=scan,
+        relay_operate_ms=operate, relay_release_ms=release, min_interval_ms=min_iv, speed_m_s=speed,
+        lab=lab)
+    return dict(target=target, runs=runs, seed=seed, params=prm, settings=settings, cpu=cpu,
+                cpu_clock_hz=cpu_clock_hz)
 
 
 def run(args) -> int:
     if args.serve:
         from emulator.virtual_bench.serve import serve
-        kw = build(args)["setup_kw"]
+        from emulator.setup import plant_models
+        cfg = build(args)
+        kw = plant_models(cfg["params"], cfg["settings"])
         models = {"run": kw["relay_run"], "dir": kw["relay_dir"], "plant": kw["plant"],
                   "crane": kw["crane"], "drive": kw["drive"], "rig": kw["lab"],
                   "window_s": kw["window_s"], "max_step_s": kw["max_step_s"]}
         return serve(args, plant_models=models)
     from shapegen.cli import emit_json
     from shapegen.shaping.document import load_shaper
-    from emulator import params as P
+    from emulator.setup import build_setup
     from emulator.targets.psoc5lp import PsocTarget, RenderedShaper
     from emulator.targets.s7200 import S7Target
 
@@ -315,13 +304,11 @@ def run(args) -> int:
         if getattr(controller, "schedule", None) is not None and cfg["cpu"] == "host":
             if cfg["runs"] > 1:
                 raise UserError("--runs: a Monte Carlo over a schedule is not implemented yet (use --runs 1)")
-            controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault)
+            controller.set_hoist(cfg["settings"].crane.hoisting_length_m, args.hoist_fault)
         elif args.hoist_fault != "none":
             raise UserError("--hoist-fault: needs a hoist-length-scheduled controller (--schedule, "
                             "or --firmware of a rendered schedule)")
-        timer = P.timer_model(cfg["params"], controller.tick_s,
-                              None if cfg["jitter_us"] is None else cfg["jitter_us"] * 1e-6)
-        setup = cfg["Setup"](timer=timer, **cfg["setup_kw"])
+        setup = build_setup(cfg["params"], cfg["settings"], controller.tick_s)
         result, em = _emulate(controller, setup, cfg, directory, target, args)
     finally:
         if rendered is not None:
@@ -335,8 +322,8 @@ def run(args) -> int:
 
 def _check_ticks(args, cfg, tick_us: int) -> None:
     """The ticks one run steps through (press, hold, release, observation), before any build."""
-    kw = cfg["setup_kw"]
-    check_budget(args, "emulated_ticks", (kw["hold_s"] + kw["window_s"]) / (tick_us * 1e-6),
+    window_s = float(cfg["params"]["residual"]["window_s"])
+    check_budget(args, "emulated_ticks", (cfg["settings"].hold_s + window_s) / (tick_us * 1e-6),
                  "--hold / --tick-us")
 
 
