@@ -15,13 +15,13 @@ from emulator.targets.s7200 import S7Target
 from emulator.timer import TimerModel
 from shapegen.crc import table_crc
 from shapegen.errors import UserError
-from shapegen.shaping.grid import maneuver_toggles, quantize_to_ticks
+from shapegen.shaping.grid import maneuver_toggles, quantise_to_ticks
 
 TICK = 1e-3
 
 
 def _ideal_ticks(times_s, amps, hold_s):
-    ticks = quantize_to_ticks(times_s, TICK)
+    ticks = quantise_to_ticks(times_s, TICK)
     t, a = maneuver_toggles(ticks.astype(float), amps, round(hold_s / TICK))
     return np.rint(t).astype(int), a
 
@@ -160,7 +160,7 @@ def test_a_hand_edited_tick_changes_the_emulation(table4, tmp_path):
     header = d / "shaper_table.h"
     text = header.read_text()
     assert "725u" in text
-    ticks = quantize_to_ticks(table4[0], TICK).tolist()
+    ticks = quantise_to_ticks(table4[0], TICK).tolist()
     ticks[2] = 730
     edited = text.replace("725u", "730u", 1)
     # a stale CRC: the firmware would not start its tick interrupt, nor does the emulation
@@ -189,7 +189,7 @@ def test_crystal_error_stretches_every_edge_in_proportion(psoc_t4, table4):
     t, _ = em.controller_edges["run"]
     # release seen on the first (slow) tick at or after 8 s real time
     release_tick = int(np.ceil(8.0 * (1 + ppm * 1e-6) / TICK - 1e-9))
-    ticks = quantize_to_ticks(table4[0], TICK)
+    ticks = quantise_to_ticks(table4[0], TICK)
     k, _ = maneuver_toggles(ticks.astype(float), table4[1], release_tick)
     np.testing.assert_allclose(t, np.rint(k) * TICK / (1 + ppm * 1e-6), rtol=0, atol=1e-12)
 
@@ -203,7 +203,7 @@ def test_any_hold_early_or_late_gives_the_ideal_command(psoc_t4, table4, hold_ms
     """Holds from 1 ms (an early release, deferred to the minimum safe hold) to 20 s."""
     hold = hold_ms * 1e-3
     em = emulate(psoc_t4, Setup(hold_s=hold))
-    ticks = quantize_to_ticks(table4[0], TICK)
+    ticks = quantise_to_ticks(table4[0], TICK)
     release = max(hold_ms, int(ticks[-1]))             # Table 4's minimum safe hold is its duration
     assert psoc_t4.min_safe_hold_ticks == int(ticks[-1])
     k, a = maneuver_toggles(ticks.astype(float), table4[1], release)

@@ -14,7 +14,7 @@ from shapegen.errors import UserError
 from shapegen.fileio import atomic_directory, write_text_atomic
 from shapegen.shaping.document import is_unity_magnitude, load_shaper, parse_shaper_text, shaper_document
 from shapegen.shaping.grid import (command_level, hold_is_safe, maneuver_toggles, min_safe_hold,
-                            quantize_to_ticks)
+                            quantise_to_ticks)
 
 
 def test_default_crane_matches_table1(reference_dir):
@@ -85,11 +85,11 @@ def test_missing_shaper_file(tmp_path):
         load_shaper(tmp_path / "nope.csv")
 
 
-def test_quantize_rejects_merged_toggles(table4):
+def test_quantise_rejects_merged_toggles(table4):
     t, _ = table4
-    np.testing.assert_array_equal(quantize_to_ticks(t, 1e-3)[:4], [0, 188, 725, 822])
+    np.testing.assert_array_equal(quantise_to_ticks(t, 1e-3)[:4], [0, 188, 725, 822])
     with pytest.raises(UserError, match="merges toggles"):
-        quantize_to_ticks(t, 0.1)   # 7.004 and 7.074 s share a 100 ms tick
+        quantise_to_ticks(t, 0.1)   # 7.004 and 7.074 s share a 100 ms tick
 
 
 def test_min_safe_hold_against_brute_force(table4):

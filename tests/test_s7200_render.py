@@ -12,7 +12,7 @@ from _s7200_shared import listing, table4_ticks
 from emulator.s7200.parser import parse
 from shapegen.errors import UserError
 from shapegen.firmware.s7200 import STRATEGY_FILES, render_s7200
-from shapegen.shaping.grid import quantize_to_ticks
+from shapegen.shaping.grid import quantise_to_ticks
 
 # The S7-200 STL instruction set (S7-200 Programmable Controller System Manual, chapter
 # "S7-200 Instruction Set"), an independent reference for "only real S7-200 instructions".
@@ -103,7 +103,7 @@ def test_render_writes_both_strategies_and_manifest(t4, tmp_path):
 def test_representability_errors(t4, tmp_path):
     # 10 ms tick merging two toggles 4 ms apart
     with pytest.raises(UserError, match="merges"):
-        quantize_to_ticks([0.0, 0.100, 0.104, 0.3, 0.5], 0.010)
+        quantise_to_ticks([0.0, 0.100, 0.104, 0.3, 0.5], 0.010)
     with pytest.raises(UserError, match="same or decreasing"):
         render_s7200(tmp_path, [0, 10, 10, 30, 50], 10000, {})
     # beyond the TON range: 40 s at 1 ms

@@ -286,5 +286,6 @@ def table_quantisation_report(times_s, ticks, tick_s: float, basis: dict,
     return out
 
 
-# pipeline/demo.py looks the old spelling up by name; it goes when the demo's split lands.
+# pipeline/demo.py looks the old spelling up by name (tests/test_spelling.py allows it): it
+# goes when the demo's split lands.
 quantize_to_ticks = quantise_to_ticks
