@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import struct
+import subprocess
+from pathlib import Path
+
 import numpy as np
 
 from emulator.virtual_bench.controller import VirtualController
@@ -18,31 +22,49 @@ def render(shaper_csv, out_dir, tick_us: int = 1000):
     return out_dir
 
 
-class VCSerial:
-    """A pyserial-like port wired straight to a VirtualController's UART: every look at the
-    line advances the controller by one tick (tick ISR + main-loop pass)."""
+UART_CONTROLLER_C = Path(__file__).with_name("drivers") / "uart_controller.c"
 
-    def __init__(self, vc: VirtualController, ticks_per_read: int = 1):
-        self.vc = vc
+
+def build_uart_controller(fw: Path, d: Path, sanitize: bool) -> Path | None:
+    """The rendered firmware ``fw`` + drivers/uart_controller.c as one executable in ``d``;
+    with ``sanitize`` under AddressSanitizer and UBSan, where any UB aborts the process
+    (-fno-sanitize-recover). None when the sanitizer runtime cannot be linked."""
+    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
+    sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [UART_CONTROLLER_C]
+    cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
+           f"-I{fw}", f"-I{fw / 'host'}", "-c"]
+    objs = []
+    for src in sources:
+        obj = d / (src.stem + ".o")
+        extra = ["-Dmain=sg_firmware_main"] if src.name == "main.c" else []
+        proc = subprocess.run([*cmd, *extra, str(src), "-o", str(obj)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        objs.append(obj)
+    exe = d / "controller"
+    proc = subprocess.run(["gcc", *san[:1], *map(str, objs), "-o", str(exe)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        assert sanitize, proc.stderr
+        return None
+    return exe
+
+
+def uart_records(items) -> bytes:
+    """uart_controller.c's stdin: (bytes, ticks) pairs as (u16 length, u8 ticks, bytes)."""
+    return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
+
+
+class BufferedPort:
+    """The read side of a pyserial-like port over a byte buffer; a subclass fills ``buf`` (in
+    ``write`` or ``in_waiting``)."""
+
+    def __init__(self):
         self.buf = b""
-        self.ticks_per_read = ticks_per_read
-        self.drop_next_reply = 0      # fault injection: swallow the next N reply chunks
-
-    def write(self, data):
-        self.vc.receive(bytes(data))
-        return len(data)
 
     def flush(self):
         pass
 
     @property
     def in_waiting(self):
-        self.vc.tick(self.ticks_per_read)
-        out = self.vc.transmit()
-        if out and self.drop_next_reply:
-            self.drop_next_reply -= 1
-            out = b""
-        self.buf += out
         return len(self.buf)
 
     def read(self, n):
@@ -54,6 +76,31 @@ class VCSerial:
 
     def close(self):
         pass
+
+
+class VCSerial(BufferedPort):
+    """A pyserial-like port wired straight to a VirtualController's UART: every look at the
+    line advances the controller by one tick (tick ISR + main-loop pass)."""
+
+    def __init__(self, vc: VirtualController, ticks_per_read: int = 1):
+        super().__init__()
+        self.vc = vc
+        self.ticks_per_read = ticks_per_read
+        self.drop_next_reply = 0      # fault injection: swallow the next N reply chunks
+
+    def write(self, data):
+        self.vc.receive(bytes(data))
+        return len(data)
+
+    @property
+    def in_waiting(self):
+        self.vc.tick(self.ticks_per_read)
+        out = self.vc.transmit()
+        if out and self.drop_next_reply:
+            self.drop_next_reply -= 1
+            out = b""
+        self.buf += out
+        return len(self.buf)
 
 
 def client_for(vc: VirtualController, **kw) -> BenchClient:

@@ -13,53 +13,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench_support import render
+from bench_support import build_uart_controller, render, uart_records
 from shapegen.bench import protocol as P
 from shapegen.crc import table_crc
 from shapegen.firmware.table import build_table
 from shapegen.shaping.document import load_shaper
 
 pytestmark = pytest.mark.timeout(300)
-
-DRIVER = r"""
-/* Fuzz driver: records (u16 length, u8 ticks, bytes) on stdin; each record's bytes go into
- * the UART, then ticks + 1 tick-ISR calls, each followed by a main-loop pass. Prints the
- * active table's count and CRC (declared and recomputed) at the end. */
-#include <stdio.h>
-#include "project.h"
-#include "shaper_core.h"
-#include "bench_link.h"
-
-extern sg_core_t g_core;
-void sg_app_init(void);
-
-int main(void)
-{
-    static uint8_t data[65536];
-    uint8_t out[4096];
-    unsigned char head[3];
-    sg_app_init();
-    sg_host_pins[SG_HOST_PIN_MODE] = 1u;
-    sg_host_pins[SG_HOST_PIN_SAFETY] = 1u;
-    while (fread(head, 1u, 3u, stdin) == 3u) {
-        size_t n = (size_t)head[0] | ((size_t)head[1] << 8);
-        unsigned k;
-        if (fread(data, 1u, n, stdin) != n) {
-            return 3;
-        }
-        (void)host_uart_rx_push(data, n);
-        for (k = 0u; k <= head[2]; k++) {
-            sg_host_tick_isr();
-            bench_link_poll(&g_core);
-            while (host_uart_tx_pop(out, sizeof out) > 0u) {
-            }
-        }
-    }
-    printf("%u %u %u\n", (unsigned)g_core.table->count, (unsigned)g_core.table->crc,
-           (unsigned)sg_table_crc(g_core.table->toggle_ticks, g_core.table->count));
-    return 0;
-}
-"""
 
 
 @pytest.fixture(scope="module")
@@ -68,24 +28,9 @@ def fuzz_exe(tmp_path_factory, reference_dir):
         pytest.skip("gcc not installed")
     d = tmp_path_factory.mktemp("asan")
     fw = render(reference_dir / "table_4_convolved_command.csv", d / "fw")
-    (d / "driver.c").write_text(DRIVER)
-    exe = d / "fuzz"
-    sources = [p for p in sorted(fw.glob("*.c"))] + sorted((fw / "host").glob("*.c")) + [d / "driver.c"]
-    cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1",
-           "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-Dmain=sg_firmware_main",
-           f"-I{fw}", f"-I{fw / 'host'}", "-c"]
-    objs = []
-    for src in sources:
-        obj = d / (src.stem + ".o")
-        extra = [] if src.name != "driver.c" else ["-Umain"]
-        proc = subprocess.run([*cmd, *extra, str(src), "-o", str(obj)], capture_output=True, text=True)
-        if proc.returncode != 0:
-            pytest.fail(proc.stderr)
-        objs.append(obj)
-    proc = subprocess.run(["gcc", "-fsanitize=address,undefined", *map(str, objs), "-o", str(exe)],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        pytest.skip(f"sanitizer runtime not available: {proc.stderr.strip()[:200]}")
+    exe = build_uart_controller(fw, d, sanitize=True)
+    if exe is None:
+        pytest.skip("sanitizer runtime not available")
     t, a, m = load_shaper(reference_dir / "table_4_convolved_command.csv")
     return exe, list(build_table(t, a, m, 1000).toggle_ticks)
 
@@ -104,10 +49,6 @@ chunk = st.one_of(
 )
 
 
-def _records(items) -> bytes:
-    return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
-
-
 @settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(items=st.lists(st.tuples(chunk, st.integers(0, 30)), min_size=1, max_size=40))
 def test_sanitized_parser_survives_hostile_streams_and_keeps_the_table(fuzz_exe, items):
@@ -115,7 +56,7 @@ def test_sanitized_parser_survives_hostile_streams_and_keeps_the_table(fuzz_exe,
     # start a session and arm, so that presses and trace reads do real work too
     prologue = [(P.encode_command(0, P.Op.IDENTIFY), 2), (P.encode_command(1, P.Op.ARM, b"\x01"), 2),
                 (P.encode_command(2, P.Op.PRESS, b"\x00"), 200)]
-    proc = subprocess.run([str(exe)], input=_records(prologue + items), capture_output=True, timeout=60)
+    proc = subprocess.run([str(exe)], input=uart_records(prologue + items), capture_output=True, timeout=60)
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
-    count, crc, computed = map(int, proc.stdout.split())
+    count, crc, computed, _, _ = map(int, proc.stdout.split())
     assert (count, crc, computed) == (len(ticks), table_crc(ticks), table_crc(ticks))

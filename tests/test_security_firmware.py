@@ -25,7 +25,8 @@ from pathlib import Path
 import eeprom_support as E
 import numpy as np
 import pytest
-from bench_support import client_for, command_frame, read_frames, render
+from bench_support import (BufferedPort, build_uart_controller, client_for, command_frame, read_frames,
+                           render, uart_records)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -39,57 +40,6 @@ from shapegen.shaping.document import load_shaper
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
-
-DRIVER = r"""
-/* Controller process for the power-cut and EEPROM tests: argv = EEPROM file, kill-after
- * rows, torn bytes. Records (u16 length, u8 ticks, bytes) on stdin go into the UART, each
- * followed by ticks + 1 tick-ISR calls and main-loop passes. Prints the active table's
- * count, CRC, the link's flags and whether main.c started the tick interrupt. */
-#include <stdio.h>
-#include <stdlib.h>
-#include "project.h"
-#include "shaper_core.h"
-#include "bench_link.h"
-
-extern sg_core_t g_core;
-void sg_app_init(void);
-
-int main(int argc, char **argv)
-{
-    static uint8_t data[65536];
-    uint8_t out[4096];
-    unsigned char head[3];
-    if ((argc > 1) && (host_eeprom_set_path(argv[1]) != 0)) {
-        return 4;
-    }
-    if (argc > 3) {
-        host_eeprom_kill_after((int32_t)atol(argv[2]), (uint8_t)atoi(argv[3]));
-    }
-    sg_app_init();
-    sg_host_pins[SG_HOST_PIN_MODE] = 1u;
-    sg_host_pins[SG_HOST_PIN_SAFETY] = 1u;
-    while (fread(head, 1u, 3u, stdin) == 3u) {
-        size_t n = (size_t)head[0] | ((size_t)head[1] << 8);
-        unsigned k;
-        if (fread(data, 1u, n, stdin) != n) {
-            return 3;
-        }
-        (void)host_uart_rx_push(data, n);
-        for (k = 0u; k <= head[2]; k++) {
-            if (sg_host_tick_isr != 0) {
-                sg_host_tick_isr();
-            }
-            bench_link_poll(&g_core);
-            while (host_uart_tx_pop(out, sizeof out) > 0u) {
-            }
-        }
-    }
-    printf("%u %u %u %d\n", (unsigned)g_core.table->count, (unsigned)g_core.table->crc,
-           (unsigned)bench_link_flags(), sg_host_tick_isr != 0);
-    return 0;
-}
-"""
-
 
 # ---- fixtures ------------------------------------------------------------------------------
 
@@ -120,36 +70,12 @@ def long_table():
     return [int(x) for x in np.cumsum([0] + [7 + (i % 5) for i in range(126)])]
 
 
-def _build_controller(fw, d: Path, sanitize: bool) -> Path | None:
-    """The generated firmware + the driver as one executable; with ``sanitize`` under
-    AddressSanitizer and UBSan, where any UB aborts the process (-fno-sanitize-recover).
-    None when the sanitizer runtime cannot be linked."""
-    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
-    (d / "driver.c").write_text(DRIVER)
-    sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [d / "driver.c"]
-    cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
-           f"-I{fw}", f"-I{fw / 'host'}", "-c"]
-    objs = []
-    for src in sources:
-        obj = d / (src.stem + ".o")
-        extra = ["-Dmain=sg_firmware_main"] if src.name == "main.c" else []
-        proc = subprocess.run([*cmd, *extra, str(src), "-o", str(obj)], capture_output=True, text=True)
-        assert proc.returncode == 0, proc.stderr
-        objs.append(obj)
-    exe = d / "controller"
-    proc = subprocess.run(["gcc", *san[:1], *map(str, objs), "-o", str(exe)], capture_output=True, text=True)
-    if proc.returncode != 0:
-        assert sanitize, proc.stderr
-        return None
-    return exe
-
-
 @pytest.fixture(scope="module")
 def driver(fw, tmp_path_factory):
     """The controller process under ASan + UBSan (skipped without the sanitizer runtime)."""
     if shutil.which("gcc") is None:
         pytest.skip("gcc not installed")
-    exe = _build_controller(fw, tmp_path_factory.mktemp("drv"), sanitize=True)
+    exe = build_uart_controller(fw, tmp_path_factory.mktemp("drv"), sanitize=True)
     if exe is None:
         pytest.skip("sanitizer runtime not available")
     return exe
@@ -164,11 +90,7 @@ def controller(request, fw, tmp_path_factory):
     except pytest.skip.Exception:
         if shutil.which("gcc") is None:
             raise
-        return _build_controller(fw, tmp_path_factory.mktemp("plain"), sanitize=False)
-
-
-def _records(items) -> bytes:
-    return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
+        return build_uart_controller(fw, tmp_path_factory.mktemp("plain"), sanitize=False)
 
 
 def _upload_stream(ticks):
@@ -185,7 +107,7 @@ def _upload_stream(ticks):
 
 
 def _run(exe, eeprom, records=(), kill_after=-1, torn=0):
-    proc = subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=_records(records),
+    proc = subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
                           capture_output=True, timeout=60)
     return proc
 
@@ -193,7 +115,7 @@ def _run(exe, eeprom, records=(), kill_after=-1, torn=0):
 def _boot(exe, eeprom):
     proc = _run(exe, eeprom)
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
-    count, crc, flags, started = map(int, proc.stdout.split())
+    count, crc, _, flags, started = map(int, proc.stdout.split())
     return count, crc, flags, started
 
 
@@ -568,11 +490,12 @@ def test_build_fails_in_one_line_when_the_table_would_not_verify(fw, tmp_path, c
 
 # ---- the host believes nothing unchecked ------------------------------------------------------
 
-class FakeController:
+class FakeController(BufferedPort):
     """A pyserial-like port whose controller answers each command with ``reply(op, args)``."""
 
     def __init__(self, reply):
-        self.reply, self.buf, self.dec = reply, b"", P.FrameDecoder()
+        super().__init__()
+        self.reply, self.dec = reply, P.FrameDecoder()
 
     def write(self, data):
         for f in self.dec.feed(bytes(data)):
@@ -580,23 +503,6 @@ class FakeController:
             if payload is not None:
                 self.buf += P.encode_block((f.seq + 1) & 15, payload)
         return len(data)
-
-    def flush(self):
-        pass
-
-    @property
-    def in_waiting(self):
-        return len(self.buf)
-
-    def read(self, n):
-        d, self.buf = self.buf[:n], self.buf[n:]
-        return d
-
-    def reset_input_buffer(self):
-        self.buf = b""
-
-    def close(self):
-        pass
 
 
 def _ident(tick_us=1000, cap=128, trace_cap=264, max_block=64, count=3, name=b"fake"):

@@ -20,12 +20,7 @@
 #include <stdbool.h>
 #include "shaper_core.h"
 #include "shaper_table.h"
-
-#define SGH_OK 0
-#define SGH_TABLE_INVALID (-1)
-#define SGH_TABLE_CRC (-2)
-#define SGH_OUT_FULL (-3)
-#define SGH_EVENTS_UNSORTED (-4)
+#include "sg_harness.h"
 
 int32_t sgh_table_check(void);
 uint32_t sgh_table_info(uint32_t *tick_us, uint32_t *dead_time_ticks, uint32_t *min_safe_hold_ticks,
@@ -38,6 +33,44 @@ int32_t sgh_run_ex(uint32_t n_invocations, uint8_t initial_inputs, uint32_t star
                    uint32_t n_events, const uint32_t *event_index, const uint8_t *event_inputs,
                    uint32_t n_aborts, const uint32_t *abort_index, uint32_t max_out,
                    uint32_t *out_index, uint8_t *out_bits, uint32_t *n_out);
+
+sgh_edges_t sgh_edges(uint32_t max_out, uint32_t *out_index, uint8_t *out_bits, uint32_t *n_out)
+{
+    sgh_edges_t log;
+    log.max_out = max_out;
+    log.out_index = out_index;
+    log.out_bits = out_bits;
+    log.n_out = n_out;
+    log.prev = 0u;
+    *n_out = 0u;
+    return log;
+}
+
+int32_t sgh_record(sgh_edges_t *log, uint32_t n, uint8_t bits)
+{
+    if (bits == log->prev) {
+        return SGH_OK;
+    }
+    if (*log->n_out >= log->max_out) {
+        return SGH_OUT_FULL;
+    }
+    log->out_index[*log->n_out] = n;
+    log->out_bits[*log->n_out] = bits;
+    ++*log->n_out;
+    log->prev = bits;
+    return SGH_OK;
+}
+
+bool sgh_events_sorted(uint32_t n_events, const uint32_t *event_index)
+{
+    uint32_t n;
+    for (n = 1u; n < n_events; ++n) {
+        if (event_index[n] < event_index[n - 1u]) {
+            return false;
+        }
+    }
+    return true;
+}
 
 /* The check main.c makes before it starts the tick interrupt. */
 int32_t sgh_table_check(void)
@@ -108,26 +141,22 @@ int32_t sgh_run_ex(uint32_t n_invocations, uint8_t initial_inputs, uint32_t star
     uint32_t a = 0u;
     sg_core_t core;
     sg_inputs_t in;
-    uint8_t prev = 0u;
     uint32_t n;
     uint32_t e = 0u;
+    sgh_edges_t log = sgh_edges(max_out, out_index, out_bits, n_out);
     int32_t check = sgh_table_check();
 
-    *n_out = 0u;
     if (check != SGH_OK) {
         return check;
     }
-    for (n = 1u; n < n_events; ++n) {
-        if (event_index[n] < event_index[n - 1u]) {
-            return SGH_EVENTS_UNSORTED;
-        }
+    if (!sgh_events_sorted(n_events, event_index)) {
+        return SGH_EVENTS_UNSORTED;
     }
     sg_core_init(&core, &sg_default_table, (uint32_t)SG_DEAD_TIME_TICKS);
     core.now = start_now;
     in = decode_inputs(initial_inputs);
     for (n = 0u; n < n_invocations; ++n) {
         sg_outputs_t out;
-        uint8_t bits;
         while (e < n_events && event_index[e] <= n) {
             in = decode_inputs(event_inputs[e]);
             ++e;
@@ -139,15 +168,8 @@ int32_t sgh_run_ex(uint32_t n_invocations, uint8_t initial_inputs, uint32_t star
             ++a;
         }
         out = sg_core_tick(&core, in);
-        bits = encode_outputs(out);
-        if (bits != prev) {
-            if (*n_out >= max_out) {
-                return SGH_OUT_FULL;
-            }
-            out_index[*n_out] = n;
-            out_bits[*n_out] = bits;
-            ++*n_out;
-            prev = bits;
+        if (sgh_record(&log, n, encode_outputs(out)) != SGH_OK) {
+            return SGH_OUT_FULL;
         }
     }
     return SGH_OK;

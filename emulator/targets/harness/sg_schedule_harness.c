@@ -20,11 +20,8 @@
 #include "shaper_table.h"
 #include "shaper_schedule.h"
 #include "shaper_schedule_table.h"
+#include "sg_harness.h"
 
-#define SGH_OK 0
-#define SGH_SCHEDULE_INVALID (-5)
-#define SGH_OUT_FULL (-3)
-#define SGH_EVENTS_UNSORTED (-4)
 #define SGH_FAULT_STALE 1u
 #define SGH_FAULT_INVALID 2u
 
@@ -41,16 +38,13 @@ int32_t sgh_sched_run(uint32_t n_invocations, uint8_t initial_inputs, uint32_t n
     static sg_core_t core;
     static sg_schedule_t sched;
     uint8_t in = initial_inputs;
-    uint8_t prev = 0u;
     uint32_t n;
     uint32_t e = 0u;
+    sgh_edges_t log = sgh_edges(max_out, out_index, out_bits, n_out);
 
-    *n_out = 0u;
     *segment = 0xFFu;
-    for (n = 1u; n < n_events; ++n) {
-        if (event_index[n] < event_index[n - 1u]) {
-            return SGH_EVENTS_UNSORTED;
-        }
+    if (!sgh_events_sorted(n_events, event_index)) {
+        return SGH_EVENTS_UNSORTED;
     }
     if (!sg_schedule_init(&sched, &core, &sg_default_schedule, (uint32_t)SG_DEAD_TIME_TICKS)) {
         return SGH_SCHEDULE_INVALID;
@@ -72,14 +66,8 @@ int32_t sgh_sched_run(uint32_t n_invocations, uint8_t initial_inputs, uint32_t n
         if ((*segment == 0xFFu) && !sg_core_idle(&core)) {
             *segment = sg_schedule_selected(&sched);
         }
-        if (bits != prev) {
-            if (*n_out >= max_out) {
-                return SGH_OUT_FULL;
-            }
-            out_index[*n_out] = n;
-            out_bits[*n_out] = bits;
-            ++*n_out;
-            prev = bits;
+        if (sgh_record(&log, n, bits) != SGH_OK) {
+            return SGH_OUT_FULL;
         }
     }
     return SGH_OK;
