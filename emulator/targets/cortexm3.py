@@ -43,7 +43,7 @@ from shapegen.errors import UserError
 from shapegen.firmware.render import load_manifest
 
 from emulator.operator import INPUTS, OperatorScript
-from emulator.targets.psoc5lp import INPUT_BITS, OUTPUT_BITS, OUTPUTS, PRE_ROLL_TICKS, ControllerRun
+from emulator.targets.psoc5lp import INPUT_BITS, PRE_ROLL_TICKS, ControllerRun, output_edges
 from emulator.timer import TimerModel
 
 KERNEL_C = Path(__file__).with_name("harness") / "cm3_pil.c"
@@ -408,12 +408,7 @@ class Cm3Target:
         start = st["timer_start"]
         times = np.where(req >= 0, sched.entry_s[np.clip(req, 0, n_inv - 1)],
                          t0 + (cyc.astype(np.float64) - start) / f)
-        edges = {}
-        for name in OUTPUTS:
-            lv = (bits & OUTPUT_BITS[name]) != 0
-            prev = np.concatenate([[False], lv[:-1]])
-            ch = lv != prev
-            edges[name] = (times[ch], lv[ch])
+        edges = output_edges(times, bits)
         cpu = cpu_figures(st, isr_instr, isr_cycles, f, stop, m.fault_text(st) if stop else "")
         return ControllerRun(edges, sched.lost_ticks,
                              {"invocations": int(n_inv), "hardware_ticks": int(n_ticks), "cpu": cpu})

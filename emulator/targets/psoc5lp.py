@@ -87,6 +87,19 @@ class ControllerRun:
     info: dict | None = None
 
 
+def level_changes(times_s, levels):
+    """(times, levels) at each change of an output that is off before the first sample."""
+    lv = np.asarray(levels, bool)
+    ch = lv != np.concatenate([[False], lv[:-1]])
+    return times_s[ch], lv[ch]
+
+
+def output_edges(times_s, bits) -> dict:
+    """Each output's edges (:class:`ControllerRun` ``edges``) from the output bits sampled at
+    ``times_s``."""
+    return {name: level_changes(times_s, (bits & OUTPUT_BITS[name]) != 0) for name in OUTPUTS}
+
+
 class PsocTarget:
     """A compiled rendered tree, ready to run maneuvers."""
 
@@ -220,12 +233,7 @@ class PsocTarget:
         k = n_out.value
         times = sched.entry_s[out_idx[:k]]
         bits = out_bits[:k]
-        edges = {}
-        for name in OUTPUTS:
-            lv = (bits & OUTPUT_BITS[name]) != 0
-            prev = np.concatenate([[False], lv[:-1]])
-            ch = lv != prev
-            edges[name] = (times[ch], lv[ch])
+        edges = output_edges(times, bits)
         info = {"invocations": int(n_inv), "hardware_ticks": int(n_ticks)}
         if self.hoist is not None:
             info["schedule"] = {"segment": self.segment, "hoist_mm": self.hoist[0],

@@ -25,7 +25,7 @@ from shapegen.firmware.s7200 import STRATEGY_FILES
 from shapegen.shaping.grid import min_safe_hold_ticks
 
 from emulator.operator import OperatorScript
-from emulator.targets.psoc5lp import ControllerRun
+from emulator.targets.psoc5lp import ControllerRun, level_changes
 
 OUTPUTS = ("run", "dir_fwd", "dir_rev")
 #: Power-up to the operator's first press (the first scans, the interrupt attach).
@@ -97,12 +97,7 @@ class S7Target:
             if name in per:
                 per[name][0].append(float(t) - PRE_ROLL_S)
                 per[name][1].append(bool(level))
-        edges = {}
-        for name, (tt, ll) in per.items():
-            t_a, l_a = np.array(tt, float), np.array(ll, bool)
-            prev = np.concatenate([[False], l_a[:-1]])
-            ch = l_a != prev
-            edges[name] = (t_a[ch], l_a[ch])
+        edges = {name: level_changes(np.array(tt, float), ll) for name, (tt, ll) in per.items()}
         return ControllerRun(edges, int(result.interrupts_lost),
                              {"strategy": strategy, "scans": int(result.scans),
                               "interrupts": int(result.interrupts)})

@@ -320,6 +320,17 @@ def _rope_residual_task(model, configs, times, amps, distance_m, speed_m_s, hold
                                                  hold_s, hoist)]
 
 
+def _commands(shaper_times, shaper_amps):
+    """The commands a residual sweep runs: unshaped, then the shaper if given. Returns
+    (shaped, times, amplitudes, [(times, amplitudes) per command]); None for unshaped."""
+    shaped = shaper_times is not None
+    t = a = None
+    if shaped:
+        t = [float(x) for x in shaper_times]
+        a = [float(x) for x in shaper_amps]
+    return shaped, t, a, [(None, None)] + ([(t, a)] if shaped else [])
+
+
 def rope_simulate_sweep(base: CraneParameters, lengths_m, offsets_m, model: str, shaper_times=None,
                         shaper_amps=None, distance_m: float = 16.0, speed_m_s: float = 2.0,
                         hold_s: float = 20.0, hoist=None, workers: int | None = None,
@@ -338,12 +349,7 @@ def rope_simulate_sweep(base: CraneParameters, lengths_m, offsets_m, model: str,
         check_geometry(base, hoist.length_m)
     configs = configurations(base, lengths_m, offsets_m)
     check_geometry(base, lengths_m)
-    shaped = shaper_times is not None
-    t = a = None
-    if shaped:
-        t = [float(x) for x in shaper_times]
-        a = [float(x) for x in shaper_amps]
-    shapes = [(None, None)] + ([(t, a)] if shaped else [])
+    shaped, t, a, shapes = _commands(shaper_times, shaper_amps)
     tasks = [(model, part, st, sa, distance_m, speed_m_s, hold_s, hoist) for st, sa in shapes
              for part in _halves(configs)]
     parts = run_parallel(_rope_residual_task, tasks, workers, f"simulate ({model}, batches)",
@@ -371,12 +377,7 @@ def simulate_sweep(base: CraneParameters, lengths_m, offsets_m, shaper_times=Non
     configs = configurations(base, lengths_m, offsets_m)
     if integrator not in INTEGRATORS:
         raise UserError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-    shaped = shaper_times is not None
-    t = a = None
-    if shaped:
-        t = [float(x) for x in shaper_times]
-        a = [float(x) for x in shaper_amps]
-    shapes = [(None, None)] + ([(t, a)] if shaped else [])
+    shaped, t, a, shapes = _commands(shaper_times, shaper_amps)
     if integrator == "rk4":
         tasks = [(part, st, sa, distance_m, speed_m_s, hold_s) for st, sa in shapes
                  for part in _chunks(configs)]

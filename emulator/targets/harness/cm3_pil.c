@@ -37,6 +37,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <unicorn/unicorn.h>
+#include "cm3_thumb.h"
 
 #define EXC_RETURN_THREAD_MSP 0xFFFFFFF9u
 #define EXIT_PC 0xFFFFFFF8u
@@ -164,17 +165,6 @@ static const int REGS16[16] = {
     UC_ARM_REG_R12, UC_ARM_REG_SP, UC_ARM_REG_LR, UC_ARM_REG_XPSR
 };
 
-static uint32_t thumb_count(const uint8_t *code, uint32_t size)
-{
-    uint32_t i = 0u, n = 0u;
-    while (i + 1u < size) {
-        uint16_t hw = (uint16_t)(code[i] | (code[i + 1u] << 8));
-        i += ((hw >> 11) >= 0x1Du) ? 4u : 2u;
-        n++;
-    }
-    return n;
-}
-
 static uint32_t block_cost(pil_t *p, uint64_t addr, uint32_t size)
 {
     uint8_t buf[4096];
@@ -186,9 +176,9 @@ static uint32_t block_cost(pil_t *p, uint64_t addr, uint32_t size)
         size = sizeof buf;
     }
     if (addr + size <= FLASH_SIZE) {
-        n = thumb_count(p->flash + addr, size);
+        n = cm3_thumb_count(p->flash + addr, size);
     } else if (uc_mem_read(p->uc, addr, buf, size) == UC_ERR_OK) {
-        n = thumb_count(buf, size);
+        n = cm3_thumb_count(buf, size);
     } else {
         return 0u;
     }
@@ -1070,7 +1060,7 @@ int pil_eeprom_dirty(void *h)
 
 uint32_t pil_block_count(const uint8_t *code, uint32_t size)
 {
-    return thumb_count(code, size);
+    return cm3_thumb_count(code, size);
 }
 
 uint8_t pil_out_bits(void *h)

@@ -16,7 +16,8 @@ from pathlib import Path
 from shapegen.errors import UserError
 from shapegen.firmware.build import cache as buildcache
 from shapegen.firmware.build import cortexm3
-from shapegen.firmware.build.host import HOST_CC, STRICT_FLAGS, build_inputs, include_dirs, real_paths
+from shapegen.firmware.build.host import (HOST_CC, STRICT_FLAGS, build_inputs, include_dirs, real_paths,
+                                          run_host_cc)
 from shapegen.firmware.render import MANIFEST, check_manifest_numbers, load_manifest
 
 # The contract's keys (../shared/docs/interfaces.md), then the whole-ISR figures: the two
@@ -40,11 +41,7 @@ def host_build(tree: Path, work: Path) -> tuple[bool, str]:
     flags = [*STRICT_FLAGS, "-O2", *(f"-I{i}" for i in rel_includes)]
 
     def link(src: Path, out: Path) -> None:
-        try:
-            proc = subprocess.run([HOST_CC, *flags, *rel_sources, "-o", str(out)], cwd=src,
-                                  capture_output=True, text=True)
-        except OSError:
-            raise UserError(f"host compiler {HOST_CC!r} not found (install gcc)") from None
+        proc = run_host_cc([*flags, *rel_sources, "-o", str(out)], cwd=src)
         if proc.returncode != 0:
             raise _HostBuildFailed(real_paths(proc.stderr, places))
 
@@ -100,26 +97,29 @@ int main(void)
 """
 
 
+def _run_check(tree: Path, work: Path, name: str, source: str, tree_files) -> list[str] | None:
+    """Compile the check program ``source`` with the tree's ``tree_files`` and run it; its
+    output words, or None when it does not compile (the host build reports the compiler's
+    diagnostics)."""
+    check = work / f"{name}.c"
+    check.write_text(source, encoding="ascii")
+    exe = work / name
+    proc = run_host_cc(["-std=c99", "-O1", *(f"-I{i}" for i in include_dirs(tree)),
+                        *(str(tree / f) for f in tree_files), str(check), "-o", str(exe)])
+    if proc.returncode != 0:
+        return None
+    return subprocess.run([str(exe)], capture_output=True, text=True, timeout=60).stdout.split()
+
+
 def schedule_problem(tree: Path, work: Path, option: str = "DIR") -> str | None:
     """For a scheduled tree: why sg_schedule_init() would refuse the schedule (a segment's
     table that does not verify, boundaries that do not increase), as one line naming the
     segment; None when it would start."""
     if not (tree / "shaper_schedule_table.h").is_file():
         return None
-    check = work / "schedule_check.c"
-    check.write_text(_SCHEDULE_CHECK, encoding="ascii")
-    exe = work / "schedule_check"
-    cmd = [HOST_CC, "-std=c99", "-O1", *(f"-I{i}" for i in include_dirs(tree)),
-           *(str(tree / f) for f in ("shaper_core.c", "shaper_table.c", "shaper_schedule_table.c")),
-           str(check), "-o", str(exe)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError:
-        raise UserError(f"host compiler {HOST_CC!r} not found (install gcc)") from None
-    if proc.returncode != 0:
-        return None                    # the host build reports the compiler's diagnostics
-    out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60).stdout.split()
-    if out == ["ok"]:
+    out = _run_check(tree, work, "schedule_check", _SCHEDULE_CHECK,
+                     ("shaper_core.c", "shaper_table.c", "shaper_schedule_table.c"))
+    if out is None or out == ["ok"]:
         return None
     index, declared, computed = (int(x) for x in out)
     where = f"{option} {tree}: shaper_schedule_table.h"
@@ -138,18 +138,9 @@ def schedule_problem(tree: Path, work: Path, option: str = "DIR") -> str | None:
 def table_problem(tree: Path, work: Path, option: str = "DIR") -> str | None:
     """Why the compiled-in table would not verify at start-up (main.c would never start the
     tick interrupt), as one line; None when it verifies. Compiled and run on the host."""
-    check = work / "table_check.c"
-    check.write_text(_TABLE_CHECK, encoding="ascii")
-    exe = work / "table_check"
-    cmd = [HOST_CC, "-std=c99", "-O1", *(f"-I{i}" for i in include_dirs(tree)),
-           str(tree / "shaper_core.c"), str(tree / "shaper_table.c"), str(check), "-o", str(exe)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError:
-        raise UserError(f"host compiler {HOST_CC!r} not found (install gcc)") from None
-    if proc.returncode != 0:
-        return None                    # the host build reports the compiler's diagnostics
-    out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60).stdout.split()
+    out = _run_check(tree, work, "table_check", _TABLE_CHECK, ("shaper_core.c", "shaper_table.c"))
+    if out is None:
+        return None
     verified, declared, computed, valid, hold, hold_computed = (int(x) for x in out)
     if verified:
         return None

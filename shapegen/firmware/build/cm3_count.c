@@ -13,6 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <unicorn/unicorn.h>
+#include "cm3_thumb.h"
 
 #define CACHE_BYTES (256u * 1024u)     /* flash: block costs cached by address */
 
@@ -33,19 +34,6 @@ uint64_t cnt_instructions(void *h);
 void cnt_set_probe(void *h, uint64_t addr, int on);
 uint32_t cnt_calls(void *h);
 uint32_t cnt_take_calls(void *h, uint64_t *out, uint32_t max);
-uint32_t cnt_thumb_count(const uint8_t *code, uint32_t size);
-
-uint32_t cnt_thumb_count(const uint8_t *code, uint32_t size)
-{
-    uint32_t i = 0u, n = 0u;
-    while (i + 1u < size) {
-        uint16_t hw = (uint16_t)(code[i] | (code[i + 1u] << 8));
-        i += ((hw >> 11) >= 0x1Du) ? 4u : 2u;
-        n++;
-    }
-    return n;
-}
-
 static void on_block(uc_engine *uc, uint64_t addr, uint32_t size, void *user)
 {
     cnt_t *c = (cnt_t *)user;
@@ -76,7 +64,7 @@ static void on_block(uc_engine *uc, uint64_t addr, uint32_t size, void *user)
     } else {
         uint8_t buf[8192];
         uint32_t len = (size < sizeof buf) ? size : (uint32_t)sizeof buf;
-        n = (uc_mem_read(uc, addr, buf, len) == UC_ERR_OK) ? cnt_thumb_count(buf, len) : 0u;
+        n = (uc_mem_read(uc, addr, buf, len) == UC_ERR_OK) ? cm3_thumb_count(buf, len) : 0u;
         if (addr < CACHE_BYTES && size < 0xFFFFu) {
             c->cache_size[addr >> 1] = (uint16_t)size;
             c->cache_n[addr >> 1] = (uint16_t)n;

@@ -79,6 +79,14 @@ def real_paths(log: str, places: dict) -> str:
     return log
 
 
+def run_host_cc(args: Sequence[str], cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """The host compiler with ``args`` (output captured); a UserError when it is not installed."""
+    try:
+        return subprocess.run([HOST_CC, *args], cwd=cwd, capture_output=True, text=True)
+    except OSError:
+        raise UserError(f"host compiler {HOST_CC!r} not found (install gcc)") from None
+
+
 def _first_error(stderr: str) -> str:
     return next((ln for ln in stderr.splitlines() if "error" in ln), stderr.strip()).strip()
 
@@ -94,11 +102,7 @@ def compile_shared(sources: Sequence[Path], includes: Sequence[Path], out_dir: P
     flags = [*STRICT_FLAGS, *_LIB_FLAGS, *(f"-D{d}" for d in defines), *(f"-I{i}" for i in rel_includes)]
 
     def build(work: Path, out: Path) -> None:
-        try:
-            proc = subprocess.run([HOST_CC, *flags, *rel_sources, "-o", str(out)], cwd=work,
-                                  capture_output=True, text=True)
-        except OSError:
-            raise UserError(f"host compiler {HOST_CC!r} not found (install gcc)") from None
+        proc = run_host_cc([*flags, *rel_sources, "-o", str(out)], cwd=work)
         if proc.returncode != 0:
             raise UserError(f"host build failed: {_first_error(real_paths(proc.stderr, places))}")
 

@@ -19,6 +19,10 @@ from shapegen.errors import UserError
 from shapegen.firmware.build import cache as buildcache
 
 
+# The instruction-count rule every kernel includes (cm3_thumb.h: one rule for both kernels).
+THUMB_H = Path(__file__).with_name("cm3_thumb.h")
+
+
 def unicorn_paths() -> tuple[Path, Path]:
     """(include directory, libunicorn.so.2) of the installed binding."""
     import unicorn
@@ -50,7 +54,7 @@ def unicorn_library(source: Path, kind: str, what: str) -> ctypes.CDLL:
     cc = os.environ.get("SHAPEGEN_HOST_CC", "gcc")
     st = lib.stat()
     # The library links the binding's libunicorn: its content and place are part of the key.
-    inputs = {source.name: Path(source).read_bytes(),
+    inputs = {source.name: Path(source).read_bytes(), THUMB_H.name: THUMB_H.read_bytes(),
               "libunicorn.sha256": _lib_digest(lib, st.st_size, st.st_mtime_ns)}
     inputs.update({f"include/unicorn/{h.name}": h.read_bytes()
                    for h in sorted((inc / "unicorn").glob("*.h"))})
