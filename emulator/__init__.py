@@ -15,7 +15,7 @@ Layers, each its own module (one idea per module):
 - :mod:`emulator.plants.crane` — ramp/bandwidth-limited speed drive feeding the nonlinear
   spreader–container model of :mod:`shapegen.dynamics.multibody`;
 - :mod:`emulator.operator` — joystick press/hold/release scripts (scripted or random);
-- :mod:`emulator.params` — the documented parameter file (``default_params.toml``);
+- :mod:`emulator.params` — the parameter file (keys and defaults: the settings schema; ``default_params.toml`` is it written out);
 - :mod:`emulator.run` — one emulation and its figures; :mod:`emulator.montecarlo` — many;
 - :mod:`emulator.trace` — VCD and PNG output.
 """

@@ -35,32 +35,37 @@ from dataclasses import dataclass
 import numpy as np
 
 from shapegen.errors import UserError
+from shapegen.settings.schema import EMULATOR_SCHEMA
 
 RTOL = 1e-8
 ATOL = 1e-10
 
 
+#: The ``[lab]`` section of the emulator parameters (shapegen/settings/schema.py): the defaults, once.
+_LAB = {k.name: k.value() for k in EMULATOR_SCHEMA if k.section == "lab"}
+
+
 @dataclass(frozen=True)
 class LabRig:
-    """Parameters of the laboratory rig (SI). Defaults: ``emulator/default_params.toml``."""
+    """Parameters of the laboratory rig (SI). Defaults: the schema's ``[lab]`` emulator parameters."""
 
-    supply_v: float = 24.0
-    armature_resistance_ohm: float = 3.0
-    armature_inductance_h: float = 3e-3
-    back_emf_v_s: float = 0.045
-    torque_n_m_a: float = 0.045
-    rotor_inertia_kg_m2: float = 3e-6
-    gear_ratio: float = 10.0
-    gear_efficiency: float = 0.9
-    pulley_radius_m: float = 0.015
-    trolley_mass_kg: float = 1.5
-    viscous_friction_n_s_m: float = 2.0
-    coulomb_friction_n: float = 0.5
-    friction_smoothing_m_s: float = 1e-3
-    pendulum_mass_kg: float = 0.5
-    pendulum_length_m: float = 0.967
-    pendulum_damping_n_m_s: float = 1e-4
-    g: float = 9.81
+    supply_v: float = _LAB["supply_v"]
+    armature_resistance_ohm: float = _LAB["armature_resistance_ohm"]
+    armature_inductance_h: float = _LAB["armature_inductance_h"]
+    back_emf_v_s: float = _LAB["back_emf_v_s"]
+    torque_n_m_a: float = _LAB["torque_n_m_a"]
+    rotor_inertia_kg_m2: float = _LAB["rotor_inertia_kg_m2"]
+    gear_ratio: float = _LAB["gear_ratio"]
+    gear_efficiency: float = _LAB["gear_efficiency"]
+    pulley_radius_m: float = _LAB["pulley_radius_m"]
+    trolley_mass_kg: float = _LAB["trolley_mass_kg"]
+    viscous_friction_n_s_m: float = _LAB["viscous_friction_n_s_m"]
+    coulomb_friction_n: float = _LAB["coulomb_friction_n"]
+    friction_smoothing_m_s: float = _LAB["friction_smoothing_m_s"]
+    pendulum_mass_kg: float = _LAB["pendulum_mass_kg"]
+    pendulum_length_m: float = _LAB["pendulum_length_m"]
+    pendulum_damping_n_m_s: float = _LAB["pendulum_damping_n_m_s"]
+    g: float = _LAB["g"]
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():

@@ -90,7 +90,8 @@ def _check_numbers(command: str | None, action: argparse.Action, values: list) -
     to the subcommand, which says what it expected."""
     if not action.option_strings:
         return
-    from shapegen.settings.config import check_range, parameter_of
+    from shapegen.cli.parameters import parameter_of
+    from shapegen.settings.ranges import check_range
     parameter = parameter_of(command, action.option_strings[0])
     if parameter is None:
         return

@@ -22,6 +22,7 @@ from shapegen.shaping.document import save_shaper, shaper_document
 from shapegen.shaping.grid import hold_is_safe, maneuver_toggles, min_safe_hold
 from shapegen.cli.commands._common import (add_force_option, add_standard_options, check_budget,
                                            check_output_files)
+from shapegen.cli.parameters import default
 
 
 def register(subparsers) -> None:
@@ -32,11 +33,13 @@ def register(subparsers) -> None:
                    help="design frequency in Hz (repeat: one shaper per frequency, convolved)")
     p.add_argument("--band", action="append", metavar="LO:HI",
                    help="frequency band in Hz the command must cover (repeatable)")
-    p.add_argument("--vtol", default="0.05", metavar="V",
-                   help="tolerable residual vibration, a fraction (default 0.05 = 5 %%)")
-    p.add_argument("--damping", default="0", metavar="Z", help="damping ratio ζ in [0, 1) (default 0)")
-    p.add_argument("--min-interval", default="0.2", metavar="S",
-                   help="band design: no two toggles closer than S seconds (default 0.2)")
+    vtol = default("shaper.vtol")
+    p.add_argument("--vtol", default=vtol, metavar="V",
+                   help=f"tolerable residual vibration, a fraction (default {vtol} = {float(vtol) * 100:g} %%)")
+    p.add_argument("--damping", default=default("shaper.damping"), metavar="Z",
+                   help=f"damping ratio ζ in [0, 1) (default {default('shaper.damping')})")
+    p.add_argument("--min-interval", default=default("shaper.min_interval_s"), metavar="S",
+                   help=f"band design: no two toggles closer than S seconds (default {default('shaper.min_interval_s')})")
     p.add_argument("--max-impulses", default=None, metavar="N",
                    help="band design: at most N impulses (odd)")
     p.add_argument("--tick-us", default=None, metavar="US",

@@ -18,6 +18,7 @@ from shapegen.errors import UserError, as_number
 from shapegen.cli.commands._common import (add_force_option, check_budget,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       crane_from_args, positive_float)
+from shapegen.cli.parameters import default
 
 TARGETS = ("psoc5lp", "s7-200")
 CPUS = ("host", "cortex-m3")
@@ -37,21 +38,24 @@ def register(subparsers) -> None:
                    help="scheduled controller: the hoist encoder delivers (none), stopped "
                         "delivering (stale) or flags its readings invalid (default none)")
     p.add_argument("--target", metavar="|".join(TARGETS), help="controller (default: DIR's, else psoc5lp)")
-    p.add_argument("--tick-us", default=None, metavar="US", help="timer tick when rendering SHAPER (default 1000)")
+    p.add_argument("--tick-us", default=None, metavar="US",
+                   help=f"timer tick when rendering SHAPER (default {default('controller.tick_us')})")
     p.add_argument("--hold", default="8", metavar="S", help="joystick hold time (default 8)")
     p.add_argument("--unshaped", action="store_true", help="mode input off: the unshaped (direct) command")
     p.add_argument("--cpu", default="host", metavar="|".join(CPUS),
                    help="psoc5lp: run the generated core built for the host (default) or the linked "
                         "Cortex-M3 image, main.c and all, in an emulated core (processor in the loop)")
     p.add_argument("--cpu-clock-hz", default=None, metavar="HZ",
-                   help="Cortex-M3 core clock for --cpu cortex-m3 (default 64e6; [psoc5lp] cpu_clock_hz)")
+                   help=f"Cortex-M3 core clock for --cpu cortex-m3 (default {float(default('psoc5lp.cpu_clock_hz')):g}; "
+                        "[psoc5lp] cpu_clock_hz)")
     p.add_argument("--dead-time-ms", default=None, metavar="MS",
-                   help="direction-change dead time when rendering SHAPER for psoc5lp (default 200)")
+                   help="direction-change dead time when rendering SHAPER for psoc5lp "
+                        f"(default {default('controller.dead_time_ms')})")
     g = p.add_argument_group("disturbances (all zero by default)")
     g.add_argument("--jitter-us", default=None, metavar="J", help="tick ISR entry jitter, U[0, J] (PSoC)")
     g.add_argument("--scan-ms", default=None, metavar="MIN:MAX", help="S7-200 scan time range")
-    g.add_argument("--s7-timing", default="interrupt", metavar="|".join(S7_TIMINGS),
-                   help="S7-200 strategy (default interrupt)")
+    g.add_argument("--s7-timing", default=default("controller.s7_timing"), metavar="|".join(S7_TIMINGS),
+                   help=f"S7-200 strategy (default {default('controller.s7_timing')})")
     g.add_argument("--relay-operate-ms", default=None, metavar="X", help="relay operate delay")
     g.add_argument("--relay-release-ms", default=None, metavar="Y", help="relay release delay")
     g.add_argument("--min-interval-ms", default=None, metavar="M",
@@ -60,10 +64,13 @@ def register(subparsers) -> None:
     g = p.add_argument_group("plant")
     g.add_argument("--plant", default="none", metavar="|".join(PLANTS), help="none, lab rig or crane (default none)")
     g.add_argument("--length", default=None, metavar="M",
-                   help="crane hoisting length (default 30); with --plant lab the pendulum length")
-    g.add_argument("--offset", default=None, metavar="M", help="crane offset R (default 1.5)")
-    g.add_argument("--speed", default=None, metavar="M/S", help="crane trolley speed (default 2)")
-    g.add_argument("--model", default="multibody", metavar="MODEL",
+                   help=f"crane hoisting length (default {default('emulator:crane.hoisting_length_m')}); "
+                        "with --plant lab the pendulum length")
+    g.add_argument("--offset", default=None, metavar="M",
+                   help=f"crane offset R (default {default('emulator:crane.offset_m')})")
+    g.add_argument("--speed", default=None, metavar="M/S",
+                   help=f"crane trolley speed (default {default('emulator:crane.speed_m_s')})")
+    g.add_argument("--model", default=default("payload.model"), metavar="MODEL",
                    help="crane payload model: multibody (default) | masoud | masoud-articulated")
     g.add_argument("--hoist-profile", default=None, metavar="CSV",
                    help="crane: hoist during the move (CSV time_s,hoisting_length_m, or FROM:TO metres "
@@ -180,7 +187,7 @@ def build(args):
     if args.scan_ms is None:
         scan = parse_scan_ms(f"{scan[0]}:{scan[1]}", "[s7] scan_ms")
     cpu = _choice("--cpu", args.cpu, CPUS)
-    cpu_clock_hz = 64e6 if args.cpu_clock_hz is None else positive_float("--cpu-clock-hz", args.cpu_clock_hz)
+    cpu_clock_hz = float(default("psoc5lp.cpu_clock_hz")) if args.cpu_clock_hz is None else positive_float("--cpu-clock-hz", args.cpu_clock_hz)
     if not 1e6 <= cpu_clock_hz <= 1e9:
         raise UserError(f"--cpu-clock-hz: must be between 1e6 and 1e9 Hz, got {args.cpu_clock_hz}")
     runs = _int("--runs", args.runs, 1)
@@ -269,7 +276,7 @@ def run(args) -> int:
             doc = peek_schedule(args.schedule, "--schedule")
             if doc is None:
                 raise UserError(f"--schedule: {args.schedule} is not a shapegen.schedule/1 document")
-            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
+            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else default("controller.tick_us"))
             _check_ticks(args, cfg, tick_us)
             opts = None
             if args.dead_time_ms is not None:
@@ -283,7 +290,7 @@ def run(args) -> int:
             from shapegen.firmware.table import parse_tick_us
             target = cfg["target"] or "psoc5lp"
             check_target_options(args, target)
-            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
+            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else default("controller.tick_us"))
             _check_ticks(args, cfg, tick_us)
             times, amps, meta = load_shaper(args.shaper)
             opts = None

@@ -15,6 +15,7 @@ from shapegen.firmware.schedule import HoistEncoder, peek_schedule, vtol_warning
 from shapegen.firmware.table import parse_tick_us
 from shapegen.shaping.document import load_shaper
 from shapegen.cli.commands._common import add_standard_options, positive_float
+from shapegen.cli.parameters import default
 
 
 def _pin(text: str) -> tuple[str, str]:
@@ -31,7 +32,8 @@ def register(subparsers) -> None:
                    "or a hoist-length schedule (shapegen.schedule/1)")
     p.add_argument("--target", default=None, metavar="|".join(TARGETS),
                    help="controller target (required unless the --config file sets [controller] target)")
-    p.add_argument("--tick-us", default="1000", metavar="US", help="timer tick period (default 1000)")
+    p.add_argument("--tick-us", default=default("controller.tick_us"), metavar="US",
+                   help=f"timer tick period (default {default('controller.tick_us')})")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (replaced atomically)")
     g = p.add_argument_group("psoc5lp schematic")
     g.add_argument("--isr-name", default="Tick", help="interrupt instance isr_NAME (default Tick)")

@@ -1,0 +1,56 @@
+"""Parameters ↔ command-line options: the one place the CLI names what the library calls a parameter.
+
+:data:`OPTION_PARAMETERS` takes an option to the parameter whose physical range
+(:data:`shapegen.settings.ranges.RANGES`) checks its numbers.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+#: Command-line option -> parameter of ``RANGES``; ``(command, option)`` where one option
+#: means different things in different subcommands.
+OPTION_PARAMETERS: dict[Any, str] = {
+    "--container-mass": "container_mass_kg", "--spreader-mass": "spreader_mass_kg",
+    "--height": "container_height_m", "--width": "container_width_m", "--g": "g_m_s2",
+    "--length": "hoisting_length_m", "--offset": "offset_m", "--amplitude": "swing_amplitude_deg",
+    "--distance": "distance_m", "--speed": "trolley_speed_m_s",
+    ("simulate", "--hold"): "settle_s", ("emulate", "--hold"): "press_hold_s",
+    ("design", "--hold"): "press_hold_s",
+    "--freq": "frequency_hz", "--band": "frequency_hz", "--vtol": "vtol", "--damping": "damping",
+    "--min-interval": "min_interval_s", "--max-impulses": "max_impulses",
+    "--tick-us": "tick_us", "--dead-time-ms": "dead_time_ms", "--timer-width": "timer_width_bits",
+    "--timer-clock-hz": "timer_clock_hz", "--cpu-clock-hz": "cpu_clock_hz", "--baud": "baud", "--workers": "workers",
+    "--jitter-us": "jitter_us", "--scan-ms": "scan_ms", "--relay-operate-ms": "relay_operate_ms",
+    "--relay-release-ms": "relay_release_ms", "--min-interval-ms": "min_switching_interval_ms",
+    "--runs": "monte_carlo_runs", "--seed": "seed",
+    "--spreader-rope-spacing": "spreader_rope_spacing_m", "--trolley-rope-spacing": "trolley_rope_spacing_m",
+    "--segments": "schedule_segments", "--max-segments": "schedule_segments",
+    ("bench", "--timeout"): "reply_timeout_s", ("bench", "--retries"): "retries",
+}
+
+
+def parameter_of(command: str | None, option: str) -> str | None:
+    """The ``RANGES`` parameter an option of ``command`` sets (None: not a number)."""
+    return OPTION_PARAMETERS.get((command, option), OPTION_PARAMETERS.get(option))
+
+
+def default(key: str) -> str:
+    """The schema's default of a configuration key (``section.name``, its built-in value) or of an
+    emulator parameter (``emulator:section.name``), as the text an option would take: the one
+    place an option's default comes from."""
+    from shapegen.settings.climap import _g
+    from shapegen.settings.schema import CONFIG_PROFILE, EMULATOR_SCHEMA, setting
+    if key.startswith("emulator:"):
+        section, name = key[len("emulator:"):].rsplit(".", 1)
+        k = next(k for k in EMULATOR_SCHEMA if (k.section, k.name) == (section, name))
+        v = k.value("ideal")
+    else:
+        k = setting(key)
+        v = k.value(CONFIG_PROFILE)
+    if isinstance(v, bool) or isinstance(v, str):
+        return str(v)
+    if k.kind == "int":
+        return str(int(v))
+    return _g(v)

@@ -1,0 +1,120 @@
+"""Configuration key → subcommand option: which option each key gives its default (data).
+
+The argparse side of it, :func:`shapegen.cli.config_options.apply_config`, is the hook the CLI
+calls when ``--config`` is given; the demo reads the same rows to list what it applies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+from shapegen.settings.schema import IO_SIGNALS, PSOC_PIN_ROLES, S7_IO_ROLES
+
+
+def _g(x: float) -> str:
+    return repr(float(x)) if not float(x).is_integer() else f"{float(x):g}"
+
+
+def _csv(xs: Iterable[float]) -> str:
+    return ",".join(f"{x:.6g}" for x in xs)
+
+
+@dataclass(frozen=True)
+class CliMap:
+    """``option`` (as typed on the command line) takes its default from ``keys`` via ``value``.
+
+    ``commands``: the subcommands where this mapping applies (None = every subcommand that has
+    the option). ``value(cfg)`` returns the option's command-line text (``str``), a list of
+    texts for repeatable options, ``True``/``False`` for flags, or None to leave it alone.
+    """
+
+    option: str
+    keys: tuple[str, ...]
+    value: Callable[[Any], Any]        # Config -> text
+    commands: tuple[str, ...] | None = None
+    #: options that, typed on the command line, make this default meaningless (e.g. a typed
+    #: ``--shaper``/``--freq`` design must not also receive the file's ``--band``s).
+    conflicts: tuple[str, ...] = ()
+
+
+def _bands(cfg):
+    from shapegen.settings.config import design_bands_hz
+    return [f"{lo:.6g}:{hi:.6g}" for lo, hi in design_bands_hz(cfg)] or None
+
+
+CLI_MAP: tuple[CliMap, ...] = (
+    CliMap("--container-mass", ("payload.container_mass_kg",), lambda c: _g(c["payload.container_mass_kg"])),
+    CliMap("--spreader-mass", ("payload.spreader_mass_kg",), lambda c: _g(c["payload.spreader_mass_kg"])),
+    CliMap("--height", ("payload.container_height_m",), lambda c: _g(c["payload.container_height_m"])),
+    CliMap("--width", ("payload.container_width_m",), lambda c: _g(c["payload.container_width_m"])),
+    CliMap("--g", ("payload.g_m_s2",), lambda c: _g(c["payload.g_m_s2"])),
+    CliMap("--spreader-rope-spacing", ("payload.spreader_rope_spacing_m",),
+           lambda c: _g(c["payload.spreader_rope_spacing_m"])),
+    CliMap("--trolley-rope-spacing", ("payload.trolley_rope_spacing_m",),
+           lambda c: _g(c["payload.trolley_rope_spacing_m"])),
+    CliMap("--model", ("payload.model",), lambda c: c["payload.model"], ("simulate", "emulate")),
+    CliMap("--hoist-profile", ("maneuver.hoist_profile",),
+           lambda c: str(c.resolve_path(c["maneuver.hoist_profile"])) if c["maneuver.hoist_profile"] else None,
+           ("simulate", "emulate")),
+    # One geometry for `modes` and the emulated crane plant; the whole grid for the sweeps.
+    CliMap("--length", ("envelope.nominal_hoisting_length_m",),
+           lambda c: _g(c["envelope.nominal_hoisting_length_m"]), ("modes", "emulate")),
+    CliMap("--offset", ("envelope.nominal_offset_m",),
+           lambda c: _g(c["envelope.nominal_offset_m"]), ("modes", "emulate")),
+    CliMap("--length", ("envelope.hoisting_length_m", "envelope.hoisting_length_points"),
+           lambda c: _csv(c.lengths_m), ("sweep", "simulate")),
+    CliMap("--offset", ("envelope.offset_m", "envelope.offset_points"),
+           lambda c: _csv(c.offsets_m), ("sweep", "simulate")),
+    CliMap("--distance", ("maneuver.distance_m",), lambda c: _g(c["maneuver.distance_m"])),
+    CliMap("--speed", ("maneuver.trolley_speed_m_s",), lambda c: _g(c["maneuver.trolley_speed_m_s"])),
+    CliMap("--hold", ("maneuver.settle_s",), lambda c: _g(c["maneuver.settle_s"]), ("simulate",)),
+    CliMap("--hold", ("maneuver.distance_m", "maneuver.trolley_speed_m_s"),
+           lambda c: _g(c.press_hold_s), ("emulate",)),
+    CliMap("--shaper", ("shaper.kind",),
+           lambda c: c["shaper.kind"] if c["shaper.kind"] not in ("band", "convolved") else None,
+           ("design",), conflicts=("--band",)),
+    CliMap("--freq", ("shaper.design_frequencies_hz",),
+           lambda c: None if c["shaper.kind"] == "band" else [f"{f:.6g}" for f in c["shaper.design_frequencies_hz"]],
+           ("design",), conflicts=("--band",)),
+    CliMap("--band", ("shaper.bands_hz",),
+           lambda c: _bands(c) if c["shaper.kind"] == "band" else None, ("design",),
+           conflicts=("--shaper", "--freq")),
+    CliMap("--vtol", ("shaper.vtol",), lambda c: _g(c["shaper.vtol"]), ("design",)),
+    CliMap("--damping", ("shaper.damping",), lambda c: _g(c["shaper.damping"]), ("design",)),
+    CliMap("--min-interval", ("shaper.min_interval_s",), lambda c: _g(c["shaper.min_interval_s"]),
+           ("design",)),
+    CliMap("--max-impulses", ("shaper.max_impulses",),
+           lambda c: str(c["shaper.max_impulses"]) if c["shaper.max_impulses"] else None, ("design",)),
+    CliMap("--tick-us", ("controller.tick_us",), lambda c: str(c["controller.tick_us"])),
+    CliMap("--target", ("controller.target",), lambda c: c["controller.target"]),
+    CliMap("--s7-timing", ("controller.s7_timing",), lambda c: c["controller.s7_timing"]),
+    CliMap("--relay-operate-ms", ("drive.relay_operate_ms",), lambda c: _g(c["drive.relay_operate_ms"])),
+    CliMap("--relay-release-ms", ("drive.relay_release_ms",), lambda c: _g(c["drive.relay_release_ms"])),
+    CliMap("--params", ("drive.emulator_params_file",),
+           lambda c: str(c.resolve_path(c["drive.emulator_params_file"])) if c["drive.emulator_params_file"] else None,
+           ("emulate",)),
+    CliMap("--min-interval-ms", ("drive.min_switching_interval_ms",),
+           lambda c: _g(c["drive.min_switching_interval_ms"])),
+    CliMap("--jitter-us", ("disturbances.jitter_us",), lambda c: _g(c["disturbances.jitter_us"])),
+    CliMap("--scan-ms", ("disturbances.scan_ms",),
+           lambda c: f"{_g(c['disturbances.scan_ms'][0])}:{_g(c['disturbances.scan_ms'][1])}"),
+    CliMap("--seed", ("disturbances.seed",), lambda c: str(c["disturbances.seed"])),
+    CliMap("--plant", ("rig.kind",), lambda c: c["rig.kind"], ("emulate",)),
+    CliMap("--dead-time-ms", ("controller.dead_time_ms",), lambda c: _g(c["controller.dead_time_ms"])),
+    CliMap("--modbus-address", ("controller.modbus_slave_address",),
+           lambda c: str(c["controller.modbus_slave_address"]), ("render",)),
+    CliMap("--modbus-baud", ("controller.modbus_baud",), lambda c: str(c["controller.modbus_baud"]),
+           ("render",)),
+    CliMap("--modbus-uart", ("psoc5lp.modbus_uart",), lambda c: c["psoc5lp.modbus_uart"], ("render",)),
+    CliMap("--isr-name", ("psoc5lp.isr_name",), lambda c: c["psoc5lp.isr_name"]),
+    CliMap("--timer-name", ("psoc5lp.timer_name",), lambda c: c["psoc5lp.timer_name"]),
+    CliMap("--timer-width", ("psoc5lp.timer_width_bits",), lambda c: str(c["psoc5lp.timer_width_bits"])),
+    CliMap("--timer-clock-hz", ("psoc5lp.timer_clock_hz",), lambda c: str(c["psoc5lp.timer_clock_hz"])),
+    CliMap("--cpu-clock-hz", ("psoc5lp.cpu_clock_hz",), lambda c: _g(c["psoc5lp.cpu_clock_hz"]),
+           ("emulate",)),
+    CliMap("--pin", tuple(f"io_psoc5lp.{sig}" for sig in IO_SIGNALS),
+           lambda c: [f"{PSOC_PIN_ROLES[sig]}={c['io_psoc5lp.' + sig]}" for sig in IO_SIGNALS]),
+    CliMap("--io", tuple(f"io_s7200.{sig}" for sig in IO_SIGNALS),
+           lambda c: [f"{S7_IO_ROLES[sig]}={c['io_s7200.' + sig]}" for sig in IO_SIGNALS]),
+)
