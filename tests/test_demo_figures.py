@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.legend import Legend
 
-from shapegen.pipeline.demo import _plt, maneuvers_figure
+from shapegen.report.demo_figures import maneuvers_figure, pyplot as _plt
 
 
 def _rows():

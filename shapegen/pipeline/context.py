@@ -1,0 +1,84 @@
+"""What the demo's steps share: the configuration, the output directory, the results document,
+the report under construction, and the two hand-overs between steps (the design bands of step
+1 and the commands of step 2).
+
+A step reads what earlier steps left here and raises :class:`StepUnavailable` when it is not
+there, so one failed step is reported as such and the later ones say why they could not run,
+instead of computing on a stand-in.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from shapegen.pipeline.results import Results
+from shapegen.report.html import Report
+from shapegen.settings.config import Config
+
+QUICK_GRID = 2                # ℓ and R points of the --quick envelope (its corners)
+
+
+class StepUnavailable(Exception):
+    """A step's module is not (yet) part of this installation: reported, never faked."""
+
+
+def need(module: str, *names: str):
+    """Import the dotted ``module`` and return the named attributes (StepUnavailable if not
+    there: an installation without, say, the emulator still gets the rest of the report)."""
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        raise StepUnavailable(f"module {exc.name} is not available in this installation") from None
+    missing = [n for n in names if not hasattr(mod, n)]
+    if missing:
+        raise StepUnavailable(f"{mod.__name__} has no {', '.join(missing)}")
+    out = tuple(getattr(mod, n) for n in names)
+    return out[0] if len(out) == 1 else out
+
+
+@dataclass
+class Run:
+    """One run of the demo into ``out`` (a fresh directory)."""
+
+    cfg: Config
+    out: Path
+    quick: bool
+    results: Results
+    report: Report
+    progress: Callable[[str], None] = lambda msg: None
+    commands: dict = field(default_factory=dict)      # name → (times, amps, label), from step 2
+    bands_hz: list = field(default_factory=list)      # the design bands, from step 1
+    # The name the reader will see: ``out`` is the temporary directory that becomes it.
+    out_name: str = ""
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        return np.linspace(*self.cfg["envelope.hoisting_length_m"], QUICK_GRID) if self.quick \
+            else self.cfg.lengths_m
+
+    @property
+    def offsets_m(self) -> np.ndarray:
+        return np.linspace(*self.cfg["envelope.offset_m"], QUICK_GRID) if self.quick \
+            else self.cfg.offsets_m
+
+    @property
+    def tick_s(self) -> float:
+        return self.cfg["controller.tick_us"] * 1e-6
+
+    def path(self, *parts: str) -> Path:
+        """A file of the output directory (its folder created)."""
+        p = self.out.joinpath(*parts)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def rel(self, p: Path) -> str:
+        return p.relative_to(self.out).as_posix()
+
+    def wrote(self, *paths: Path | str) -> None:
+        """List written files (paths or names relative to the output directory) in results.json."""
+        self.results.add_files(*(p if isinstance(p, str) else self.rel(p) for p in paths))

@@ -1,0 +1,120 @@
+"""Step 4: both commands rendered for both targets, the PSoC trees built (host + Cortex-M3) and
+the tick ISR measured against an FIR shaper at the same tick."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from shapegen.fileio import write_text_atomic
+from shapegen.pipeline.context import Run, StepUnavailable, need
+from shapegen.pipeline.results import View, jsonable
+from shapegen.report.html import Section
+
+
+def read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def run(run: Run, s: Section, out: View) -> None:
+    cfg = run.cfg
+    if not run.commands:
+        raise StepUnavailable("no commands (step 2 did not run)")
+    render_tree = need("shapegen.firmware.render", "render_tree")
+    tick_us = cfg["controller.tick_us"]
+    from shapegen.firmware.psoc5lp import options_from_config
+    opts = options_from_config(cfg)
+    opts.validate()
+    out.data.update({"tick_us": tick_us, "trees": {}, "builds": {}})
+    rows = []
+    ignored: set[str] = set()
+    from shapegen.shaping.document import is_unity_magnitude
+    for name, (t, a, label) in list(run.commands.items()):
+        if not is_unity_magnitude(a):
+            # A positive shaper's command has intermediate levels: a relay cannot switch it.
+            s.unavailable(f"Firmware for {label}", "it is not a unity-magnitude (0/1) command; "
+                          "the generated controllers switch the drive on and off only")
+            del run.commands[name]
+            continue
+        for target in ("psoc5lp", "s7-200"):
+            rel = f"firmware/{name}/{target}"
+            meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": run.bands_hz,
+                    "damping": cfg["shaper.damping"], "io_map": cfg.s7_io_map()}
+            dest = run.path(*rel.split("/"))
+            manifest = render_tree(t, a, meta, target, tick_us, dest, opts)  # opts: dead time for both
+            files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
+            q = read_json(dest / "quantization_report.json")
+            tree = out["trees"][f"{name}/{target}"] = {
+                "dir": rel, "files": files, "count": manifest.get("count"),
+                "crc": manifest.get("crc"), "toggle_ticks": manifest.get("toggle_ticks"),
+                "min_safe_hold_ticks": manifest.get("min_safe_hold_ticks"),
+                "v_max_quantised": q.get("v_max_quantised") if q else None}
+            run.wrote(rel + "/")
+            rows.append((name, target, rel))
+            if target == "s7-200":
+                used = (read_json(dest / "shapegen_project.json") or {}).get("io_map")
+                tree["io_map"] = used
+                if used != cfg.s7_io_map():
+                    ignored.add(f"the S7-200 listing uses the I/O map {used}, not the configured "
+                                f"{cfg.s7_io_map()} ([io_s7200]): the renderer does not take an I/O "
+                                f"map yet")
+    table = []
+    for name, target, rel in rows:
+        tr = out.at("trees", f"{name}/{target}")
+        table.append([name, target, rel + "/", tr.num("count", fmt="d"),
+                      f"0x{tr['crc']:04X}" if isinstance(tr["crc"], int) else "—",
+                      tr.num("min_safe_hold_ticks", fmt="d"), tr.num("v_max_quantised", fmt=".4f"),
+                      ", ".join(tr["files"][:6]) + (" …" if len(tr["files"]) > 6 else "")])
+    s.paragraph(f"Both commands rendered for both targets at a {tick_us} µs tick. The toggle "
+                "instants appear in the sources as decimal tick counts; the table carries a "
+                "CRC-16/CCITT-FALSE.")
+    s.table(["command", "target", "directory", "toggles", "CRC", "min safe hold (ticks)",
+             "V max after quantisation", "files"], table, caption="Rendered firmware trees",
+            table_id="firmware-trees")
+    for msg in sorted(ignored):
+        s.unavailable("Part of the configuration", msg)
+    out["configuration_not_applied"] = sorted(ignored)
+    _build(run, s, out, len(rows))
+
+
+def _build(run: Run, s: Section, out: View, rendered: int) -> None:
+    """Build the PSoC trees (host + Cortex-M3) and measure the tick ISR against an FIR."""
+    try:
+        build = need("shapegen.firmware.build", "build")
+    except StepUnavailable as exc:
+        s.unavailable("Building the PSoC project", str(exc))
+        out["builds"] = {"status": "unavailable", "reason": str(exc)}
+        out["summary_lines"] = [f"rendered {rendered} trees; build unavailable: {exc}"]
+        return
+    brow = []
+    # --quick builds shapegen's command only (each build compiles two images and executes them).
+    to_build = ["shapegen"] if run.quick and "shapegen" in run.commands else list(run.commands)
+    for name in to_build:
+        rel = f"firmware/{name}/psoc5lp"
+        result, details = build(run.out / rel)
+        m = details.get("measurement") or {}
+        b = out["builds"][name] = jsonable({**result, **{k: m.get(k) for k in (
+            "handler_mean", "fir_handler_mean", "isr_worst", "fir_isr_worst")}})
+        for key in ("host_log", "cortex_m3_log"):
+            if details.get(key) and not result.get(key.replace("_log", "_ok")):
+                write_text_atomic(run.path("logs", f"build_{name}_{key}.txt"), details[key])
+        v = out.at("builds", name)
+        brow.append([name, b.get("host_ok"), b.get("cortex_m3_ok")]
+                    + [v.num(k, fmt="d") for k in ("text_bytes", "data_bytes", "bss_bytes",
+                                                   "tick_isr_worst_instructions", "fir_isr_worst_instructions",
+                                                   "isr_worst", "fir_isr_worst")])
+    s.paragraph("The paper's claim, measured: the toggle handler does O(1) work per tick whatever "
+                "the table length, while an FIR shaper evaluated online at the same tick works "
+                "through its whole delay line. Counts are Thumb-2 instructions executed per tick "
+                "(worst over a full press, hold and release), handler alone and whole ISR.")
+    s.table(["command", "host build", "Cortex-M3 build", ".text (B)", ".data (B)", ".bss (B)",
+             "toggle handler worst (instr.)", "FIR handler worst (instr.)", "toggle ISR worst",
+             "FIR ISR worst"], brow,
+            caption="PSoC 5LP build: sizes and tick-handler cost measured by executing the Cortex-M3 code",
+            table_id="firmware-builds")
+    out["summary_lines"] = [
+        f"{name:9s} psoc5lp .text {b.get('text_bytes')} B, toggle ISR ≤ {b.get('tick_isr_worst_instructions')} "
+        f"instr. vs FIR {b.get('fir_isr_worst_instructions')}" for name, b in out["builds"].items()]

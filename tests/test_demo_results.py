@@ -1,0 +1,106 @@
+"""The demo's results document: the pointers its views hand to the report resolve to the values
+they quote, and the before/after comparison (tools/compare_results.py) sees a changed value but
+not a changed wall-clock time."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+from shapegen.pipeline.results import Results, View, escape, jsonable
+
+TOOL = Path(__file__).resolve().parents[1] / "tools" / "compare_results.py"
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location("compare_results", TOOL)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def resolve(doc, pointer: str):
+    """RFC 6901, written out independently of the module under test."""
+    node = doc
+    for token in pointer.split("/")[1:]:
+        token = token.replace("~1", "/").replace("~0", "~")
+        node = node[int(token)] if isinstance(node, list) else node[token]
+    return node
+
+
+def _document():
+    return {"format": "shapegen.demo/1", "quick": True,
+            "steps": {"maneuvers": {"status": "ok", "rows": [{"length_m": 10.0, "unshaped_pp_m": 3.25}],
+                                    "summary": {"shapegen": {"median_reduction_pct": 97.5}}},
+                      "firmware": {"status": "ok", "builds": {"shapegen": {"text_bytes": 10344}}}},
+            "files": ["report.html", "results.json"],
+            "timing_s": {"modes": 3.391, "total": 24.302}}
+
+
+def test_a_changed_value_is_reported_with_its_pointer_and_timing_is_ignored():
+    tool = _tool()
+    a = _document()
+    b = copy.deepcopy(a)
+    b["timing_s"] = {"modes": 9.9, "total": 55.0, "shapegen_design": 1.3}   # another run's clock
+    b["steps"]["firmware"]["builds"]["shapegen"]["wall_s"] = 0.7
+    assert list(tool.differences(a, b)) == []
+    b["steps"]["maneuvers"]["rows"][0]["unshaped_pp_m"] = 3.2500000000000004   # one ulp
+    b["steps"]["firmware"]["builds"]["shapegen"]["text_bytes"] = 10348
+    del b["steps"]["maneuvers"]["summary"]["shapegen"]["median_reduction_pct"]
+    b["files"].append("extra.csv")
+    diffs = list(tool.differences(a, b))
+    assert [d.split(":")[0] for d in diffs] == [
+        "/steps/maneuvers/rows/0/unshaped_pp_m",
+        "/steps/maneuvers/summary/shapegen/median_reduction_pct",
+        "/steps/firmware/builds/shapegen/text_bytes",
+        "/files"], diffs
+    # a duration of a command is physics, not timing: it is compared
+    a["steps"]["maneuvers"]["duration_s"], b = 9.7, copy.deepcopy(a)
+    b["steps"]["maneuvers"]["duration_s"] = 9.8
+    assert [d.split(":")[0] for d in tool.differences(a, b)] == ["/steps/maneuvers/duration_s"]
+    # an integer that became a float of the same value is a change of the JSON
+    b = copy.deepcopy(a)
+    b["steps"]["firmware"]["builds"]["shapegen"]["text_bytes"] = 10344.0
+    assert len(list(tool.differences(a, b))) == 1
+
+
+def test_the_command_line_exits_1_on_a_difference_and_0_when_equal(tmp_path, capsys):
+    tool = _tool()
+    a, b = _document(), _document()
+    b["timing_s"]["total"] = 1.0
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    assert tool.main([str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    b["quick"] = False
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    assert tool.main([str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 1
+    assert "/quick: true != false" in capsys.readouterr().out
+    assert tool.main([str(tmp_path / "a.json"), str(tmp_path / "missing.json")]) == 2
+
+
+def test_view_cells_point_at_the_values_they_show():
+    results = Results({"format": "x", "config": {"controller": {"tick_us": 1000}}})
+    out = results.step("emulation")
+    out["single"] = {"shapegen/s7-200/scan": {"edges": np.int64(30), "residual_pp_m": np.float64(0.12)},
+                     "odd~name": {"edges": 2}}
+    cells = [out.at("single", "shapegen/s7-200/scan").num("edges", fmt="d"),
+             out.at("single", "shapegen/s7-200/scan").num("residual_pp_m"),
+             out.num("single", "odd~name", "edges"),
+             results.root.at("config").num("controller", "tick_us", fmt="d")]
+    results.record_step("emulation", "ok", out.data)
+    doc = json.loads(json.dumps(results.to_json()))
+    assert cells[0].pointer == "/steps/emulation/single/shapegen~1s7-200~1scan/edges"
+    assert cells[2].pointer == "/steps/emulation/single/odd~0name/edges"
+    for c in cells:
+        assert resolve(doc, c.pointer) == jsonable(c.value), c.pointer
+    assert doc["steps"]["emulation"]["status"] == "ok" and list(doc["steps"]["emulation"])[0] == "status"
+    # a value that was never recorded is shown as missing, with no pointer that would dangle
+    missing = out.num("single", "nope", "edges")
+    assert missing.value is None and missing.pointer is None
+    assert escape("a/b~c") == "a~1b~0c"
+    sub = View({"rows": [{"x": 1}]}, "/steps/maneuvers/hoisting")
+    assert sub.at("rows", 0).num("x").pointer == "/steps/maneuvers/hoisting/rows/0/x"
