@@ -18,12 +18,8 @@ OTHER = "quanti" + "z"          # built, so this file's own source does not matc
 # The published names (whole tokens: a quoted key, a file name, a result key).
 FACES = re.compile(r"""quantization_report\.json|worst_v_per_band_quantized"""
                    r"""|(?P<q>["'`])quantization(?P=q)""")
-# pipeline/demo.py looks the grid's function up by its old name until the demo's split lands;
-# shaping/grid.py keeps that alias for it.
-ALLOWED_UNTIL_DEMO_SPLIT = {
-    ("shapegen/pipeline/demo.py", "quantize_to_ticks"),
-    ("shapegen/shaping/grid.py", "quantize_to_ticks"),
-}
+# (The demo's split has landed: no file keeps the other spelling any more.)
+ALLOWED_UNTIL_DEMO_SPLIT: set[tuple[str, str]] = set()
 
 
 def _files():

@@ -284,8 +284,3 @@ def table_quantisation_report(times_s, ticks, tick_s: float, basis: dict,
         [f"{r['f_hz']:g} Hz" for r in out["frequencies"]]
         + [f"{r['band_hz'][0]:g}-{r['band_hz'][1]:g} Hz" for r in out["bands"]], pairs) if vi > SUPPRESSED_V]
     return out
-
-
-# pipeline/demo.py looks the old spelling up by name (tests/test_spelling.py allows it): it
-# goes when the demo's split lands.
-quantize_to_ticks = quantise_to_ticks

@@ -30,7 +30,7 @@ def run(run: Run, s: Section, out: View) -> None:
     worst_in_band = need("shapegen.shaping.sensitivity", "worst_in_band")
     shaper_document, save_shaper, is_um = need("shapegen.shaping.document", "shaper_document", "save_shaper",
                                                "is_unity_magnitude")
-    quantize_to_ticks, min_safe_hold, hold_is_safe = need("shapegen.shaping.grid", "quantize_to_ticks",
+    quantise_to_ticks, min_safe_hold, hold_is_safe = need("shapegen.shaping.grid", "quantise_to_ticks",
                                                           "min_safe_hold", "hold_is_safe")
     freqs = cfg["shaper.design_frequencies_hz"]
     vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
@@ -56,7 +56,7 @@ def run(run: Run, s: Section, out: View) -> None:
     out.data.update({"bands_hz": run.bands_hz, "vtol": vtol, "damping": zeta, "tick_s": run.tick_s,
                      "commands": {}})
     for name, (t, a, label) in run.commands.items():
-        tq = quantize_to_ticks(t, run.tick_s, option="[controller] tick_us") * run.tick_s
+        tq = quantise_to_ticks(t, run.tick_s, option="[controller] tick_us") * run.tick_s
         worst = [worst_in_band(t, a, b, zeta, V_GRID_POINTS) for b in run.bands_hz]
         worst_q = [worst_in_band(tq, a, b, zeta, V_GRID_POINTS) for b in run.bands_hz]
         gaps = np.diff(t)
