@@ -88,7 +88,8 @@ def _residual(controller, setup: Setup, rng_seed: int = 0):
     return em
 
 
-def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = None) -> dict:
+def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = None,
+            as_pressed: bool = True) -> dict:
     """Residual sway of the scheduled and the fixed controller at every configuration.
 
     Parameters
@@ -102,6 +103,8 @@ def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = Non
         per configuration and its ``hold_s`` is the operator's press.
     hold_s : float, optional
         The hold both are judged at; default ``max(setup.hold_s, every min safe hold)``.
+    as_pressed : bool
+        Also emulate both at the operator's ``setup.hold_s`` (keys ``pressed_*``).
 
     Returns
     -------
@@ -116,7 +119,7 @@ def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = Non
     for c in configs:
         seg = pair.scheduled.set_hoist(c.hoisting_length_m)
         row = {"length_m": float(c.hoisting_length_m), "offset_m": float(c.offset_m), "segment": int(seg)}
-        for key, hold in (("", common), ("pressed_", setup.hold_s)):
+        for key, hold in (("", common), ("pressed_", setup.hold_s))[:2 if as_pressed else 1]:
             s = replace(setup, crane=c, hold_s=hold)
             em_s, em_f = _residual(pair.scheduled, s), _residual(pair.fixed, s)
             row[f"{key}scheduled_pp_m"] = float(em_s.residual_pp_m)
@@ -127,7 +130,7 @@ def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = Non
         rows.append(row)
     out = {"hold_s": common, "pressed_hold_s": float(setup.hold_s), "criterion_margin": CRITERION_MARGIN,
            "rows": rows}
-    for key in ("", "pressed_"):
+    for key in ("", "pressed_")[:2 if as_pressed else 1]:
         fixed = np.array([r[f"{key}fixed_pp_m"] for r in rows])
         sched = np.array([r[f"{key}scheduled_pp_m"] for r in rows])
         fails = [i for i, r in enumerate(rows) if not r[f"{key}pass"]]

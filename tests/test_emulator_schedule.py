@@ -19,6 +19,7 @@ from shapegen.firmware.build import host as hb
 from shapegen.shaping.schedule import design_schedule
 
 from emulator import params as P
+from emulator.plants.crane import SpeedDrive
 from emulator.run import Setup, emulate
 from emulator.targets.psoc5lp import PsocTarget, RenderedSchedule, RenderedShaper
 
@@ -57,18 +58,22 @@ def _setup(length_m: float) -> Setup:
 def test_scheduled_residual_is_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment
-    setup = _setup(length_m)
+    # The fixed 9.4 s command cannot release before its end (its minimum safe hold): judged at
+    # a hold neither controller stretches, both release at the same instant and travel as far.
+    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
+    # On the actuator the commands are designed for (velocity steps): the emulator's default
+    # drive (10 m/s², 5 Hz) cannot finish a 0.2 s pulse and adds its own residual to both.
+    setup = replace(_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
     em_s = emulate(scheduled, setup, seed=0, keep_response=False)
     em_f = emulate(fixed, setup, seed=0, keep_response=False)
     assert em_s.schedule["segment"] == segment
     # the run output is the latched segment's quantised command, edge for edge
     assert not em_s.edge_count_mismatch and np.max(np.abs(em_s.timing_errors_s)) < 1e-9
-    # (issue 15's criterion at these two lengths; it does not hold at every configuration of
-    # this design: at 25 m the segment command leaves 0.20 m pp, the fixed one 0.06 - both
-    # inside their 5 % guarantee, the fixed one far inside it there)
+    # issue 15's criterion at these two lengths (the 25 demo configurations: test_schedule_criterion)
     assert em_s.residual_pp_m <= em_f.residual_pp_m + 0.10 * em_f.residual_pp_m
-    # and the move is shorter by the difference of the commands' durations
-    assert em_s.ideal_times_s[-1] < em_f.ideal_times_s[-1] - 1.0
+    # and the press transition is shorter by the difference of the commands' durations
+    assert em_s.ideal_times_s[scheduled.reference_ticks.size - 1] < \
+        em_f.ideal_times_s[fixed.reference_ticks.size - 1] - 1.0
 
 
 @pytest.mark.parametrize("fault", ["stale", "invalid"])
@@ -105,7 +110,8 @@ def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_
     proc = _cli("--schedule", str(p), "--length", "16", "--hoist-fault", "invalid", "--json")
     assert proc.returncode == 0 and json.loads(proc.stdout)["segment"] == 0
     for args, option in ((("--schedule", str(p), "--hoist-fault", "bogus"), "--hoist-fault"),
-                         (("--schedule", str(p), "--runs", "3"), "--runs"),
+                         (("--schedule", str(p), "--runs", "3", "--model", "masoud",
+                           "--hoist-profile", "20:25"), "--hoist-profile"),
                          (("--schedule", str(p), "--target", "s7-200"), "--target")):
         proc = _cli(*args)
         assert proc.returncode == 2, (args, proc.stderr)
