@@ -32,7 +32,8 @@ sys.path.insert(0, str(ROOT))
 from shapegen.dynamics import envelope as env  # noqa: E402
 from shapegen.dynamics import identify as ident  # noqa: E402
 from shapegen.dynamics import masoud as M  # noqa: E402
-from shapegen.dynamics.constrained import RopeLength, TrolleyMotion, integrate  # noqa: E402
+from shapegen.dynamics.constrained import integrate  # noqa: E402
+from shapegen.dynamics.prescribed import RopeLength, TrolleyMotion  # noqa: E402
 from shapegen.dynamics.crane import CraneParameters  # noqa: E402
 from shapegen.dynamics.multibody import maneuver_events  # noqa: E402
 from _reference import reference_dir as _reference  # noqa: E402

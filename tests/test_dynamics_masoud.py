@@ -12,7 +12,8 @@ import pytest
 from shapegen.dynamics import identify as ident
 from shapegen.dynamics import masoud as M
 from shapegen.dynamics import multibody as MB
-from shapegen.dynamics.constrained import RopeLength, TrolleyMotion, integrate
+from shapegen.dynamics.constrained import integrate
+from shapegen.dynamics.prescribed import RopeLength, TrolleyMotion
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
 

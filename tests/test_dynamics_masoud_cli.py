@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from shapegen.dynamics import masoud as M
-from shapegen.dynamics.constrained import RopeLength
+from shapegen.dynamics.prescribed import RopeLength
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
 

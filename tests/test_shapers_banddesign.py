@@ -47,6 +47,7 @@ def test_paper_bands_meet_the_target(paper_design):
     assert rep["min_interval_s"] == pytest.approx(np.min(np.diff(t)))
     for w, band in zip(rep["worst_v_per_band"], PAPER_BANDS):
         assert w["worst_v"] == pytest.approx(dense_worst(t, a, [band]), abs=1e-6)
+    assert rep["seed"] == "um-zv ⊛ um-ei(0.2)"     # the example of banddesign's docstring
 
 
 def test_comparison_with_convolved_per_band_um_ei(paper_design):

@@ -31,6 +31,7 @@ import numpy as np
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
 from shapegen.dynamics.multibody import container_relative_x_m, payload_accelerations, velocity_jump
+from shapegen.dynamics.prescribed import lagged_piece
 
 #: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.18 at 50 ms): the
 #: RK4 phase error is ~(ωh)⁵/120 per step, ~2e-3 rad over a 40 s maneuver; the residual's
@@ -150,12 +151,7 @@ class AccelProfile:
         return x0[i] + v0[i] * s + dx, v0[i] + dvv
 
     def _advance(self, i, s):
-        A, B = self.A[i], self.B[i]
-        if self.inv_tau == 0.0:
-            return 0.5 * A * s * s, A * s
-        tau = 1.0 / self.inv_tau
-        decay = 1.0 - np.exp(-s * self.inv_tau)
-        return 0.5 * A * s * s + B * tau * (s - tau * decay), A * s + B * tau * decay
+        return lagged_piece(self.A[i], self.B[i], self.inv_tau, s)
 
 
 @dataclass(frozen=True)
@@ -232,7 +228,7 @@ def integrate_rope_payload(params: CraneParameters, profiles, max_step_s: float,
     profile becomes the prescribed trolley motion u(t) (same pieces: ramps, lags, steps), the
     rope length is ``hoist`` (None: the crane's constant ℓ); all runs share one step grid that
     holds every run's piece boundaries."""
-    from shapegen.dynamics.constrained import RopeLength, TrolleyMotion
+    from shapegen.dynamics.prescribed import RopeLength, TrolleyMotion
     from shapegen.dynamics.masoud import simulate_maneuvers
     profiles = tuple(profiles)
     motions = [TrolleyMotion(p.t0_s, p.A, p.B, p.dv, p.inv_tau) for p in profiles]

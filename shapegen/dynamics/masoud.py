@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shapegen.dynamics.constrained import PlanarSystem, RopeLength, TrolleyMotion, integrate
+from shapegen.dynamics.constrained import PlanarSystem, integrate
+from shapegen.dynamics.prescribed import RopeLength, TrolleyMotion
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
 

@@ -15,7 +15,7 @@ Initial guesses are structured, not random: the convolutions of per-band exact U
 (UM-ZV, UM-ZVD, UM-EI and UM-2EI at several tolerances, at each band's geometric centre) that
 are themselves unity magnitude. Each is first spread by a minimax step (minimise max V over
 the nodes at the seed's duration), then shortened. For the paper's bands at 5 % this turns
-e.g. UM-ZVD(low) ⊛ UM-ZV(high), 15 impulses, into a 15-impulse command of 9.68 s with
+UM-ZV(low) ⊛ UM-EI at Vtol 0.2 (high), 15 impulses, into a 15-impulse command of 9.68 s with
 V ≤ 5 % everywhere in both bands and no interval below 0.21 s, where the paper's 25-impulse
 convolved UM-EI command leaves 15 % at the low band's edge, 9 % in the high band, and has
 toggles 70 ms apart.

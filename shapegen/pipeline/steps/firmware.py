@@ -58,9 +58,9 @@ def run(run: Run, s: Section, out: View) -> None:
                 used = (read_json(dest / "shapegen_project.json") or {}).get("io_map")
                 tree["io_map"] = used
                 if used != cfg.s7_io_map():
+                    # The renderer applies meta["io_map"]; a difference here is a bug to show.
                     ignored.add(f"the S7-200 listing uses the I/O map {used}, not the configured "
-                                f"{cfg.s7_io_map()} ([io_s7200]): the renderer does not take an I/O "
-                                f"map yet")
+                                f"{cfg.s7_io_map()} ([io_s7200])")
     table = []
     for name, target, rel in rows:
         tr = out.at("trees", f"{name}/{target}")
