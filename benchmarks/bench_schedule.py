@@ -1,11 +1,17 @@
 """Hoist-length schedule design (issue 15). Prints the measured figures and the targets.
 
-    python benchmarks/bench_schedule.py [--max-segments 6] [--tick-us 1000]
+    python benchmarks/bench_schedule.py [--max-segments 6] [--tick-us 1000] [--criterion]
 
 Default crane (ℓ 10–30 m, R 1.295–3.295 m), V ≤ 5 %, ≥ 0.2 s between toggles, segments auto:
 targets worst segment duration ≤ 7.5 s, mean (over ℓ) ≤ 6.8 s with at most 6 segments, and
 `design --schedule hoist --segments auto` ≤ 60 s on 2 cores (CPU time is printed: the figure
 does not depend on how loaded the machine is; the design is single-threaded).
+
+Every segment's command also keeps V ≤ the fixed command's V in its f₁ band (the dominance cap
+that makes the scheduled-vs-fixed criterion hold); the same design without the cap is printed
+beside it, to show what the cap costs. ``--criterion`` emulates the 25 demo configurations
+(generated firmware, nonlinear crane; both controllers at the hold neither stretches) and prints
+issue 15's criterion (scheduled ≤ 1.1 × fixed everywhere, lower on average) per drive model.
 """
 
 from __future__ import annotations
@@ -22,29 +28,66 @@ from shapegen.dynamics.crane import CraneParameters  # noqa: E402
 from shapegen.shaping.schedule import design_schedule  # noqa: E402
 
 
+def _design(args, **kw):
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    doc = design_schedule(CraneParameters(), (10.0, 30.0), (1.295, 3.295), 0.05, 0.2, segments="auto",
+                          max_segments=args.max_segments,
+                          tick_s=None if args.tick_us is None else args.tick_us * 1e-6, **kw)
+    return doc, time.process_time() - cpu0, time.perf_counter() - wall0
+
+
+def _criterion(doc, tick_us: int) -> list[tuple[str, bool, str]]:
+    import numpy as np
+    from shapegen.dynamics.envelope import configurations
+    from emulator import params as P
+    from emulator.plants.crane import SpeedDrive
+    from emulator.run import Setup
+    from emulator.schedule_study import compare, render_pair
+    configs = configurations(CraneParameters(), np.linspace(10, 30, 5), np.linspace(1.295, 3.295, 5))
+    prm = P.load_params(None)
+    out = []
+    with render_pair(doc, tick_us) as pair:
+        for name, drive in (("velocity-step actuator (the design's model)", SpeedDrive(2.0)),
+                            ("emulator's default drive (10 m/s², 5 Hz)", P.speed_drive(prm, 2.0))):
+            r = compare(pair, configs, Setup(plant="crane", drive=drive, hold_s=8.0), as_pressed=False)
+            sm = r["summary"]
+            fails = ", ".join(f"ℓ {r['rows'][i]['length_m']:g} R {r['rows'][i]['offset_m']:g} "
+                              f"({r['rows'][i]['scheduled_pp_m'] / r['rows'][i]['fixed_pp_m']:.2f}×)"
+                              for i in sm["failing_rows"])
+            out.append((f"criterion, {name}", sm["passes"],
+                        f"{25 - sm['failures']}/25 points, mean {sm['mean_scheduled_pp_m']:.4f} m scheduled vs "
+                        f"{sm['mean_fixed_pp_m']:.4f} m fixed at a {r['hold_s']:g} s hold"
+                        + (f"; failing: {fails}" if fails else "")))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-segments", type=int, default=6)
     ap.add_argument("--tick-us", type=int, default=None)
+    ap.add_argument("--criterion", action="store_true", help="emulate the 25 demo configurations")
     args = ap.parse_args()
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    doc = design_schedule(CraneParameters(), (10.0, 30.0), (1.295, 3.295), 0.05, 0.2, segments="auto",
-                          max_segments=args.max_segments,
-                          tick_s=None if args.tick_us is None else args.tick_us * 1e-6)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    doc, cpu, wall = _design(args)
     print(f"fallback (full envelope): {doc['fallback']['toggles']} toggles, {doc['fallback']['duration_s']:.3f} s")
     for r in doc["pareto"]:
         print(f"  {r['segments']} segments: worst {r['worst_duration_s']:.3f} s, mean {r['mean_duration_s']:.3f} s, "
               f"{r['toggles']} toggles incl. fallback")
     n = len(doc["segments"])
     for i, s in enumerate(doc["segments"], 1):
+        cap = s.get("fallback_dominance", {}).get("per_band", [{}])[0].get("worst_v_over_cap")
         print(f"  chosen segment {i}: ℓ {s['hoisting_length_m'][0]:.2f}-{s['hoisting_length_m'][1]:.2f} m, "
               f"{s['duration_s']:.3f} s, worst V " + " / ".join(f"{100 * w['worst_v']:.2f} %"
-                                                               for w in s["worst_v_per_band"]))
+                                                               for w in s["worst_v_per_band"])
+              + ("" if cap is None else f", worst V / cap in f1 {cap:.3f}"))
+    plain, cpu_plain, _ = _design(args, dominance=None)
+    print(f"  without the dominance cap: {len(plain['segments'])} segments, worst {plain['worst_duration_s']:.3f} s, "
+          f"mean {plain['mean_duration_s']:.3f} s ({cpu_plain:.1f} s CPU)")
     checks = [("worst segment duration ≤ 7.5 s", doc["worst_duration_s"] <= 7.5, f"{doc['worst_duration_s']:.3f} s"),
               ("mean duration ≤ 6.8 s", doc["mean_duration_s"] <= 6.8, f"{doc['mean_duration_s']:.3f} s"),
               ("at most 6 segments", n <= 6, f"{n}"),
               ("design ≤ 60 s (CPU, one process)", cpu <= 60.0, f"{cpu:.1f} s CPU ({wall:.1f} s wall)")]
+    if args.criterion:
+        checks += _criterion(doc, args.tick_us or 1000)
     for what, ok, value in checks:
         print(f"{'PASS' if ok else 'MISS'}  {what}: {value}")
     print(f"saving vs the fixed command: worst {doc['saving_vs_fallback_pct']['worst']:.1f} %, "

@@ -191,3 +191,50 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
             "draws": [{"run": s["run"], "length_m": s["length_m"], "offset_m": s["offset_m"],
                        "segment": s["segment"], "scheduled_pp_m": s["residual_pp_m"],
                        "fixed_pp_m": f["residual_pp_m"]} for s, f in zip(rs, rf)]}
+
+
+def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | None = None) -> dict:
+    """What the latched segment costs when the hoist moves during the command.
+
+    The scheduled controller latches the segment of ℓ at the press (ℓ(0) of ``hoist``) and runs
+    that table to its end while the rope follows ``hoist`` (a
+    :class:`~shapegen.dynamics.prescribed.RopeLength`, on the rope model ``setup.model``). Three
+    controllers see the same hoisting move: the scheduled one latched at the press, the same
+    firmware fed the final length instead (the segment that would match where the payload ends
+    up), and the fixed full-envelope command; plus the latched segment with the rope held at
+    ℓ(0) (no hoisting: the static reference).
+
+    Returns
+    -------
+    dict
+        ``press_length_m``, ``final_length_m``, ``latched_segment``, ``final_segment``,
+        ``hold_s`` and the residuals ``latched_pp_m``, ``final_segment_pp_m``, ``fixed_pp_m``,
+        ``static_latched_pp_m``.
+    """
+    if setup.model == "multibody":
+        from shapegen.errors import UserError
+        raise UserError("--model: hoisting during travel needs a rope model (masoud or masoud-articulated)")
+    l0, l1 = float(hoist.length_m[0]), float(hoist.length_m[-1])
+    common = max(setup.hold_s, pair.common_hold_ticks * pair.fixed.tick_s) if hold_s is None else float(hold_s)
+    moving = replace(setup, crane=replace(setup.crane, hoisting_length_m=l0), hoist=hoist, hold_s=common)
+    static = replace(moving, hoist=None)
+    latched = pair.scheduled.set_hoist(l0)
+    out = {"press_length_m": l0, "final_length_m": l1, "hold_s": common, "model": setup.model,
+           "latched_segment": int(latched)}
+    out["latched_pp_m"] = float(_residual(pair.scheduled, moving).residual_pp_m)
+    out["static_latched_pp_m"] = float(_residual(pair.scheduled, static).residual_pp_m)
+    out["final_segment"] = int(pair.scheduled.set_hoist(l1))
+    out["final_segment_pp_m"] = float(_residual(pair.scheduled, moving).residual_pp_m)
+    out["fixed_pp_m"] = float(_residual(pair.fixed, moving).residual_pp_m)
+    pair.scheduled.set_hoist(l0)
+    return out
+
+
+def constant_speed_hoist(length_m: float, speed_m_s: float, duration_s: float):
+    """ℓ(t) from ``length_m`` at ``speed_m_s`` (+ pays rope out, − hoists up) for ``duration_s``,
+    then held: the simplest hoisting-during-travel profile (a zero speed is the static rope)."""
+    from shapegen.dynamics.prescribed import RopeLength
+    if speed_m_s == 0.0:
+        return RopeLength.constant(length_m)
+    return RopeLength(np.array([0.0, float(duration_s)]),
+                      np.array([float(length_m), float(length_m) + float(speed_m_s) * float(duration_s)]))

@@ -166,10 +166,12 @@ def hoisting_figure(path: Path, res: dict, first_length_m: float, last_length_m:
 
 
 def schedule_figure(path: Path, segments, fallback, rows) -> Path:
-    """(a) each segment's command duration against the fixed command; (b) residual sway of the
-    scheduled and the fixed command at every configuration."""
+    """(a) each segment's command duration against the fixed command; (b) emulated residual sway
+    of the scheduled and the fixed controller at every configuration; (c) their ratio on the
+    design's actuator and on the configured machine (``machine_*`` keys), with the criterion's
+    1.1 and the failing points circled."""
     plt = pyplot()
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(14, 3.8))
     for g in segments:
         ax1.plot(g["hoisting_length_m"], [g["duration_s"]] * 2, "-", lw=3, color="tab:blue")
     ax1.axhline(fallback["duration_s"], color="tab:red", ls="--", label="fixed (full envelope)")
@@ -177,12 +179,24 @@ def schedule_figure(path: Path, segments, fallback, rows) -> Path:
     ax1.set_ylabel("command duration (s)")
     ax1.set_title("(a) duration per segment")
     ax1.legend(loc="lower right", fontsize=8)
-    L = [r["length_m"] for r in rows]
+    L = np.array([r["length_m"] for r in rows])
     ax2.plot(L, [r["fixed_pp_m"] for r in rows], "o", mfc="none", color="tab:red", label="fixed")
     ax2.plot(L, [r["scheduled_pp_m"] for r in rows], "x", color="tab:blue", label="scheduled")
     ax2.set_xlabel("hoisting length ℓ (m)")
     ax2.set_ylabel("residual sway p-p (m)")
     ax2.set_title("(b) residual, every (ℓ, R)")
     ax2.legend(fontsize=8)
+    for key, colour, label, dx in (("", "tab:blue", "velocity-step actuator", -0.25),
+                                   ("machine_", "tab:orange", "configured machine", 0.25)):
+        ratio = np.array([r[f"{key}scheduled_pp_m"] / r[f"{key}fixed_pp_m"] for r in rows])
+        ok = np.array([r[f"{key}pass" if key else "pass"] for r in rows], bool)
+        ax3.plot(L + dx, ratio, ".", color=colour, label=label)
+        ax3.plot(L[~ok] + dx, ratio[~ok], "o", mfc="none", ms=9, color="black")
+    ax3.axhline(1.1, color="black", ls="--", lw=1, label="criterion 1.1")
+    ax3.set_yscale("log")
+    ax3.set_xlabel("hoisting length ℓ (m)")
+    ax3.set_ylabel("scheduled / fixed residual")
+    ax3.set_title("(c) the criterion per configuration")
+    ax3.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)

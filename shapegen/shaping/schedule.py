@@ -11,8 +11,14 @@ range, where Δℓ = ``max_hoist_speed_m_s`` × the maneuver time (the hoisting 
 while one command runs: the segment is latched at the press), then widened by
 ``band_margin_pct``. Boundaries split the range into segments of equal f₁ ratio
 (f₁ ≈ √(g/ℓ)/2π, so a geometric split of ℓ): every segment then asks the same relative f₁
-width of its command. ``segments="auto"`` designs 1 … ``max_segments`` segments and keeps the count
-whose worst duration is shortest (fewer segments when more would save less than 1 %).
+width of its command. ``segments="auto"`` designs 1 … ``max_segments`` segments and keeps the
+fewest whose worst and mean durations are within 1 % of the best of any count.
+
+Each segment's command also keeps V ≤ V_fixed + floor in its f₁ band, V_fixed being the fixed
+full-envelope command's (the fallback's) V at the same frequency (``dominance``). Without it a
+segment command spends its whole Vtol where the fixed command happens to sit far below it —
+at ℓ ≈ 25 m the fixed command has a zero of V — and the crane then sways more with the shorter
+command than with the longer one (issue 15's criterion: no configuration worse by > 10 %).
 
 A schedule document (``"format": "shapegen.schedule/1"``) holds the envelope, the model, the
 fallback and the segments, each segment a shaper document plus its ℓ interval and bands.
@@ -137,7 +143,8 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     min_interval_s : float
         Shortest interval between toggles (s).
     segments : int or "auto"
-        Number of segments, or choose it (1 … ``max_segments``) for the shortest worst duration.
+        Number of segments, or choose it (1 … ``max_segments``): the fewest whose worst and
+        mean durations are within 1 % of the best.
     max_segments : int
         Upper bound of ``auto``.
     max_total_toggles : int, optional
@@ -215,16 +222,23 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     if segments == "auto":
         if int(max_segments) != max_segments or max_segments < 1:
             raise UserError(f"max_segments: need a whole number ≥ 1, got {max_segments!r}")
-        best = None
+        plans = []
         for n in range(1, int(max_segments) + 1):
             segs = plan(n)
             row = summary(n, segs)
             pareto.append(row)
             if not row["fits"]:
                 break
-            if best is None or row["worst_duration_s"] < best[0]["worst_duration_s"] * (1 - AUTO_SAVING_MIN):
-                best = (row, segs)
-        chosen_row, chosen = best
+            plans.append((row, segs))
+        # The fewest segments whose worst and mean durations are both within AUTO_SAVING_MIN of
+        # the best of any count: one more table must shorten the worst or the mean move by ≥ 1 %
+        # (with the dominance cap the worst segment is often the same at every count, while
+        # the mean still falls).
+        worst = min(r["worst_duration_s"] for r, _ in plans)
+        mean = min(r["mean_duration_s"] for r, _ in plans)
+        chosen_row, chosen = next((r, g) for r, g in plans
+                                  if r["worst_duration_s"] <= worst * (1 + AUTO_SAVING_MIN)
+                                  and r["mean_duration_s"] <= mean * (1 + AUTO_SAVING_MIN))
     else:
         n = int(segments)
         if n != segments or n < 1:

@@ -287,9 +287,9 @@ def run(args) -> int:
             rendered = RenderedSchedule(doc, tick_us, opts, where=f"--schedule {args.schedule}",
                                         source=str(args.schedule))
             directory = rendered.directory
-            if cfg["runs"] > 1:
+            if cfg["runs"] > 1 or args.hoist_profile:
                 # the fixed full-envelope command alone (the schedule's fallback table), for
-                # the scheduled-vs-fixed comparison over the envelope
+                # the scheduled-vs-fixed comparisons (over the envelope; while hoisting)
                 fb = doc["fallback"]
                 rendered_fixed = RenderedShaper([i["time_s"] for i in fb["impulses"]],
                                                 [i["amplitude"] for i in fb["impulses"]],
@@ -354,6 +354,11 @@ def _emulate(controller, setup, cfg, directory, target, args, schedule_study=Non
 
     em = emulate(controller, setup, seed=cfg["seed"], keep_response=bool(args.plot or args.trace))
     result = {"target": target, **em.summary()}
+    if schedule_study is not None and setup.hoist is not None:
+        from emulator.schedule_study import Controllers, hoist_latch_cost
+        from emulator.targets.psoc5lp import PsocTarget
+        result["hoist_latch"] = hoist_latch_cost(
+            Controllers(controller, PsocTarget(schedule_study["fixed_dir"])), setup, setup.hoist)
     if cfg["runs"] > 1 and schedule_study is not None:
         from shapegen.executors import open_executor
         from shapegen.progress import Counter
@@ -414,6 +419,14 @@ def _print_human(r: dict, target: str, setup) -> None:
     if r["residual_pp_m"] is not None:
         out(f"  residual sway ({setup.plant}): {r['residual_pp_m']:.4g} m pp emulated, "
             f"{r['ideal_residual_pp_m']:.4g} m pp ideal actuator\n")
+    hl = r.get("hoist_latch")
+    if hl:
+        out(f"  hoisting during the move ({hl['model']}): ℓ {hl['press_length_m']:g} m at the press → "
+            f"{hl['final_length_m']:g} m; judged at a {hl['hold_s']:g} s hold (no controller stretches it)\n")
+        out(f"    latched segment {hl['latched_segment']}: {hl['latched_pp_m']:.4g} m pp "
+            f"(rope held at {hl['press_length_m']:g} m: {hl['static_latched_pp_m']:.4g} m)\n")
+        out(f"    segment {hl['final_segment']} of the final length: {hl['final_segment_pp_m']:.4g} m pp; "
+            f"fixed command: {hl['fixed_pp_m']:.4g} m pp\n")
     smc = r.get("schedule_monte_carlo")
     if smc:
         env = smc["envelope"]
