@@ -11,7 +11,7 @@ import io
 
 import numpy as np
 
-from shapegen.fileio import write_bytes_atomic, write_text_atomic
+from shapegen.fileio import write_text_atomic
 
 from emulator.run import Emulation
 
@@ -69,10 +69,14 @@ def _step(times, levels, t_end):
 
 def plot_png(path, em: Emulation, title: str = "", option: str = "--plot") -> None:
     """Command (controller output and relay/drive level), trolley, and payload sway."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from shapegen.report.figures import save_png
+    save_png(trace_figure(em, title), path, option)
 
+
+def trace_figure(em: Emulation, title: str = ""):
+    """The figure of :func:`plot_png` (laid out, not yet drawn)."""
+    from shapegen.report.figures import pyplot
+    plt = pyplot()
     resp, ideal = em.plant_response, em.ideal_response
     n = 3 if resp is not None else 1
     fig, axes = plt.subplots(n, 1, figsize=(10, 2.6 * n + 0.6), sharex=True, squeeze=False)
@@ -108,7 +112,4 @@ def plot_png(path, em: Emulation, title: str = "", option: str = "--plot") -> No
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time from the press (s)")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue(), option)
+    return fig

@@ -51,3 +51,45 @@ def test_left_panel_legend_names_the_line_style_of_each_command():
         assert right_labels == {"paper", "shapegen"}
     finally:
         plt.close(fig)
+
+
+def _legacy_png(fig) -> bytes:
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def _tight_figure():
+    plt = _plt()
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
+    a.plot([0, 1, 2], [0, 10, 5], label="a long legend label")
+    a.set_ylabel("a label that needs room (m)")
+    a.twinx().set_ylabel("position (m)")
+    b.step([0, 1, 2], [0, 1, 0], where="post")
+    b.set_xlabel("time from the press (s)")
+    fig.tight_layout()
+    return fig
+
+
+def test_figures_are_drawn_once_and_look_as_savefig_drew_them(monkeypatch):
+    """png_bytes lays the figure out once and draws it once, and the PNG is byte for byte the
+    one savefig wrote with the layout engine left on (constrained and tight layouts)."""
+    from matplotlib.figure import Figure
+
+    from shapegen.report.figures import png_bytes
+    builders = [lambda: maneuvers_figure(_plt(), _rows(), ["paper", "shapegen"]), _tight_figure]
+    for build in builders:
+        draws = []
+        real_draw = Figure.draw
+        monkeypatch.setattr(Figure, "draw", lambda self, r: (draws.append(1), real_draw(self, r))[1])
+        png = png_bytes(build())
+        monkeypatch.setattr(Figure, "draw", real_draw)
+        assert len(draws) == 1
+        assert png == _legacy_png(build())
+    # Without running the engine the constrained figure would keep its default margins: the
+    # comparison above can tell the difference.
+    fig = builders[0]()
+    fig.set_layout_engine("none")
+    assert _legacy_png(fig) != _legacy_png(builders[0]())

@@ -2,32 +2,19 @@
 hoisting during travel and the hoist-length schedule. (The paper-layout maps are in
 :mod:`shapegen.report.dynamics_plots`, the emulated traces in :mod:`emulator.trace`.)
 
-Each function takes the numbers the step computed and writes one PNG; none computes physics
-except V(f) of a command, which is what the figure is of.
+Each function takes the numbers the step computed and returns the figure (the step writes it
+with :func:`shapegen.report.figures.save_png`, which lays it out once and draws it once); none
+computes physics except V(f) of a command, which is what the figure is of.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-
-def pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+from shapegen.report.figures import pyplot
 
 
-def _save(fig, path: Path) -> Path:
-    plt = pyplot()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def modes_figure(path: Path, lin_rows, mb_rows, bands_hz) -> Path:
+def modes_figure(lin_rows, mb_rows, bands_hz):
     """f1 and f2 against ℓ, one colour per R: lines linear, markers multibody, bands shaded."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
@@ -48,10 +35,10 @@ def modes_figure(path: Path, lin_rows, mb_rows, bands_hz) -> Path:
     axes[0].legend(fontsize=7)
     axes[0].set_title("global pendular mode f1")
     axes[1].set_title("spreader–container ringing f2")
-    return _save(fig, path)
+    return fig
 
 
-def commands_figure(path: Path, commands: dict, bands_hz, vtol: float, damping: float) -> Path:
+def commands_figure(commands: dict, bands_hz, vtol: float, damping: float):
     """V(f) of every command with the bands and the tolerance; below, the ON/OFF commands.
     ``commands``: name → (times_s, amplitudes, label)."""
     from shapegen.shaping.sensitivity import residual_vibration
@@ -77,7 +64,7 @@ def commands_figure(path: Path, commands: dict, bands_hz, vtol: float, damping: 
     ax2.set_yticks([])
     ax2.set_ylabel("drive ON/OFF")
     ax2.legend(fontsize=8, loc="lower right")
-    return _save(fig, path)
+    return fig
 
 
 # Line style of each command in the maneuver figure: unshaped, then the shaped commands in order.
@@ -124,12 +111,7 @@ def maneuvers_figure(plt, rows, names):
     return fig
 
 
-def maneuvers_png(path: Path, rows, names) -> Path:
-    return _save(maneuvers_figure(pyplot(), rows, names), path)
-
-
-def hoisting_figure(path: Path, res: dict, first_length_m: float, last_length_m: float,
-                    bands_hz) -> Path:
+def hoisting_figure(res: dict, first_length_m: float, last_length_m: float, bands_hz):
     """Left: residual per command, hoisting (bars) vs the rope held (markers); right: the
     frozen-length frequencies along the hoist profile over the design bands."""
     plt = pyplot()
@@ -162,10 +144,10 @@ def hoisting_figure(path: Path, res: dict, first_length_m: float, last_length_m:
     ax2.set_ylabel("frozen-length frequency (Hz)")
     ax2.legend(fontsize=7)
     ax2.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
-def schedule_figure(path: Path, segments, fallback, rows) -> Path:
+def schedule_figure(segments, fallback, rows):
     """(a) each segment's command duration against the fixed command; (b) residual sway of the
     scheduled and the fixed command at every configuration."""
     plt = pyplot()
@@ -185,4 +167,4 @@ def schedule_figure(path: Path, segments, fallback, rows) -> Path:
     ax2.set_title("(b) residual, every (ℓ, R)")
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig

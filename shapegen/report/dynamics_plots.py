@@ -5,18 +5,9 @@ matplotlib with the Agg backend; every file is rendered to memory and written at
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
-from shapegen.fileio import write_bytes_atomic
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+from shapegen.report.figures import pyplot as _pyplot, save_png
 
 
 # Fixed subplot margins instead of tight_layout(): the layout pass costs a draw of its own
@@ -28,10 +19,7 @@ FIXED_MARGINS_SINGLE = dict(left=0.13, right=0.96, bottom=0.12, top=0.92)
 
 
 def _save(fig, path, option: str) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    _pyplot().close(fig)
-    write_bytes_atomic(path, buf.getvalue(), option)
+    save_png(fig, path, option)
 
 
 def plot_validity_map(vmap, path, option: str = "--plot") -> None:

@@ -3,11 +3,9 @@ command as a bang–off–bang velocity profile (Fig 9). matplotlib, Agg backend
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
-from shapegen.fileio import write_bytes_atomic
+from shapegen.report.figures import pyplot, save_png
 from shapegen.shaping.sensitivity import residual_vibration
 
 
@@ -18,10 +16,7 @@ def plot_design(path, curves, bands_hz=(), vtol=None, damping: float = 0.0, comm
     curves: [(label, times_s, amplitudes), ...]; the first is the design, drawn bold.
     command: (times_s, amplitudes) drawn as the velocity level (running sum) over time.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     hi = f_max_hz or 1.3 * max([b[1] for b in bands_hz] or [1.0])
     f = np.linspace(hi / 2000, hi, 4000)
     fig, (ax_v, ax_u) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [3, 2]})
@@ -52,7 +47,4 @@ def plot_design(path, curves, bands_hz=(), vtol=None, damping: float = 0.0, comm
     else:
         ax_u.axis("off")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue(), option)
+    save_png(fig, path, option)

@@ -273,12 +273,10 @@ def _write_vcd(path: str, edges, tick_us: int) -> None:
 
 
 def _write_plot(path: str, edges, tick_s: float, hold_s: float | None = None) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
-    from shapegen.fileio import write_bytes_atomic
+    from shapegen.report.figures import pyplot, save_png
+    plt = pyplot()
     t = np.array([0.0] + [e[0] * tick_s for e in edges])
     bits = np.array([0] + [e[1] for e in edges])
     t_end = (t[-1] if t.size else 0.0) + 0.5
@@ -298,7 +296,4 @@ def _write_plot(path: str, edges, tick_s: float, hold_s: float | None = None) ->
     ax.set_title("bench controller outputs, last maneuver")
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue(), "--plot")
+    save_png(fig, path, "--plot")

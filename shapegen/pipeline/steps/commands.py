@@ -11,6 +11,7 @@ from shapegen.pipeline.context import Run, StepUnavailable, need
 from shapegen.pipeline.results import View, jsonable
 from shapegen.report.csvfile import write_csv
 from shapegen.report.demo_figures import commands_figure
+from shapegen.report.figures import save_png
 from shapegen.report.html import Section
 
 V_GRID_POINTS = 4001          # dense frequency grid for "worst V in the band"
@@ -136,7 +137,8 @@ def _report(run: Run, s: Section, out: View, freqs, vtol: float, zeta: float) ->
                "come from the tabulated Pao–Singhose fits: the two agree within a few milliseconds "
                "(0.002 periods), but Table 4's closest toggles are 70 ms apart where the exact "
                f"designs give {1e3 * out['commands']['paper']['min_interval_s']:.0f} ms.")
-    png = commands_figure(run.path("fig_commands.png"), run.commands, run.bands_hz, vtol, zeta)
+    png = save_png(commands_figure(run.commands, run.bands_hz, vtol, zeta), run.path("fig_commands.png"),
+                   "--out")
     run.wrote(png)
     s.figure(png, "Residual vibration V(f) of both commands, design bands shaded, "
              "tolerance dashed; below: the bang–off–bang velocity commands")

@@ -7,6 +7,7 @@ from shapegen.pipeline.context import Run, need
 from shapegen.pipeline.results import View
 from shapegen.report.csvfile import write_csv
 from shapegen.report.demo_figures import hoisting_figure
+from shapegen.report.figures import save_png
 
 
 def run(run: Run, parent: View, shapes, dist: float, speed: float, settle: float) -> None:
@@ -62,8 +63,8 @@ def run(run: Run, parent: View, shapes, dist: float, speed: float, settle: float
                 "must span the lengths passed through while hoisting, and the guarantee holds only for "
                 "transitions made at (nearly) constant length — hoist between the transitions, or "
                 "schedule the command over ℓ.")
-    png = hoisting_figure(run.path("fig_hoisting.png"), res, float(hoist.length_m[0]),
-                          float(hoist.length_m[-1]), run.bands_hz)
+    png = save_png(hoisting_figure(res, float(hoist.length_m[0]), float(hoist.length_m[-1]), run.bands_hz),
+                   run.path("fig_hoisting.png"), "--out")
     run.wrote(png)
     s.figure(png, "Left: residual sway per command, hoisting during the "
              "move (bars) against the rope held at the first and last length (markers). Right: the "

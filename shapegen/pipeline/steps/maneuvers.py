@@ -9,7 +9,8 @@ from shapegen.pipeline.context import Run, StepUnavailable, need
 from shapegen.pipeline.results import View
 from shapegen.pipeline.steps import hoisting, schedule
 from shapegen.report.csvfile import write_csv
-from shapegen.report.demo_figures import MANEUVER_STYLES, maneuvers_png
+from shapegen.report.demo_figures import MANEUVER_STYLES, maneuvers_figure
+from shapegen.report.figures import pyplot, save_png
 from shapegen.report.html import Section
 
 
@@ -68,7 +69,7 @@ def run(run: Run, s: Section, out: View) -> None:
              for nm in ["unshaped"] + names]
     s.table(["command", "min p-p (m)", "max p-p (m)", "worst reduction (%)", "median reduction (%)"],
             srows, caption="Summary over the envelope", table_id="maneuver-summary")
-    png = maneuvers_png(run.path("fig_maneuvers.png"), rows, names)
+    png = save_png(maneuvers_figure(pyplot(), rows, names), run.path("fig_maneuvers.png"), "--out")
     run.wrote(png)
     s.figure(png, "Residual peak-to-peak sway vs hoisting length, one colour per R: "
              "unshaped (solid), " + ", ".join(f"{nm} ({word})" for nm, (_, word) in zip(names, MANEUVER_STYLES[1:])))

@@ -9,6 +9,7 @@ from shapegen.pipeline.context import Run, StepUnavailable, need
 from shapegen.pipeline.results import View
 from shapegen.report.csvfile import write_csv
 from shapegen.report.demo_figures import modes_figure
+from shapegen.report.figures import save_png
 from shapegen.report.html import Section
 
 
@@ -68,7 +69,7 @@ def run(run: Run, s: Section, out: View) -> None:
         if not ok:
             s.note(f"The design band of mode {i + 1} does not cover the frequencies found over the "
                    f"envelope: the guarantee of step 2 does not hold everywhere.")
-    png = modes_figure(run.path("fig_modes.png"), lin_rows, mb_rows, run.bands_hz)
+    png = save_png(modes_figure(lin_rows, mb_rows, run.bands_hz), run.path("fig_modes.png"), "--out")
     run.wrote(png)
     s.figure(png, "f1 and f2 over the envelope (lines: linear, markers: multibody); shaded: design bands")
     try:

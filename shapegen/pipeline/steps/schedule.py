@@ -9,6 +9,7 @@ from shapegen.fileio import write_json_atomic
 from shapegen.pipeline.context import Run, need
 from shapegen.pipeline.results import View, jsonable
 from shapegen.report.demo_figures import schedule_figure
+from shapegen.report.figures import save_png
 
 SCHEDULE_MAX_SEGMENTS = 4     # the full demo's hoist schedule: auto over 1 … 4 segments
 
@@ -82,7 +83,7 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
                 f"vs {mean_fixed:.4f} m fixed; "
                 + ("no configuration is worse than the fixed command by more than 10 % of its residual."
                    if not worse else f"{len(worse)} configuration(s) worse than fixed by more than 10 %."))
-    png = schedule_figure(run.path("fig_schedule.png"), segs, fb, rows)
+    png = save_png(schedule_figure(segs, fb, rows), run.path("fig_schedule.png"), "--out")
     run.wrote(png)
     s.figure(png, "Hoist-length schedule: (a) each segment's command duration against the fixed command; "
                   "(b) residual sway of the scheduled and the fixed command at every configuration")
