@@ -111,7 +111,7 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
     srv = Server(fw_umei, tmp_path / "ee.bin")
     try:
         ident = bench(srv.port, "identify")
-        assert ident["protocol"] == "1.1" and ident["tick_us"] == 1000
+        assert ident["protocol"] == f"{P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}" == "1.2" and ident["tick_us"] == 1000
         assert ident["table_source"] == "compiled-in" and ident["active_table"]["count"] == 5
         up = bench(srv.port, "upload", str(t4))
         assert up["count"] == 25 and up["verified"] and up["table_source"] == "eeprom"

@@ -4,8 +4,10 @@ ctypes, with the UART and EEPROM host stubs as its "hardware".
 
 Nothing of the controller is re-implemented here: :meth:`VirtualController.tick` sets the
 input pins and calls the tick ISR main.c installed (``sg_host_tick_isr``); :meth:`poll` is
-one pass of main.c's main loop (``bench_link_poll``, ``modbus_slave_poll``); :meth:`reset` re-runs
-main.c's ``sg_app_init()`` as a power-on would (the EEPROM file survives it).
+one pass of main.c's main loop (``sg_app_poll``: the bench link, the Modbus slave and, in a
+scheduled tree, the hoist encoder and the schedule); :meth:`reset` re-runs main.c's
+``sg_app_init()`` as a power-on would (the EEPROM file survives it). In a scheduled tree the
+hoist encoder delivers a frame (:meth:`set_hoist`) before every main-loop pass.
 
 Each instance loads its own copy of the library, so several controllers (or a controller
 and its "reset" twin) never share static state.
@@ -22,6 +24,7 @@ from pathlib import Path
 from shapegen.errors import UserError
 from shapegen.fileio import read_user_json
 from shapegen.firmware.build.host import build_host_library
+from shapegen.firmware.schedule import HOIST_ERROR_BIT, HOIST_MM_MAX as HOIST_MM_MASK
 
 MANIFEST = "shapegen_project.json"
 INPUT_ROLES = ("joy_fwd", "joy_rev", "mode", "safety")
@@ -113,6 +116,12 @@ class VirtualController:
         if self._modbus_poll is not None:
             self._modbus_poll.argtypes = [ctypes.c_void_p]
             self._modbus_poll.restype = None
+        self._app_poll = getattr(lib, "sg_app_poll", None)      # main.c's main-loop pass (1.2 trees)
+        if self._app_poll is not None:
+            self._app_poll.argtypes = []
+            self._app_poll.restype = None
+        self.scheduled = "schedule" in self.manifest and hasattr(lib, "sg_host_hoist_frame")
+        self.hoist = None            # (mm, valid): the encoder's frame, or None: no frames
         self.eeprom_path = None if eeprom_path is None else Path(eeprom_path)
         if self.eeprom_path is not None:
             # The C stub opens it with O_NOFOLLOW and checks it is a regular file at every
@@ -164,10 +173,28 @@ class VirtualController:
                 self.poll()
 
     def poll(self) -> None:
-        """One pass of main.c's main loop."""
+        """One pass of main.c's main loop (preceded by the hoist encoder's frame)."""
+        if self.hoist is not None:
+            mm, valid = self.hoist
+            ctypes.c_uint32.in_dll(self.lib, "sg_host_hoist_frame").value = \
+                (mm & HOIST_MM_MASK) | (0 if valid else HOIST_ERROR_BIT)
+            ctypes.c_uint8.in_dll(self.lib, "sg_host_hoist_pending").value = 1
+        if self._app_poll is not None:
+            self._app_poll()
+            return
         self.lib.bench_link_poll(self._core)
         if self._modbus_poll is not None:
             self._modbus_poll(self._core)
+
+    def set_hoist(self, mm: int | None, valid: bool = True) -> None:
+        """The hoist encoder of a scheduled tree: from now on a frame of ``mm`` millimetres
+        (with the error flag unless ``valid``) before every main-loop pass, i.e. a fresh
+        reading every tick; None: the encoder stops delivering (the reading goes stale)."""
+        if not self.scheduled:
+            raise UserError(f"--length: {self.src_dir} has no hoist-length schedule (no hoist encoder)")
+        if mm is not None and not 0 <= int(mm) <= HOIST_MM_MASK:
+            raise UserError(f"--length: {mm} mm is beyond the hoist encoder's 24-bit range")
+        self.hoist = None if mm is None else (int(mm), bool(valid))
 
     def outputs(self) -> dict:
         return {role: int(self._pins[self._pin_index[role]]) for role in OUTPUT_ROLES}

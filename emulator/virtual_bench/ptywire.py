@@ -103,12 +103,28 @@ INPUT_NAMES = {"joy_fwd": "joy_fwd", "joy_rev": "joy_rev", "mode": "mode", "shap
                "safety": "safety", "safety_ok": "safety"}
 
 
-class OperatorConsole:
-    """Lines ``NAME LEVEL`` from ``stream`` (a reader thread), applied by :meth:`pending`."""
+def _hoist_line(parts):
+    """``hoist_mm N`` (a valid reading of N mm every tick), ``hoist_invalid`` (readings with
+    the encoder's error flag), ``hoist_off`` (no readings: stale): (mm, valid) or (None, True);
+    None if the line is not about the hoist encoder."""
+    word = parts[0].lower()
+    if word == "hoist_mm" and len(parts) == 2 and parts[1].isdigit() and int(parts[1]) <= 0xFFFFFF:
+        return int(parts[1]), True
+    if word == "hoist_invalid" and len(parts) == 1:
+        return 0, False
+    if word == "hoist_off" and len(parts) == 1:
+        return None, True
+    return None
 
-    def __init__(self, stream, log=None):
+
+class OperatorConsole:
+    """Lines ``NAME LEVEL`` from ``stream`` (a reader thread), applied by :meth:`pending`;
+    with ``hoist`` also the hoist encoder's lines (:func:`_hoist_line`), as ``"hoist": (mm, valid)``."""
+
+    def __init__(self, stream, log=None, hoist: bool = False):
         self._q: queue.Queue = queue.Queue()
         self._log = log
+        self._hoist = hoist          # a scheduled controller: hoist_mm / hoist_invalid / hoist_off lines
         self._stream = stream
         if stream is None:
             return
@@ -119,6 +135,10 @@ class OperatorConsole:
             for line in self._stream:
                 parts = line.split()
                 if not parts or parts[0].startswith("#"):
+                    continue
+                hoist = _hoist_line(parts) if self._hoist else None
+                if hoist is not None:
+                    self._q.put(("hoist", hoist))
                     continue
                 name = INPUT_NAMES.get(parts[0].lower())
                 if name is None or len(parts) != 2 or parts[1] not in ("0", "1"):

@@ -48,22 +48,53 @@ def _log(msg: str) -> None:
 
 
 def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
-    """The rendered tree to run: ``--firmware DIR`` as it is, or SHAPER rendered now."""
+    """The rendered tree to run: ``--firmware DIR`` as it is, or SHAPER (``--schedule
+    SCHEDULE``) rendered now."""
     firmware = getattr(args, "firmware", None)
+    schedule = getattr(args, "schedule", None)
+    shaper = getattr(args, "shaper", None)
+    if sum(1 for x in (firmware, schedule, shaper) if x) > 1:
+        raise UserError("--serve: give one of a SHAPER file, --firmware DIR or --schedule SCHEDULE")
     if firmware:
         check_tree(Path(firmware), "--firmware")
         return Path(firmware)
-    shaper = getattr(args, "shaper", None)
-    if not shaper:
-        raise UserError("--serve: give a SHAPER file or --firmware DIR")
+    if not (shaper or schedule):
+        raise UserError("--serve: give a SHAPER file, --firmware DIR or --schedule SCHEDULE")
+    from shapegen.firmware.table import parse_tick_us
+    tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
+    tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
+    if schedule:
+        from shapegen.firmware.render import render_schedule_tree
+        from shapegen.firmware.schedule import peek_schedule
+        doc = peek_schedule(schedule, "--schedule")
+        if doc is None:
+            raise UserError(f"--schedule: {schedule} is not a shapegen.schedule/1 document")
+        render_schedule_tree(doc, "psoc5lp", tick_us, tmp / "fw", where=f"--schedule {schedule}",
+                             source=str(schedule))
+        return tmp / "fw"
     from shapegen.firmware.render import render_tree
     from shapegen.shaping.document import load_shaper
     times, amps, meta = load_shaper(shaper)
-    tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
-    from shapegen.firmware.table import parse_tick_us
-    tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
     render_tree(times, amps, meta, "psoc5lp", tick_us, tmp / "fw")
     return tmp / "fw"
+
+
+def _hoist_input(args, vc) -> str | None:
+    """A scheduled tree's hoist encoder: the crane's ``--length`` (1 mm resolution) before
+    every main-loop pass; without ``--length`` no reading (the fallback table). Returns what
+    the start-up line says about it."""
+    if not getattr(vc, "scheduled", False):
+        return None
+    length = getattr(args, "length", None)
+    if length is None:
+        return "hoist encoder silent (fallback table; stdin: hoist_mm N)"
+    import math
+    length_m = as_number("--length", length)
+    if not (math.isfinite(length_m) and length_m >= 0):
+        raise UserError(f"--length: must be a non-negative hoisting length in metres, got {length!r}")
+    mm = int(round(length_m * 1000.0))
+    vc.set_hoist(mm)
+    return f"hoist encoder {mm} mm every tick (--length; stdin: hoist_mm N | hoist_invalid | hoist_off)"
 
 
 def _eeprom_path(args, fw_dir: Path) -> tuple[Path, str]:
@@ -90,7 +121,8 @@ def _eeprom_path(args, fw_dir: Path) -> tuple[Path, str]:
 def _input_files(args, fw_dir: Path) -> list[tuple[str, Path]]:
     """Every file this command reads, with the option that names it."""
     out = []
-    for name, option in (("shaper", "SHAPER"), ("config", "--config"), ("params", "--params")):
+    for name, option in (("shaper", "SHAPER"), ("schedule", "--schedule"), ("config", "--config"),
+                         ("params", "--params")):
         value = getattr(args, name, None)
         if value:
             out.append((option, Path(value)))
@@ -281,10 +313,12 @@ def serve(args, plant_models: dict | None = None) -> int:
             stack.callback(modbus.close)
         sys.stdout.write(f"PORT {path}\n" + (f"MODBUS {modbus.path}\n" if modbus else ""))
         sys.stdout.flush()
-        console = OperatorConsole(sys.stdin, _log)
+        console = OperatorConsole(sys.stdin, _log, hoist=getattr(vc, "scheduled", False))
         what = "the linked Cortex-M3 image" if cpu == "cortex-m3" else "host build"
+        hoist = _hoist_input(args, vc)
         _log(f"firmware {fw_dir} ({what}), tick {vc.tick_us} us, {baud} baud, EEPROM file {eeprom}, "
-             f"mode input {'unshaped' if getattr(args, 'unshaped', False) else 'shaped'}")
+             f"mode input {'unshaped' if getattr(args, 'unshaped', False) else 'shaped'}"
+             + (f", {hoist}" if hoist else ""))
 
         def _stop(_signum, _frame):
             raise KeyboardInterrupt
@@ -383,6 +417,9 @@ def _run(vc: VirtualController, master: int, tick_s: float, baud: int, monitor: 
                 modbus.step()
             if console is not None:
                 changes = console.pending()
+                hoist = changes.pop("hoist", None)
+                if hoist is not None and getattr(vc, "scheduled", False):
+                    vc.set_hoist(*hoist)
                 if changes:
                     vc.set_inputs(**changes)
             vc.tick(1)

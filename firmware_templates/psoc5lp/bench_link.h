@@ -44,9 +44,10 @@
 #include <stdbool.h>
 
 #include "shaper_core.h"
+#include "bench_version.h"   /* rendered: BENCH_SCHEDULE in a tree with a hoist-length schedule */
 
 #define BENCH_PROTOCOL_MAJOR 1u
-#define BENCH_PROTOCOL_MINOR 1u
+#define BENCH_PROTOCOL_MINOR 2u
 
 /* Component instance names in the PSoC Creator schematic (the API prefix). */
 #ifndef BENCH_UART_INSTANCE
@@ -88,6 +89,20 @@
 #define BENCH_FLAG_STORE_CORRUPT  0x10u
 #define BENCH_FLAG_TABLE_DEFAULT  0x20u
 #define BENCH_FLAG_RX_OVERFLOW    0x40u
+
+#if defined(BENCH_SCHEDULE)
+#include "shaper_schedule.h"
+
+/* A stored or uploaded schedule: at most SG_SCHEDULE_MAX_TABLES tables (the fallback
+ * included) holding BENCH_SCHED_POOL instants together - what one EEPROM slot holds. */
+#define BENCH_SCHED_SLOT_ROWS 64u
+#define BENCH_SCHED_POOL ((BENCH_SCHED_SLOT_ROWS * 16u - 14u - 12u * SG_SCHEDULE_MAX_TABLES) / 4u)
+
+/* Before bench_link_init(), scheduled trees: the schedule the link reports, replaces (a
+ * committed schedule) and suspends (a committed single table). NULL: none (its tables did
+ * not verify; the tick interrupt does not run then). */
+void bench_link_attach_schedule(sg_schedule_t *schedule);
+#endif
 
 /* Once at start-up, after sg_core_init() and before the tick interrupt runs: starts the
  * UART and EEPROM, and activates the stored table if its image verifies (else the

@@ -54,6 +54,16 @@ class Refused(BenchError):
         self.result = result
 
 
+class ScheduleRefused(Refused):
+    """The controller refused a schedule upload or commit; nothing of it was committed and the
+    schedule (or table) in use before stays. ``table``: the table the refusal concerns
+    (0 the fallback, i segment i), or None."""
+
+    def __init__(self, message: str, result: int, table: int | None):
+        super().__init__(message, result)
+        self.table = table
+
+
 @dataclass
 class LinkStats:
     frames_sent: int = 0
@@ -272,6 +282,8 @@ class BenchClient:
             raise self._nonsense("status", f"output bits 0x{st.outputs:02X}")
         if (st.outputs & P.OUT_DIR_FWD) and (st.outputs & P.OUT_DIR_REV):
             raise self._nonsense("status", "both direction relays on")
+        if st.tables and st.segment != P.SEGMENT_NONE and not (0 <= st.segment < st.tables):
+            raise self._nonsense("status", f"segment {st.segment} of {st.tables} tables")
         return st
 
     def upload(self, ticks, commit: bool = True) -> dict:
@@ -323,6 +335,114 @@ class BenchClient:
             out += list(struct.unpack_from(f"<{n}I", data, P.TABLE_READ_HEAD.size))
             if n == 0:
                 return out
+
+    # -- hoist-length schedules (protocol 1.2) --------------------------------------------
+
+    def _needs_schedule_protocol(self, what: str) -> None:
+        ident = self.identity
+        if ident is not None and ident.protocol[1] < P.SCHEDULE_MINOR:
+            raise ScheduleRefused(f"{what}: the controller speaks bench protocol {ident.protocol[0]}."
+                                  f"{ident.protocol[1]}, which has no schedule upload (1."
+                                  f"{P.SCHEDULE_MINOR}); render and flash current firmware",
+                                  P.Result.UNKNOWN_OPCODE, None)
+
+    def sched_info(self) -> dict:
+        """What the controller holds: ``max_tables`` (0: its firmware has no schedule),
+        ``pool`` (instants over all tables), ``tables`` in use, their declared and computed
+        ``crc``/``computed_crc``, ``source``, ``suspended`` (a single table was committed over
+        it), ``max_age_ticks``."""
+        self._needs_schedule_protocol("schedule")
+        f = self._fields("sched_info", P.SCHED_INFO_REPLY, self.command(P.Op.SCHED_INFO))
+        max_tables, pool, tables, crc, computed, source, suspended, max_age = f
+        if tables > max_tables or (max_tables == 0) != (pool == 0) or source not in P.SCHED_SOURCES:
+            raise self._nonsense("sched_info", f"{tables} tables of at most {max_tables}, pool "
+                                               f"{pool}, source {source}")
+        return {"max_tables": max_tables, "pool": pool, "tables": tables, "crc": crc,
+                "computed_crc": computed, "source": P.SCHED_SOURCES[source],
+                "suspended": bool(suspended), "max_age_ticks": max_age}
+
+    def _sched_command(self, op: int, args: bytes = b"", timeout_s: float | None = None,
+                       table: int | None = None) -> bytes:
+        result, data = self.transact(op, args, timeout_s)
+        if result != P.Result.OK:
+            if op == P.Op.SCHED_COMMIT and len(data) >= 1 and data[0] != P.SCHED_NO_TABLE:
+                table = data[0]
+            text = P.RESULT_TEXT.get(result, f"result code {result}")
+            where = "" if table is None else (" (the fallback table)" if table == 0
+                                              else f" (segment {table})")
+            raise ScheduleRefused(f"{P.Op(op).name.lower()}: refused by the controller{where}: "
+                                  f"{text}; nothing was committed, the schedule in use stays",
+                                  result, table)
+        return data
+
+    def upload_schedule(self, tables, commit: bool = True) -> dict:
+        """Stage a whole schedule and (by default) commit it.
+
+        ``tables``: ``[(lo_mm, hi_mm, ticks), ...]``, the fallback first (its lo, hi 0, 0),
+        then the segments in order. Nothing is checked here beyond what the wire needs: the
+        controller judges every table, the boundaries and both CRCs, and commits only if all
+        pass (a refusal is a :class:`ScheduleRefused`)."""
+        self._needs_schedule_protocol("upload")
+        from shapegen.crc import table_crc
+        tables = [(int(lo), int(hi), [int(t) for t in ticks]) for lo, hi, ticks in tables]
+        crc = P.schedule_crc(tables)
+        total = sum(len(t[2]) for t in tables)
+        self._sched_command(P.Op.SCHED_BEGIN, P.SCHED_BEGIN_ARGS.pack(len(tables) & 0xFF, crc,
+                                                                     total & 0xFFFF))
+        used = 0
+        for i, (lo, hi, ticks) in enumerate(tables):
+            data = self._sched_command(P.Op.SCHED_TABLE, P.SCHED_TABLE_ARGS.pack(
+                i, len(ticks) & 0xFFFF, table_crc(ticks), lo & 0xFFFFFFFF, hi & 0xFFFFFFFF), table=i)
+            used += len(ticks)
+            (got,) = self._fields("sched_table", struct.Struct("<H"), data)
+            if got != used:
+                raise self._nonsense("sched_table", f"{got} instants staged after table {i}, "
+                                                    f"{used} sent")
+            for k in range(0, len(ticks), P.CHUNK_TICKS):
+                data = self._sched_command(P.Op.SCHED_CHUNK, P.chunk_args(k, ticks[k:k + P.CHUNK_TICKS]),
+                                           table=i)
+                (filled,) = self._fields("sched_chunk", P.UPLOAD_CHUNK_HEAD, data)
+                if filled != min(k + P.CHUNK_TICKS, len(ticks)):
+                    raise BenchError(f"upload: the controller holds {filled} instants of table {i} "
+                                     f"after chunk {k}")
+        out = {"tables": len(tables), "crc": crc, "instants": total}
+        if commit:
+            out.update(self.commit_schedule())
+            if (out["committed_tables"], out["committed_crc"]) != (len(tables), crc):
+                raise self._nonsense("sched_commit", f"{out['committed_tables']} tables CRC "
+                                                     f"0x{out['committed_crc']:04X} after committing "
+                                                     f"{len(tables)} tables CRC 0x{crc:04X}")
+        return out
+
+    def commit_schedule(self) -> dict:
+        data = self._sched_command(P.Op.SCHED_COMMIT,
+                                   timeout_s=max(self.COMMIT_TIMEOUT_S, self.timeout_s))
+        _bad, tables, crc, used = self._fields("sched_commit", P.SCHED_COMMIT_REPLY, data)
+        return {"committed_tables": tables, "committed_crc": crc, "committed_instants": used}
+
+    def read_schedule(self, tables: int) -> list[dict]:
+        """Every table of the schedule in use, read back: ``[{"table", "lo_mm", "hi_mm",
+        "count", "crc", "computed_crc", "min_safe_hold_ticks", "ticks"}, ...]``."""
+        out = []
+        for i in range(tables):
+            ticks: list[int] = []
+            while True:
+                data = self._sched_command(P.Op.SCHED_READ, P.SCHED_READ_ARGS.pack(i, len(ticks)), table=i)
+                t, lo, hi, count, crc, computed, hold, index, k = self._fields(
+                    "sched_read", P.SCHED_READ_HEAD, data)
+                if t != i or index != len(ticks) or k > P.SCHED_READ_CHUNK or \
+                        count > self._table_capacity() or len(ticks) + k > count:
+                    raise self._nonsense("sched_read", f"table {t} index {index}, {k} of {count} "
+                                                       f"instants, asked for table {i} index {len(ticks)}")
+                self._fields("sched_read", P.SCHED_READ_HEAD, data, 4 * k)
+                ticks += list(struct.unpack_from(f"<{k}I", data, P.SCHED_READ_HEAD.size))
+                if len(ticks) == count:
+                    break
+                if k == 0:
+                    raise self._nonsense("sched_read", f"table {i}: {len(ticks)} instants of {count}")
+            out.append({"table": i, "lo_mm": lo, "hi_mm": hi, "count": count, "crc": crc,
+                        "computed_crc": computed, "min_safe_hold_ticks": hold, "ticks": ticks})
+        return out
 
     def _flags_reply(self, op: int, args: bytes = b"") -> int:
         data = self.command(op, args)

@@ -1,4 +1,4 @@
-"""Bench link protocol v1: framing, opcodes and payload layouts (docs/protocol.md is the spec).
+"""Bench link protocol v1 (1.2): framing, opcodes and payload layouts (docs/protocol.md is the spec).
 
 A block, in the style of Klipper's MCU protocol::
 
@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from shapegen.crc import crc16_ccitt_false
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 1
+PROTOCOL_MINOR = 2
+SCHEDULE_MINOR = 2       # the first minor version with schedule upload (opcodes 0x40-0x46)
 
 SYNC = 0x7E
 SEQ_MARK = 0x10          # high nibble of SEQ: constant, a cheap extra check
@@ -48,6 +49,12 @@ class Op(enum.IntEnum):
     ABORT = 0x23
     TRACE_INFO = 0x30
     TRACE_READ = 0x31
+    SCHED_INFO = 0x40      # 1.2: hoist-length schedules
+    SCHED_BEGIN = 0x41
+    SCHED_TABLE = 0x43
+    SCHED_CHUNK = 0x44
+    SCHED_COMMIT = 0x45
+    SCHED_READ = 0x46
 
 
 class Result(enum.IntEnum):
@@ -66,6 +73,10 @@ class Result(enum.IntEnum):
     JOYSTICK_ACTIVE = 11   # press while the physical joystick is deflected
     LOCKED_OUT = 12        # press while the core is locked out (E-stop / abort)
     STORE_FAILED = 13      # committed and active, but the EEPROM write failed
+    BAD_BOUNDS = 14        # schedule: a gap or overlap between segments, or an empty one (1.2)
+    TOO_MANY_TABLES = 15   # schedule: more tables than the controller holds
+    NO_SCHEDULE = 16       # schedule command to firmware rendered without a schedule
+    POOL_FULL = 17         # schedule: the tables together exceed the controller's schedule memory
 
 
 RESULT_TEXT = {
@@ -84,6 +95,12 @@ RESULT_TEXT = {
     Result.JOYSTICK_ACTIVE: "the physical joystick is deflected",
     Result.LOCKED_OUT: "the controller is locked out (E-stop or abort): return the joystick to neutral",
     Result.STORE_FAILED: "the table is active but could not be stored in EEPROM",
+    Result.BAD_BOUNDS: "the segment boundaries leave a gap or overlap (each segment must start "
+                       "where the previous one ends, lo < hi, within the encoder's 24-bit mm)",
+    Result.TOO_MANY_TABLES: "the schedule has more tables than the controller holds",
+    Result.NO_SCHEDULE: "the controller's firmware has no hoist-length schedule (render and "
+                        "flash a schedule first)",
+    Result.POOL_FULL: "the schedule's tables together exceed the controller's schedule memory",
 }
 
 
@@ -228,6 +245,27 @@ IDENTIFY_REPLY = struct.Struct("<BBBBBIHHBBHH")
 STATUS_REPLY = struct.Struct("<BBBIIHIIHH")
 # state, outputs, flags, now, learned_hold, maneuvers_learned, last_hold, remaining,
 # frame_errors, rx_overflows
+STATUS_SCHED = struct.Struct("<BBIB")
+# 1.2, after STATUS_REPLY: segment (0 fallback, 1..n, 0xFF none or suspended), tables (0: the
+# firmware has no schedule), hoist mm (the last reading), hoist flags (bit 0 valid, bit 1 fresh)
+SEGMENT_NONE = 0xFF
+HOIST_VALID = 0x01
+HOIST_FRESH = 0x02
+
+SCHED_INFO_REPLY = struct.Struct("<BHBHHBBI")
+# max tables (0: no schedule), pool (instants), tables in use, declared crc, crc computed now,
+# source (0 compiled-in, 1 eeprom, 2 ram), suspended, reading max age (ticks)
+SCHED_BEGIN_ARGS = struct.Struct("<BHH")     # tables (fallback included), schedule crc, instants
+SCHED_BEGIN_REPLY = struct.Struct("<BH")     # max tables, pool
+SCHED_TABLE_ARGS = struct.Struct("<BHHII")   # index, count, table crc, lo mm, hi mm
+SCHED_COMMIT_REPLY = struct.Struct("<BBHH")  # refused table (0xFF: none), tables, crc, instants
+SCHED_READ_ARGS = struct.Struct("<BH")       # table, index
+SCHED_READ_HEAD = struct.Struct("<BIIHHHIHB")
+# table, lo mm, hi mm, count, declared crc, crc computed now, min safe hold, index, k
+SCHED_READ_CHUNK = 8
+SCHED_NO_TABLE = 0xFF
+SCHED_SOURCES = {0: "compiled-in", 1: "eeprom", 2: "ram (not stored)"}
+HOIST_MM_MAX = 0xFFFFFF
 
 UPLOAD_BEGIN_ARGS = struct.Struct("<HH")     # count, table crc
 UPLOAD_CHUNK_HEAD = struct.Struct("<H")      # index of the first instant in this chunk
@@ -280,10 +318,18 @@ class Status:
     frame_errors: int
     rx_overflows: int
 
+    # 1.2 (None from an older controller): the schedule
+    segment: int | None = None
+    tables: int | None = None
+    hoist_mm: int | None = None
+    hoist_flags: int | None = None
+
     @classmethod
     def unpack(cls, data: bytes) -> "Status":
         f = STATUS_REPLY.unpack_from(data)
-        return cls(State(f[0]) if f[0] in State._value2member_map_ else f[0], *f[1:])
+        more = STATUS_SCHED.unpack_from(data, STATUS_REPLY.size) \
+            if len(data) >= STATUS_REPLY.size + STATUS_SCHED.size else (None,) * 4
+        return cls(State(f[0]) if f[0] in State._value2member_map_ else f[0], *f[1:], *more)
 
 
 def flag_names(flags: int) -> list[str]:
@@ -295,6 +341,19 @@ def flag_names(flags: int) -> list[str]:
 
 def chunk_args(index: int, ticks) -> bytes:
     return UPLOAD_CHUNK_HEAD.pack(index) + b"".join(struct.pack("<I", int(t)) for t in ticks)
+
+
+def schedule_crc(tables) -> int:
+    """CRC-16/CCITT-FALSE of a whole schedule as the controller computes it: the number of
+    tables (u8), then per table, fallback first, lo mm (u32), hi mm (u32; the fallback's are
+    0, 0), count (u16) and the instants (u32), all little-endian.
+
+    ``tables``: ``[(lo_mm, hi_mm, ticks), ...]``."""
+    data = bytearray([len(tables)])
+    for lo, hi, ticks in tables:
+        data += struct.pack("<IIH", int(lo), int(hi), len(ticks))
+        data += b"".join(struct.pack("<I", int(t)) for t in ticks)
+    return crc16_ccitt_false(bytes(data))
 
 
 def wire_seconds(n_bytes: int, baud: int, bits_per_byte: int = 10) -> float:

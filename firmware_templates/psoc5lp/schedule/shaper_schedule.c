@@ -14,8 +14,8 @@ static void sg_schedule_image(sg_schedule_image_t *img, const sg_table_t *t, uin
     img->index = index;
 }
 
-bool sg_schedule_init(sg_schedule_t *s, sg_core_t *c, const sg_schedule_config_t *cfg,
-                      uint32_t dead_time_ticks)
+/* Shape of the configuration, then every table verified (the tick never recomputes a CRC). */
+static bool sg_schedule_config_ok(const sg_schedule_config_t *cfg)
 {
     uint8_t i;
     bool ok = (cfg != 0) && (cfg->segments >= 1u) && (cfg->segments < SG_SCHEDULE_MAX_TABLES)
@@ -26,19 +26,46 @@ bool sg_schedule_init(sg_schedule_t *s, sg_core_t *c, const sg_schedule_config_t
     for (i = 1u; ok && (i <= cfg->segments); i++) {
         ok = cfg->bounds_mm[i] > cfg->bounds_mm[i - 1u];
     }
+    return ok;
+}
+
+static void sg_schedule_fill(sg_schedule_image_t *images, const sg_schedule_config_t *cfg)
+{
+    uint8_t i;
+    for (i = 0u; i <= cfg->segments; i++) {
+        sg_schedule_image(&images[i], cfg->tables[i], i);
+    }
+}
+
+/* The four words sg_core_set_table() would copy (precomputed): O(1). */
+static void sg_schedule_install(sg_schedule_t *s, sg_core_t *c, const sg_schedule_image_t *img)
+{
+    s->active = img;
+    c->ticks = img->ticks;
+    c->ticks_end = img->ticks_end;
+    c->min_safe_hold_ticks = img->min_safe_hold_ticks;
+    c->first_gap_ticks = img->first_gap_ticks;
+    c->table = img->table;
+}
+
+bool sg_schedule_init(sg_schedule_t *s, sg_core_t *c, const sg_schedule_config_t *cfg,
+                      uint32_t dead_time_ticks)
+{
+    const bool ok = sg_schedule_config_ok(cfg);
     s->cfg = cfg;
+    s->staged_cfg = 0;
+    s->bank = 0u;
+    s->stage = SG_STAGE_NONE;
     s->suspended = false;
     s->max_age_ticks = ok ? cfg->max_age_ticks : 0u;
     s->hoist_mm = 0u;
     s->hoist_valid = false;
     if (ok) {
-        for (i = 0u; i <= cfg->segments; i++) {
-            sg_schedule_image(&s->images[i], cfg->tables[i], i);
-        }
+        sg_schedule_fill(s->images[0], cfg);
         sg_core_init(c, cfg->tables[0], dead_time_ticks);
     }
-    s->wanted = &s->images[0];
-    s->active = &s->images[0];
+    s->wanted = &s->images[0][0];
+    s->active = &s->images[0][0];
     s->reading_tick = c->now - s->max_age_ticks - 1u;   /* no reading yet: stale */
     return ok;
 }
@@ -61,29 +88,63 @@ uint8_t sg_schedule_segment_of(const sg_schedule_t *s, uint32_t hoist_mm, bool v
 
 void sg_schedule_update(sg_schedule_t *s, uint32_t now, uint32_t hoist_mm, bool valid)
 {
-    s->wanted = &s->images[sg_schedule_segment_of(s, hoist_mm, valid)];
+    s->wanted = &s->images[s->bank][sg_schedule_segment_of(s, hoist_mm, valid)];
     s->reading_tick = now;
     s->hoist_mm = hoist_mm;
     s->hoist_valid = valid;
 }
 
+bool sg_schedule_stage(sg_schedule_t *s, const sg_schedule_config_t *cfg)
+{
+    if (!sg_schedule_config_ok(cfg)) {
+        return false;
+    }
+    sg_schedule_fill(s->images[s->bank ^ 1u], cfg);
+    s->staged_cfg = cfg;
+    s->stage = SG_STAGE_PENDING;
+    return true;
+}
+
+uint8_t sg_schedule_stage_state(sg_schedule_t *s)
+{
+    const uint8_t st = s->stage;
+    if ((st == SG_STAGE_ADOPTED) || (st == SG_STAGE_REFUSED)) {
+        s->stage = SG_STAGE_NONE;
+    }
+    return st;
+}
+
 uint8_t sg_schedule_poll(sg_schedule_t *s, sg_core_t *c)
 {
-    const sg_schedule_image_t *img = s->wanted;
+    const sg_schedule_image_t *img;
+    if (s->stage == SG_STAGE_PENDING) {
+        if (!sg_core_idle(c)) {
+            s->stage = SG_STAGE_REFUSED;          /* never switch under a running maneuver */
+        } else {
+            /* The flip and the install are one masked step: the next press runs the new
+             * schedule's table, and nothing references the old configuration any more. */
+            s->bank ^= 1u;
+            s->cfg = s->staged_cfg;
+            s->staged_cfg = 0;
+            s->max_age_ticks = s->cfg->max_age_ticks;
+            s->suspended = false;
+            s->wanted = &s->images[s->bank][sg_schedule_segment_of(s, s->hoist_mm, s->hoist_valid)];
+            img = ((uint32_t)(c->now - s->reading_tick) > s->max_age_ticks)
+                  ? &s->images[s->bank][0] : s->wanted;
+            sg_schedule_install(s, c, img);
+            s->stage = SG_STAGE_ADOPTED;
+        }
+    }
     if (s->suspended || (c->table != s->active->table)) {
         s->suspended = true;            /* the bench link committed its own table */
         return SG_SCHEDULE_SUSPENDED;
     }
+    img = s->wanted;
     if ((uint32_t)(c->now - s->reading_tick) > s->max_age_ticks) {
-        img = &s->images[0];
+        img = &s->images[s->bank][0];
     }
     if ((img != s->active) && sg_core_idle(c)) {
-        s->active = img;
-        c->ticks = img->ticks;
-        c->ticks_end = img->ticks_end;
-        c->min_safe_hold_ticks = img->min_safe_hold_ticks;
-        c->first_gap_ticks = img->first_gap_ticks;
-        c->table = img->table;
+        sg_schedule_install(s, c, img);
     }
     return s->active->index;
 }
@@ -91,6 +152,26 @@ uint8_t sg_schedule_poll(sg_schedule_t *s, sg_core_t *c)
 uint8_t sg_schedule_selected(const sg_schedule_t *s)
 {
     return s->suspended ? SG_SCHEDULE_SUSPENDED : s->active->index;
+}
+
+const sg_schedule_config_t *sg_schedule_config(const sg_schedule_t *s)
+{
+    return s->cfg;
+}
+
+uint32_t sg_schedule_hoist_mm(const sg_schedule_t *s)
+{
+    return s->hoist_mm;
+}
+
+bool sg_schedule_hoist_valid(const sg_schedule_t *s)
+{
+    return s->hoist_valid;
+}
+
+bool sg_schedule_hoist_fresh(const sg_schedule_t *s, uint32_t now)
+{
+    return (uint32_t)(now - s->reading_tick) <= s->max_age_ticks;
 }
 
 uint32_t sg_schedule_sizeof(void)

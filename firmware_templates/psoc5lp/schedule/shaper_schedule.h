@@ -26,9 +26,16 @@
  *
  * A reading is therefore used at most max_age_ticks plus one main-loop pass after it was
  * taken. The learned hold (paper sec. 4.3) is kept across segment switches: it describes the
- * operator's move, not the table. A table committed over the bench link while scheduled
- * suspends the schedule (the upload stays active; sg_schedule_selected() reports
- * SG_SCHEDULE_SUSPENDED) until the next start-up.
+ * operator's move, not the table. A single table committed over the bench link while
+ * scheduled suspends the schedule (the upload stays active; sg_schedule_selected() reports
+ * SG_SCHEDULE_SUSPENDED) until a schedule is committed or the next start-up.
+ *
+ * A whole schedule committed over the bench link replaces the configuration in two steps, so
+ * that the core never runs a table of a half-replaced schedule: sg_schedule_stage() (main
+ * loop) verifies every table of the new configuration and precomputes its images into the
+ * spare bank; the next sg_schedule_poll() adopts it - only at a standstill, in the same
+ * masked step that installs its selected table - or refuses it (a maneuver runs). The bank
+ * flip is O(1); the old configuration's tables are unreferenced from then on.
  */
 #ifndef SHAPER_SCHEDULE_H
 #define SHAPER_SCHEDULE_H
@@ -61,9 +68,18 @@ typedef struct {
 
 #define SG_SCHEDULE_SUSPENDED 0xFFu
 
+/* sg_schedule_stage_state(): what became of the last sg_schedule_stage(). */
+#define SG_STAGE_NONE     0u
+#define SG_STAGE_PENDING  1u   /* waiting for the next sg_schedule_poll() */
+#define SG_STAGE_ADOPTED  2u   /* in use; its selected table is installed in the core */
+#define SG_STAGE_REFUSED  3u   /* a maneuver ran at that poll: the old schedule stays */
+
 typedef struct {
-    sg_schedule_image_t images[SG_SCHEDULE_MAX_TABLES];
+    sg_schedule_image_t images[2][SG_SCHEDULE_MAX_TABLES];   /* [bank]: cfg's, the spare */
     const sg_schedule_config_t *cfg;
+    const sg_schedule_config_t *staged_cfg;
+    uint8_t bank;
+    uint8_t stage;                         /* SG_STAGE_* */
     uint32_t max_age_ticks;
     /* the last reading */
     const sg_schedule_image_t *wanted;    /* its table */
@@ -95,6 +111,25 @@ uint8_t sg_schedule_poll(sg_schedule_t *s, sg_core_t *c);
 /* The segment the running maneuver latched, or (standstill) the one a press takes now:
  * 0 = fallback, 1..n; SG_SCHEDULE_SUSPENDED after a bench-link upload. */
 uint8_t sg_schedule_selected(const sg_schedule_t *s);
+
+/* Main loop: verify a replacement configuration (every table with sg_table_verify, the
+ * boundaries increasing; O(sum of count^2)) and precompute its images in the spare bank; the
+ * next sg_schedule_poll() adopts it at a standstill or refuses it. False (and nothing staged)
+ * if it does not verify. The configuration and its tables must stay unchanged while staged
+ * or in use. */
+bool sg_schedule_stage(sg_schedule_t *s, const sg_schedule_config_t *cfg);
+
+/* SG_STAGE_*; a final state (ADOPTED, REFUSED) is reported once, then reads NONE. */
+uint8_t sg_schedule_stage_state(sg_schedule_t *s);
+
+/* The configuration in use (compiled-in or adopted). */
+const sg_schedule_config_t *sg_schedule_config(const sg_schedule_t *s);
+
+/* The last reading: millimetres, the encoder's valid flag, and whether it is fresh (no older
+ * than max_age_ticks at core tick now). */
+uint32_t sg_schedule_hoist_mm(const sg_schedule_t *s);
+bool sg_schedule_hoist_valid(const sg_schedule_t *s);
+bool sg_schedule_hoist_fresh(const sg_schedule_t *s, uint32_t now);
 
 /* sizeof(sg_schedule_t), for ctypes users. */
 uint32_t sg_schedule_sizeof(void);

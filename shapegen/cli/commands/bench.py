@@ -5,6 +5,13 @@ Actions: ``identify``, ``upload SHAPER``, ``verify [SHAPER]``, ``arm [--off]``,
 ``abort``. Every action opens the port, identifies the controller (protocol version
 check, its tick and capacity), does its work and prints a summary (``--json``: one JSON
 document). Link failures and refusals end with one line on stderr and exit status 2.
+
+``upload SCHEDULE`` / ``verify SCHEDULE`` with a hoist-length schedule
+(``shapegen.schedule/1``) upload and verify the whole schedule (every segment's table and the
+fallback, staged and committed only when everything verifies). A bad schedule file is exit
+status 2 (one line naming the file and the segment); a schedule the controller refuses is exit
+status 1, one line with its reason - nothing is committed then, the schedule or table in use
+stays.
 """
 
 from __future__ import annotations
@@ -45,9 +52,11 @@ def register(subparsers) -> None:
 
     action("identify", "protocol and firmware version, tick, table capacity, active table")
     up = action("upload", "quantise SHAPER to the controller's tick, upload, commit, verify")
-    up.add_argument("shaper", metavar="SHAPER", help="shaper document (JSON) or CSV amplitude,time_s")
-    ve = action("verify", "read the active table back and check its CRC (against SHAPER if given)")
-    ve.add_argument("shaper", metavar="SHAPER", nargs="?", help="expected shaper (optional)")
+    up.add_argument("shaper", metavar="SHAPER", help="shaper document (JSON) or CSV amplitude,time_s, "
+                                                     "or a hoist-length schedule (the whole schedule)")
+    ve = action("verify", "read the active table (and schedule) back and check the CRCs (against "
+                          "SHAPER or SCHEDULE if given)")
+    ve.add_argument("shaper", metavar="SHAPER", nargs="?", help="expected shaper or schedule (optional)")
     ar = action("arm", "arm the bench press/release stand-ins (--off disarms)")
     ar.add_argument("--off", action="store_true", help="disarm")
     pr = action("press", "bench joystick press")
@@ -74,8 +83,10 @@ def _validate(args) -> None:
 
 
 def run(args) -> int:
+    import sys
+
     from shapegen.bench import protocol as P
-    from shapegen.bench.client import BenchClient
+    from shapegen.bench.client import BenchClient, ScheduleRefused
     from shapegen.cli import emit_json
     _validate(args)
     # Read the shaper before touching the port: a bad file must not half-do anything.
@@ -84,8 +95,16 @@ def run(args) -> int:
         t_start = time.perf_counter()
         ident = client.identify()
         tick_s = ident.tick_us * 1e-6
-        handler = globals()[f"_do_{args.action}"]
-        result, text = handler(client, ident, tick_s, shaper, args, P)
+        name = args.action
+        if isinstance(shaper, _Schedule) and name in ("upload", "verify"):
+            name += "_schedule"
+        handler = globals()[f"_do_{name}"]
+        try:
+            result, text = handler(client, ident, tick_s, shaper, args, P)
+        except ScheduleRefused as exc:
+            # the file was good, the controller said no: exit 1 (a bad file is 2)
+            sys.stderr.write(f"shapegen bench: error: {' '.join(str(exc).split())}\n")
+            return 1
         result["elapsed_s"] = round(time.perf_counter() - t_start, 6)
         result["port"] = args.port
     if args.json:
@@ -95,10 +114,83 @@ def run(args) -> int:
     return 0
 
 
+class _Schedule(dict):
+    """A checked schedule document read from ``path``."""
+
+    def __init__(self, doc: dict, path: str):
+        super().__init__(doc)
+        self.path = path
+
+
 def _load(path: str):
+    from shapegen.firmware.schedule import peek_schedule
     from shapegen.shaping.document import load_shaper
+    doc = peek_schedule(path, "SCHEDULE")
+    if doc is not None:
+        return _Schedule(doc, str(path))
     times, amps, meta = load_shaper(path, "SHAPER")
     return times, amps, meta, str(path)
+
+
+def _schedule_info(client, what: str) -> dict:
+    from shapegen.bench.client import ScheduleRefused
+    from shapegen.bench import protocol as P
+    info = client.sched_info()
+    if info["max_tables"] == 0:
+        raise ScheduleRefused(f"{what}: refused by the controller: {P.RESULT_TEXT[P.Result.NO_SCHEDULE]}",
+                              P.Result.NO_SCHEDULE, None)
+    return info
+
+
+def _schedule_tables(doc: "_Schedule", ident, info: dict) -> list:
+    """The schedule quantised to the controller's tick (the rules of ``render``), as
+    ``[(lo_mm, hi_mm, ticks)]`` with the fallback first; a schedule the controller cannot
+    hold (more tables, more instants than its schedule memory) is a bad file here."""
+    from shapegen.firmware.schedule import schedule_tables
+    where = f"SCHEDULE {doc.path}"
+    fallback, tables, bounds = schedule_tables(doc, ident.tick_us, ident.table_capacity,
+                                               info["max_tables"], where, source=doc.path)
+    out = [(0, 0, list(fallback.toggle_ticks))]
+    out += [(bounds[i], bounds[i + 1], list(t.toggle_ticks)) for i, t in enumerate(tables)]
+    total = 0
+    for i, (_lo, _hi, ticks) in enumerate(out):
+        total += len(ticks)
+        if total > info["pool"]:
+            name = "the fallback" if i == 0 else f"segment {i}"
+            raise UserError(f"{where}: {name}: the schedule's tables hold {sum(len(t[2]) for t in out)} "
+                            f"toggles together, the controller's schedule memory {info['pool']}")
+    return out
+
+
+def _segments_json(tables, tick_s: float, readback=None) -> list:
+    rows = []
+    for i, (lo, hi, ticks) in enumerate(tables):
+        from shapegen.crc import table_crc
+        row = {"table": i, "segment": i, "fallback": i == 0,
+               "hoisting_length_m": None if i == 0 else [lo / 1000.0, hi / 1000.0],
+               "count": len(ticks), "crc": table_crc(ticks), "crc_hex": f"0x{table_crc(ticks):04X}"}
+        if readback is not None:
+            row["min_safe_hold_s"] = readback[i]["min_safe_hold_ticks"] * tick_s
+        rows.append(row)
+    return rows
+
+
+def _check_readback(what: str, tables, back, info) -> None:
+    """Every table read back equals what was meant, and both CRCs of the schedule agree."""
+    from shapegen.bench import protocol as P
+    from shapegen.crc import table_crc
+    for i, ((lo, hi, ticks), got) in enumerate(zip(tables, back)):
+        name = "the fallback" if i == 0 else f"segment {i}"
+        if (got["lo_mm"], got["hi_mm"], got["ticks"]) != (lo, hi, list(ticks)) or \
+                not (got["crc"] == got["computed_crc"] == table_crc(got["ticks"])):
+            raise UserError(f"{what}: {name} read back from the controller differs (CRC 0x{got['crc']:04X}, "
+                            f"in memory 0x{got['computed_crc']:04X}, read back 0x{table_crc(got['ticks']):04X}, "
+                            f"expected 0x{table_crc(ticks):04X})")
+    expected = P.schedule_crc(tables)
+    if not (info["crc"] == info["computed_crc"] == expected) or info["tables"] != len(tables):
+        raise UserError(f"{what}: the controller's schedule has {info['tables']} tables, CRC "
+                        f"0x{info['crc']:04X} (in memory 0x{info['computed_crc']:04X}), expected "
+                        f"{len(tables)} tables, CRC 0x{expected:04X}")
 
 
 def _table(shaper, ident):
@@ -163,6 +255,12 @@ def _do_verify(client, ident, tick_s, shaper, args, P):
         raise UserError(f"verify: CRC mismatch: the controller's table declares 0x{crc['crc']:04X}, "
                         f"its memory gives 0x{crc['computed_crc']:04X}, the read-back 0x{readback:04X}")
     text = f"active table {crc['count']} toggles, CRC 0x{crc['crc']:04X} verified (memory and read-back)"
+    if ident.protocol[1] >= P.SCHEDULE_MINOR:
+        sched, _tables = _verify_schedule(client, tick_s)
+        if sched is not None:
+            res["schedule"] = sched
+            text += (f"; schedule of {sched['tables'] - 1} segments + the fallback, CRC "
+                     f"{sched['crc_hex']} verified")
     if shaper is not None:
         table = _table(shaper, ident)
         res["expected_crc"] = table.crc
@@ -171,6 +269,60 @@ def _do_verify(client, ident, tick_s, shaper, args, P):
                             f"SHAPER {args.shaper} at {ident.tick_us} us gives 0x{table.crc:04X}")
         text += f", equal to SHAPER {args.shaper}"
     res["ok"] = True
+    return res, text
+
+
+def _do_upload_schedule(client, ident, tick_s, doc, args, P):
+    info = _schedule_info(client, "upload")
+    tables = _schedule_tables(doc, ident, info)
+    t0 = time.perf_counter()
+    sent0 = client.stats.bytes_sent
+    up = client.upload_schedule(tables)
+    info = client.sched_info()
+    back = client.read_schedule(info["tables"])
+    _check_readback("upload", tables, back, info)
+    elapsed = time.perf_counter() - t0
+    res = {"schedule": True, "tables": len(tables), "segments": len(tables) - 1,
+           "instants": up["instants"], "crc": up["crc"], "crc_hex": f"0x{up['crc']:04X}",
+           "tick_us": ident.tick_us, "upload_and_verify_s": round(elapsed, 6),
+           "bytes_sent": client.stats.bytes_sent - sent0, "retransmissions": client.stats.retransmissions,
+           "verified": True, "schedule_source": info["source"],
+           "segment_tables": _segments_json(tables, tick_s, back)}
+    text = (f"uploaded a schedule of {len(tables) - 1} segments + the fallback ({up['instants']} "
+            f"toggles at {ident.tick_us} us), CRC 0x{up['crc']:04X}, every table verified, committed "
+            f"({info['source']}); {elapsed * 1e3:.1f} ms")
+    for row in res["segment_tables"][1:]:
+        lo, hi = row["hoisting_length_m"]
+        text += f"\n  segment {row['table']}: {lo:.3f}-{hi:.3f} m, {row['count']} toggles, CRC {row['crc_hex']}"
+    return res, text
+
+
+def _verify_schedule(client, tick_s: float) -> tuple[dict | None, list]:
+    """The controller's schedule read back and checked (None: it has none in use)."""
+    info = client.sched_info()
+    if info["max_tables"] == 0 or info["tables"] == 0:
+        return None, []
+    back = client.read_schedule(info["tables"])
+    tables = [(t["lo_mm"], t["hi_mm"], t["ticks"]) for t in back]
+    _check_readback("verify", tables, back, info)
+    return {"tables": info["tables"], "crc": info["crc"], "crc_hex": f"0x{info['crc']:04X}",
+            "computed_crc": info["computed_crc"], "source": info["source"],
+            "suspended": info["suspended"], "segment_tables": _segments_json(tables, tick_s, back)}, tables
+
+
+def _do_verify_schedule(client, ident, tick_s, doc, args, P):
+    info = _schedule_info(client, "verify")
+    expected = _schedule_tables(doc, ident, info)
+    sched, tables = _verify_schedule(client, tick_s)
+    want = P.schedule_crc(expected)
+    if sched is None or tables != [(lo, hi, list(t)) for lo, hi, t in expected]:
+        got = "no schedule" if sched is None else f"{sched['tables']} tables, CRC {sched['crc_hex']}"
+        raise UserError(f"verify: the controller's schedule ({got}) is not SCHEDULE {doc.path} at "
+                        f"{ident.tick_us} us ({len(expected)} tables, CRC 0x{want:04X})")
+    res = {"schedule": sched, "expected_crc": want, "ok": True}
+    text = (f"schedule of {sched['tables'] - 1} segments + the fallback, CRC {sched['crc_hex']} verified "
+            f"(memory and read-back, every table), equal to SCHEDULE {doc.path}"
+            + ("; SUSPENDED: a single table committed over it is active" if sched["suspended"] else ""))
     return res, text
 
 
@@ -223,7 +375,27 @@ def _status_dict(P, st, tick_s: float) -> dict:
                                        else None),
             "bench_press": "fwd" if st.flags & P.FLAG_BENCH_FWD else ("rev" if st.flags & P.FLAG_BENCH_REV
                                                                        else None),
-            "frame_errors": st.frame_errors, "rx_overflows": st.rx_overflows, **_flags(P, st.flags)}
+            "frame_errors": st.frame_errors, "rx_overflows": st.rx_overflows, **_flags(P, st.flags),
+            **_schedule_status(P, st)}
+
+
+def _schedule_status(P, st) -> dict:
+    """The segment the running maneuver latched (or a press takes now) and the hoist reading;
+    ``segment`` 0 is the fallback; nulls when the firmware has no schedule."""
+    if not st.tables:
+        return {"segment": None, "hoisting_length_m": None, "schedule": None}
+    valid, fresh = bool(st.hoist_flags & P.HOIST_VALID), bool(st.hoist_flags & P.HOIST_FRESH)
+    reading = "valid" if valid and fresh else ("invalid" if fresh else "stale")
+    suspended = st.segment == P.SEGMENT_NONE
+    segment = None if suspended else st.segment
+    why = None
+    if segment == 0:
+        why = "stale reading" if not fresh else ("invalid reading" if not valid else "outside the envelope")
+    length = st.hoist_mm / 1000.0 if valid else None   # stale: the last reading, flagged
+    return {"segment": segment, "hoisting_length_m": length,
+            "schedule": {"segment": segment, "segments": st.tables - 1, "fallback_in_use": segment == 0,
+                         "fallback_reason": why, "suspended": suspended,
+                         "hoisting_length_m": length, "hoist_mm": st.hoist_mm, "hoist_reading": reading}}
 
 
 def _status_text(P, st, tick_s: float) -> str:
@@ -232,8 +404,18 @@ def _status_text(P, st, tick_s: float) -> str:
     learned = f"{d['learned_hold_s']:.3f} s" if d["learned_hold_s"] else "nothing yet"
     release = ("" if d["remaining_to_release_s"] is None
                else f", release in {d['remaining_to_release_s']:.3f} s")
-    return (f"{d['state']} at {d['time_s']:.3f} s, outputs {out}, learned hold {learned} "
+    text = (f"{d['state']} at {d['time_s']:.3f} s, outputs {out}, learned hold {learned} "
             f"({d['maneuvers_learned']} maneuvers){release}{', armed' if d['armed'] else ''}")
+    s = d["schedule"]
+    if s is not None:
+        length = "no valid reading" if s["hoisting_length_m"] is None else f"{s['hoisting_length_m']:.3f} m"
+        if s["suspended"]:
+            text += f"; hoist {length}, schedule suspended (a single table is active)"
+        elif s["fallback_in_use"]:
+            text += f"; hoist {length}, fallback table ({s['fallback_reason']})"
+        else:
+            text += f"; hoist {length}, segment {s['segment']} of {s['segments']}"
+    return text
 
 
 def _do_trace(client, ident, tick_s, shaper, args, P):

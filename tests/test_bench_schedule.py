@@ -1,0 +1,716 @@
+"""Whole hoist-length schedules over the bench link (issue 15, item 2; protocol 1.2).
+
+The generated firmware of a scheduled tree (main.c's start-up, tick ISR and main-loop pass, the
+core, the schedule, the bench link) runs host-built behind ctypes or a real pty. A schedule is
+staged table by table and committed only when every table, the boundaries and the whole
+schedule verify; the status reports the latched segment and the hoist reading the virtual
+controller's encoder delivered. References are independent of the C: the segment of a length
+is :func:`shapegen.firmware.schedule.segment_for_mm` over the uploaded boundaries, a maneuver's
+run output is the ideal quantised command (:func:`shapegen.shaping.grid.maneuver_toggles`) of the
+segment's table built from the schedule document's impulses, CRCs are ``binascii``'s.
+"""
+
+from __future__ import annotations
+
+import binascii
+import json
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from bench_support import client_for, command_frame, ideal_run_edges, render, run_edges
+from emulator.virtual_bench.controller import VirtualController
+from shapegen.bench import protocol as P
+from shapegen.bench.client import ScheduleRefused
+from shapegen.crc import table_crc
+from shapegen.dynamics.crane import CraneParameters
+from shapegen.firmware.build import host as hb
+from shapegen.firmware.render import render_schedule_tree
+from shapegen.firmware.schedule import HoistEncoder, schedule_tables, segment_for_mm
+from shapegen.shaping.schedule import design_schedule
+
+pytestmark = [pytest.mark.timeout(600),
+              pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")]
+
+TICK_US = 1000
+MAX_AGE_TICKS = 20          # HoistEncoder(max_age_ms=20) at 1 ms
+
+
+# ---- fixtures ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def docs(tmp_path_factory):
+    """The compiled-in schedule (3 segments) and the one uploaded over it (2 segments), both
+    designed by the library (default crane, 5 %, >= 0.2 s), and their files."""
+    d = tmp_path_factory.mktemp("docs")
+    out = {}
+    for n in (3, 2):
+        doc = design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=n)
+        path = d / f"sched{n}.json"
+        path.write_text(json.dumps(doc))
+        out[n] = (doc, path)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tree(docs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sched") / "fw"
+    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=20.0),
+                         source="sched3.json")
+    return out
+
+
+@pytest.fixture(scope="module")
+def plain_tree(tmp_path_factory, reference_dir):
+    return render(reference_dir / "table_4_convolved_command.csv", tmp_path_factory.mktemp("p") / "fw")
+
+
+def wire_tables(doc) -> list:
+    """[(lo_mm, hi_mm, ticks)], fallback first, as render quantises them (the upload's data)."""
+    fallback, tables, bounds = schedule_tables(doc, TICK_US, 128, 16, "test")
+    return [(0, 0, list(fallback.toggle_ticks))] + \
+        [(bounds[i], bounds[i + 1], list(t.toggle_ticks)) for i, t in enumerate(tables)]
+
+
+def bounds_of(tables) -> list:
+    return [tables[1][0]] + [hi for _lo, hi, _t in tables[1:]]
+
+
+def ref_schedule_crc(tables) -> int:
+    """The whole-schedule CRC from its definition (docs/protocol.md), with binascii."""
+    data = bytes([len(tables)])
+    for lo, hi, ticks in tables:
+        data += struct.pack("<IIH", lo, hi, len(ticks)) + struct.pack(f"<{len(ticks)}I", *ticks)
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+@pytest.fixture
+def vc(tree, tmp_path):
+    c = VirtualController(tree, eeprom_path=tmp_path / "ee.bin")
+    yield c
+    c.close()
+
+
+def session(vc):
+    client = client_for(vc)
+    client.identify()
+    return client
+
+
+def raw_upload(client, tables, *, table_crcs=None, sched_crc=None, total=None, n_tables=None,
+               tables_sent=None, chunks_short=0, commit=True):
+    """A schedule upload with defects on request, through the public transaction; returns the
+    (result, data) of the first refused step, or of the commit."""
+    crcs = table_crcs or [table_crc(t) for _lo, _hi, t in tables]
+    crc = ref_schedule_crc(tables) if sched_crc is None else sched_crc
+    n = len(tables) if n_tables is None else n_tables
+    tot = sum(len(t) for _lo, _hi, t in tables) if total is None else total
+    res = client.transact(P.Op.SCHED_BEGIN, P.SCHED_BEGIN_ARGS.pack(n, crc, tot))
+    if res[0] != P.Result.OK:
+        return res
+    for i, (lo, hi, ticks) in enumerate(tables[:tables_sent]):
+        res = client.transact(P.Op.SCHED_TABLE, P.SCHED_TABLE_ARGS.pack(i, len(ticks), crcs[i], lo, hi))
+        if res[0] != P.Result.OK:
+            return res
+        starts = list(range(0, len(ticks), P.CHUNK_TICKS))
+        if i == len(tables[:tables_sent]) - 1 and chunks_short:
+            starts = starts[:-chunks_short]
+        for k in starts:
+            res = client.transact(P.Op.SCHED_CHUNK, P.chunk_args(k, ticks[k:k + P.CHUNK_TICKS]))
+            assert res[0] == P.Result.OK, res
+    return client.transact(P.Op.SCHED_COMMIT, timeout_s=3.0) if commit else res
+
+
+def in_use(client) -> tuple:
+    info = client.sched_info()
+    ident = client.identify()
+    return info["tables"], info["crc"], info["computed_crc"], info["suspended"], \
+        ident.active_count, ident.active_crc
+
+
+# ---- upload, verify, status ----------------------------------------------------------------
+
+def test_upload_commits_every_table_and_status_selects_the_segment_of_each_length(vc, docs):
+    client = session(vc)
+    old = client.sched_info()
+    assert old["source"] == "compiled-in" and old["tables"] == 4
+    assert old["crc"] == old["computed_crc"] == ref_schedule_crc(wire_tables(docs[3][0]))
+    new = wire_tables(docs[2][0])
+    up = client.upload_schedule(new)
+    assert up["crc"] == ref_schedule_crc(new) and up["committed_tables"] == 3
+    info = client.sched_info()
+    assert (info["tables"], info["crc"], info["computed_crc"], info["source"], info["suspended"]) == \
+        (3, ref_schedule_crc(new), ref_schedule_crc(new), "eeprom", False)
+    back = client.read_schedule(3)
+    assert [(t["lo_mm"], t["hi_mm"], t["ticks"]) for t in back] == new
+    assert all(t["crc"] == t["computed_crc"] == table_crc(t["ticks"]) for t in back)
+    b = bounds_of(new)
+    lengths = sorted({b[0] - 1, b[0], b[0] + 1, b[1] - 1, b[1], b[1] + 1, (b[0] + b[1]) // 2,
+                      b[2] - 1, b[2], b[2] + 1, 0, 40000})
+    for mm in lengths:
+        vc.set_hoist(mm)
+        vc.tick(2)
+        s = client.status()
+        assert (s.segment, s.tables, s.hoist_mm, s.hoist_flags) == \
+            (segment_for_mm(b, mm), 3, mm, P.HOIST_VALID | P.HOIST_FRESH), mm
+        assert client.identify().active_crc == table_crc(new[segment_for_mm(b, mm)][2])
+    vc.set_hoist(15000, valid=False)                 # the encoder flags an error: fallback
+    vc.tick(2)
+    s = client.status()
+    assert (s.segment, s.hoist_flags) == (0, P.HOIST_FRESH)
+    vc.set_hoist(15000)
+    vc.tick(2)
+    assert client.status().segment == segment_for_mm(b, 15000) != 0
+    vc.set_hoist(None)                               # the encoder stops delivering: stale
+    vc.tick(MAX_AGE_TICKS + 2)
+    s = client.status()
+    assert (s.segment, s.hoist_flags) == (0, P.HOIST_VALID)
+
+
+def test_a_maneuver_runs_the_segment_latched_at_the_press_of_the_uploaded_schedule(vc, docs):
+    new = wire_tables(docs[2][0])
+    b = bounds_of(new)
+    client = session(vc)
+    client.upload_schedule(new)
+    hold = 9000                                       # ticks, over every table's minimum safe hold
+    for seg, other in ((2, 1), (1, 2)):
+        mm_seg, mm_other = (b[seg - 1] + b[seg]) // 2, (b[other - 1] + b[other]) // 2
+        vc.set_hoist(mm_seg)
+        vc.tick(2)
+        client.arm(True)
+        client.press("fwd")
+        vc.tick(500)
+        vc.set_hoist(mm_other)                        # hoisting during the move: not switched
+        vc.tick(50)
+        s = client.status()
+        assert (s.segment, s.hoist_mm) == (seg, mm_other)
+        # the press landed on some tick during the client's transactions: release `hold` after it
+        press_tick = client.trace()["press_tick"]
+        vc.tick(press_tick + hold - int(vc.core().now) - 2)
+        client.release()
+        vc.tick(12000)
+        tr = client.trace()
+        assert abs(tr["hold_ticks"] - hold) <= 10
+        assert run_edges(tr["edges"]) == ideal_run_edges(new[seg][2], tr["hold_ticks"]), seg
+        assert client.status().segment == other       # at standstill the reading's segment
+        vc.tick(300)                                  # the direction dead time
+
+
+def test_verify_and_restart_find_the_committed_schedule_and_the_newest_commit_wins(vc, docs, reference_dir):
+    new = wire_tables(docs[2][0])
+    client = session(vc)
+    client.upload_schedule(new)
+    vc.set_hoist(25000)
+    vc.reset()                                        # power cycle: the EEPROM file survives
+    client = session(vc)
+    vc.tick(3)
+    assert in_use(client)[:4] == (3, ref_schedule_crc(new), ref_schedule_crc(new), False)
+    assert client.sched_info()["source"] == "eeprom"
+    assert client.status().segment == segment_for_mm(bounds_of(new), 25000)
+    # a single table committed over it suspends the schedule, and wins after a restart too
+    from shapegen.firmware.table import build_table
+    from shapegen.shaping.document import load_shaper
+    t, a, m = load_shaper(reference_dir / "table_4_convolved_command.csv")
+    t4 = list(build_table(t, a, m, TICK_US).toggle_ticks)
+    client.upload(t4)
+    vc.tick(3)
+    for _ in range(2):
+        assert client.status().segment == P.SEGMENT_NONE and client.sched_info()["suspended"]
+        assert client.identify().active_crc == table_crc(t4)
+        vc.reset()
+        client = session(vc)
+        vc.tick(3)
+    client.upload_schedule(new)                       # and a schedule over the table
+    vc.reset()
+    client = session(vc)
+    vc.tick(3)
+    assert not client.sched_info()["suspended"]
+    assert client.status().segment == segment_for_mm(bounds_of(new), 25000)
+
+
+# ---- refusals: nothing committed, the schedule in use stays --------------------------------
+
+def _range(i, lo, hi):
+    """Table i gets the hoisting-length range (lo(tables), hi(tables))."""
+    def edit(tables):
+        out = list(tables)
+        out[i] = (lo(tables), hi(tables), tables[i][2])
+        return out, {}
+    return edit
+
+
+def _ticks(i, ticks):
+    def edit(tables):
+        out = list(tables)
+        out[i] = (tables[i][0], tables[i][1], ticks)
+        return out, {}
+    return edit
+
+
+def _crc_of_table(i):
+    def edit(tables):
+        return tables, {"table_crcs": [table_crc(t) ^ (0x0101 if k == i else 0)
+                                       for k, (_l, _h, t) in enumerate(tables)]}
+    return edit
+
+
+REFUSALS = {
+    # name: (the defect, the result, the table the reply names)
+    "tables missing": (lambda t: (t, {"tables_sent": 2}), P.Result.INCOMPLETE, 2),
+    "chunks missing": (lambda t: (t, {"chunks_short": 1}), P.Result.INCOMPLETE, 2),
+    "table CRC": (_crc_of_table(1), P.Result.CRC_MISMATCH, 1),
+    "schedule CRC": (lambda t: (t, {"sched_crc": ref_schedule_crc(t) ^ 0x8001}), P.Result.CRC_MISMATCH,
+                     P.SCHED_NO_TABLE),
+    "unacceptable table": (_ticks(2, [0, 1, 2**31 - 1]), P.Result.INVALID_TABLE, 2),
+    "even count": (_ticks(1, [0, 5]), P.Result.INVALID_TABLE, 1),
+    "gap": (_range(2, lambda t: t[1][1] + 1, lambda t: t[2][1]), P.Result.BAD_BOUNDS, 2),
+    "overlap": (_range(2, lambda t: t[1][1] - 1, lambda t: t[2][1]), P.Result.BAD_BOUNDS, 2),
+    "empty segment": (_range(1, lambda t: t[1][0], lambda t: t[1][0]), P.Result.BAD_BOUNDS, 1),
+    "fallback range": (_range(0, lambda t: 0, lambda t: 1), P.Result.BAD_BOUNDS, 0),
+    "beyond the encoder": (_range(2, lambda t: t[1][1], lambda t: P.HOIST_MM_MAX + 1), P.Result.BAD_BOUNDS, 2),
+}
+
+
+@pytest.mark.parametrize("case", list(REFUSALS))
+def test_a_defective_schedule_is_refused_with_its_reason_and_nothing_is_committed(vc, docs, case):
+    defect, result, table = REFUSALS[case]
+    tables, kw = defect(wire_tables(docs[2][0]))
+    client = session(vc)
+    vc.set_hoist(12000)
+    vc.tick(2)
+    before = in_use(client)
+    res, data = raw_upload(client, tables, **kw)
+    assert res == result and data[0] == table, (case, res, data.hex())
+    vc.tick(3)
+    assert in_use(client) == before
+    assert client.status().segment == segment_for_mm(bounds_of(wire_tables(docs[3][0])), 12000)
+    vc.reset()                                          # and nothing was stored either
+    client = session(vc)
+    assert client.sched_info()["source"] == "compiled-in"
+    client.upload_schedule(wire_tables(docs[2][0]))     # the link still works
+
+
+def test_more_tables_or_instants_than_the_controller_holds_are_refused_at_the_start(vc, docs):
+    client = session(vc)
+    before = in_use(client)
+    seg = [0, 5, 9]
+    many = [(0, 0, seg)] + [(10000 + 100 * i, 10100 + 100 * i, seg) for i in range(16)]    # 17 tables
+    assert raw_upload(client, many)[0] == P.Result.TOO_MANY_TABLES
+    big = [(0, 0, list(range(0, 2 * 127, 2))), (10000, 20000, list(range(0, 2 * 101, 2)))]
+    assert raw_upload(client, big)[0] == P.Result.POOL_FULL               # 228 > 204 instants
+    # a table longer than announced (the announcement within the pool)
+    res = raw_upload(client, [(0, 0, seg), (10000, 20000, seg + [20, 30])], total=6)
+    assert res[0] == P.Result.POOL_FULL
+    assert in_use(client) == before
+    with pytest.raises(ScheduleRefused, match="more tables than the controller holds"):
+        client.upload_schedule(many)
+
+
+def test_a_commit_while_a_maneuver_runs_is_refused_and_the_staged_schedule_commits_at_standstill(vc, docs):
+    client = session(vc)
+    before = in_use(client)
+    client.arm(True)
+    client.press("fwd")
+    vc.tick(100)
+    with pytest.raises(ScheduleRefused, match="while a maneuver runs") as exc:
+        client.upload_schedule(wire_tables(docs[2][0]))
+    assert exc.value.result == P.Result.NOT_IDLE
+    assert in_use(client)[:4] == before[:4]
+    client.release()              # deferred to the fallback's minimum safe hold, then its release
+    vc.tick(25000)
+    assert client.status().state == P.State.IDLE
+    c = client.commit_schedule()                        # the staged schedule was kept
+    assert c["committed_crc"] == ref_schedule_crc(wire_tables(docs[2][0]))
+
+
+def test_a_controller_without_a_schedule_refuses_schedule_commands(plain_tree, tmp_path, docs):
+    vc = VirtualController(plain_tree, eeprom_path=tmp_path / "ee.bin")
+    try:
+        client = session(vc)
+        info = client.sched_info()
+        assert (info["max_tables"], info["pool"], info["tables"]) == (0, 0, 0)
+        s = client.status()
+        assert (s.segment, s.tables) == (P.SEGMENT_NONE, 0)
+        with pytest.raises(ScheduleRefused, match="no hoist-length schedule"):
+            client.upload_schedule(wire_tables(docs[2][0]))
+        for op in (P.Op.SCHED_TABLE, P.Op.SCHED_CHUNK, P.Op.SCHED_COMMIT, P.Op.SCHED_READ):
+            assert client.transact(op, b"\x00" * 3)[0] == P.Result.NO_SCHEDULE
+    finally:
+        vc.close()
+
+
+# ---- power loss during a schedule commit ---------------------------------------------------
+
+DRIVER = r"""
+/* Controller process: argv = EEPROM file, kill-after rows, torn bytes. Records (u16 length,
+ * u8 ticks, bytes) on stdin go into the UART, each followed by ticks + 1 tick-ISR calls and
+ * main-loop passes (main.c's sg_app_poll). Prints, after a few more passes: the active
+ * table's count and CRC, the link's flags, whether the tick interrupt started, whether the
+ * schedule is suspended, and the CRC of every table of the schedule in use. */
+#include <stdio.h>
+#include <stdlib.h>
+#include "project.h"
+#include "shaper_core.h"
+#include "shaper_schedule.h"
+#include "bench_link.h"
+
+extern sg_core_t g_core;
+extern sg_schedule_t g_schedule;
+void sg_app_init(void);
+void sg_app_poll(void);
+
+static void pass(void)
+{
+    uint8_t out[4096];
+    if (sg_host_tick_isr != 0) {
+        sg_host_tick_isr();
+    }
+    sg_app_poll();
+    while (host_uart_tx_pop(out, sizeof out) > 0u) {
+    }
+}
+
+int main(int argc, char **argv)
+{
+    static uint8_t data[65536];
+    unsigned char head[3];
+    const sg_schedule_config_t *cfg;
+    unsigned i;
+    if ((argc > 1) && (host_eeprom_set_path(argv[1]) != 0)) {
+        return 4;
+    }
+    if (argc > 3) {
+        host_eeprom_kill_after((int32_t)atol(argv[2]), (uint8_t)atoi(argv[3]));
+    }
+    sg_app_init();
+    sg_host_pins[SG_HOST_PIN_MODE] = 1u;
+    sg_host_pins[SG_HOST_PIN_SAFETY] = 1u;
+    while (fread(head, 1u, 3u, stdin) == 3u) {
+        size_t n = (size_t)head[0] | ((size_t)head[1] << 8);
+        unsigned k;
+        if (fread(data, 1u, n, stdin) != n) {
+            return 3;
+        }
+        (void)host_uart_rx_push(data, n);
+        for (k = 0u; k <= head[2]; k++) {
+            pass();
+        }
+    }
+    for (i = 0u; i < 3u; i++) {
+        pass();
+    }
+    cfg = sg_schedule_config(&g_schedule);
+    printf("%u %u %u %d %d", (unsigned)g_core.table->count, (unsigned)g_core.table->crc,
+           (unsigned)bench_link_flags(), sg_host_tick_isr != 0,
+           sg_schedule_selected(&g_schedule) == SG_SCHEDULE_SUSPENDED);
+    for (i = 0u; i <= cfg->segments; i++) {
+        printf(" %u", (unsigned)cfg->tables[i]->crc);
+    }
+    printf("\n");
+    return 0;
+}
+"""
+
+
+def build_driver(tree: Path, d: Path, sanitize: bool) -> Path | None:
+    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
+    (d / "driver.c").write_text(DRIVER)
+    sources = sorted(tree.glob("*.c")) + sorted((tree / "host").glob("*.c")) + [d / "driver.c"]
+    cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
+           f"-I{tree}", f"-I{tree / 'host'}", "-c"]
+    objs = []
+    for src in sources:
+        obj = d / (src.stem + ".o")
+        extra = ["-Dmain=sg_firmware_main"] if src.name == "main.c" else []
+        proc = subprocess.run([*cmd, *extra, str(src), "-o", str(obj)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        objs.append(obj)
+    exe = d / "controller"
+    proc = subprocess.run(["gcc", *san[:1], *map(str, objs), "-o", str(exe)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        assert sanitize, proc.stderr
+        return None
+    return exe
+
+
+@pytest.fixture(scope="module")
+def controller(tree, tmp_path_factory):
+    """The sanitized controller process where the runtime links, else the plain one (the
+    power-cut guarantee is never skipped for want of libasan)."""
+    exe = build_driver(tree, tmp_path_factory.mktemp("asan"), sanitize=True)
+    return exe or build_driver(tree, tmp_path_factory.mktemp("plain"), sanitize=False)
+
+
+def _records(items) -> bytes:
+    return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
+
+
+def schedule_stream(tables, seq0: int = 0, commit: bool = True) -> list:
+    """identify, sched_begin, per table sched_table + chunks, sched_commit: records of one
+    schedule commit (identify opens the session at seq0)."""
+    recs = [(command_frame(seq0, P.Op.IDENTIFY), 2)]
+    seq = seq0 + 1
+    recs.append((command_frame(seq & 15, P.Op.SCHED_BEGIN, P.SCHED_BEGIN_ARGS.pack(
+        len(tables), ref_schedule_crc(tables), sum(len(t) for _l, _h, t in tables))), 2))
+    seq += 1
+    for i, (lo, hi, ticks) in enumerate(tables):
+        recs.append((command_frame(seq & 15, P.Op.SCHED_TABLE,
+                                   P.SCHED_TABLE_ARGS.pack(i, len(ticks), table_crc(ticks), lo, hi)), 2))
+        seq += 1
+        for k in range(0, len(ticks), P.CHUNK_TICKS):
+            recs.append((command_frame(seq & 15, P.Op.SCHED_CHUNK, P.chunk_args(k, ticks[k:k + P.CHUNK_TICKS])), 2))
+            seq += 1
+    if commit:
+        recs.append((command_frame(seq & 15, P.Op.SCHED_COMMIT), 5))
+    return recs
+
+
+def table_stream(ticks) -> list:
+    recs = [(command_frame(0, P.Op.IDENTIFY), 2),
+            (command_frame(1, P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), table_crc(ticks))), 2)]
+    seq = 2
+    for i in range(0, len(ticks), P.CHUNK_TICKS):
+        recs.append((command_frame(seq & 15, P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS])), 2))
+        seq += 1
+    recs.append((command_frame(seq & 15, P.Op.COMMIT), 5))
+    return recs
+
+
+def run_controller(exe, eeprom, records=(), kill_after=-1, torn=0):
+    return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=_records(records),
+                          capture_output=True, timeout=120)
+
+
+def boot(exe, eeprom) -> dict:
+    proc = run_controller(exe, eeprom)
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    f = list(map(int, proc.stdout.split()))
+    return {"table": (f[0], f[1]), "flags": f[2], "started": bool(f[3]), "suspended": bool(f[4]),
+            "schedule": f[5:]}
+
+
+def big_schedule() -> list:
+    """4 tables of 41 toggles (164 instants): a 718-byte image, 46 row writes, past the 33
+    rows a table image uses (the slot's extension rows are written and cut too)."""
+    def table(step):
+        return [int(x) for x in np.cumsum([0] + [step + (i % 5) for i in range(40)])]
+    return [(0, 0, table(11)), (10000, 17000, table(5)), (17000, 23000, table(7)), (23000, 30000, table(9))]
+
+
+def image_rows(tables) -> int:
+    """Row writes of one schedule commit: the header row zeroed, every row of the image (12-byte
+    head, 12 bytes per table, the instants, the image CRC), the header row again."""
+    total = 12 + 12 * len(tables) + 4 * sum(len(t) for _l, _h, t in tables) + 2
+    return 1 + -(-total // 16)
+
+
+@pytest.mark.parametrize("history", ["a stored schedule", "a table, then a schedule", "a schedule, then a table"])
+def test_a_schedule_commit_killed_at_every_row_leaves_the_old_or_the_new_one(controller, tmp_path, docs,
+                                                                             reference_dir, history):
+    """For every row N of the commit (whole and torn), a restart finds what was stored before
+    until the commit's last row landed, and the new schedule after it; never the compiled-in
+    fallback, never 'stored table corrupt'. The cut history covers both slot directions and
+    an old image of either kind."""
+    from shapegen.firmware.table import build_table
+    from shapegen.shaping.document import load_shaper
+    t, a, m = load_shaper(reference_dir / "table_4_convolved_command.csv")
+    t4 = list(build_table(t, a, m, TICK_US).toggle_ticks)
+    mid = wire_tables(docs[2][0])
+    base = tmp_path / "base.bin"
+    steps = {"a stored schedule": [schedule_stream(mid)],
+             "a table, then a schedule": [table_stream(t4), schedule_stream(mid)],
+             "a schedule, then a table": [schedule_stream(mid), table_stream(t4)]}[history]
+    for recs in steps:
+        proc = run_controller(controller, base, recs)
+        assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-1500:]
+    old = boot(controller, base)
+    if history == "a schedule, then a table":
+        assert old["table"] == (len(t4), table_crc(t4)) and old["suspended"]
+    else:
+        assert old["schedule"] == [table_crc(x) for _l, _h, x in mid] and not old["suspended"]
+    new = big_schedule()
+    want_new = [table_crc(x) for _l, _h, x in new]
+    rows = image_rows(new)
+    assert rows == 46
+    outcomes = []
+    for n in range(rows + 1):
+        for torn in (0, 7):
+            ee = tmp_path / f"cut{n}-{torn}.bin"
+            shutil.copyfile(base, ee)
+            proc = run_controller(controller, ee, schedule_stream(new), kill_after=n, torn=torn)
+            assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
+            got = boot(controller, ee)
+            assert got["started"] and got["flags"] & P.FLAG_TABLE_STORED
+            assert not got["flags"] & (P.FLAG_STORE_CORRUPT | P.FLAG_TABLE_DEFAULT), (n, torn, got)
+            if got["schedule"] == want_new and not got["suspended"]:
+                outcomes.append("new")
+            else:
+                assert (got["schedule"], got["table"], got["suspended"]) == \
+                    (old["schedule"], old["table"], old["suspended"]), (n, torn, got)
+                outcomes.append("old")
+            assert outcomes[-1] == ("old" if n < rows else "new"), (n, torn)
+    assert outcomes.count("old") == 2 * rows and outcomes.count("new") == 2
+    ee.unlink()
+
+
+# ---- hostile schedule frames (sanitizer build when available) ------------------------------
+
+def _sched_frame(seq, op, args):
+    return P.encode_command(seq, op, args)
+
+
+frames = st.one_of(
+    st.binary(min_size=1, max_size=200),                                       # garbage
+    st.builds(_sched_frame, st.integers(0, 15),
+              st.sampled_from([P.Op.SCHED_INFO, P.Op.SCHED_BEGIN, P.Op.SCHED_TABLE, P.Op.SCHED_CHUNK,
+                               P.Op.SCHED_COMMIT, P.Op.SCHED_READ, 0x42, 0x47]),
+              st.binary(max_size=P.MAX_PAYLOAD - 1)),                          # any args
+    st.builds(lambda s, n, c, t: _sched_frame(s, P.Op.SCHED_BEGIN, P.SCHED_BEGIN_ARGS.pack(n, c, t)),
+              st.integers(0, 15), st.integers(0, 255), st.integers(0, 65535), st.integers(0, 65535)),
+    st.builds(lambda s, i, n, c, lo, hi: _sched_frame(s, P.Op.SCHED_TABLE, P.SCHED_TABLE_ARGS.pack(i, n, c, lo, hi)),
+              st.integers(0, 15), st.integers(0, 255), st.integers(0, 65535), st.integers(0, 65535),
+              st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
+    st.builds(lambda s, i, k: _sched_frame(s, P.Op.SCHED_CHUNK, struct.pack("<H", i) + bytes(4 * k)),
+              st.integers(0, 15), st.integers(0, 65535), st.integers(0, 14)),   # chunks anywhere
+    st.builds(lambda s, t, i: _sched_frame(s, P.Op.SCHED_READ, P.SCHED_READ_ARGS.pack(t, i)),
+              st.integers(0, 15), st.integers(0, 255), st.integers(0, 65535)),  # reads anywhere
+    st.builds(lambda s: _sched_frame(s, P.Op.SCHED_COMMIT, b""), st.integers(0, 15)),
+)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(items=st.lists(st.tuples(frames, st.integers(0, 10)), min_size=1, max_size=40),
+       cut=st.integers(1, 30))
+def test_hostile_schedule_frames_never_change_the_schedule_and_the_link_recovers(controller, tmp_path_factory,
+                                                                                 docs, items, cut):
+    """A valid upload cut after `cut` records, then any stream of schedule frames (random
+    arguments, sequence numbers, lengths; garbage): the process never faults (ASan/UBSan
+    abort it when built with them), the compiled-in schedule stays in use, and a complete
+    upload afterwards commits."""
+    ee = tmp_path_factory.mktemp("fz") / "ee.bin"
+    compiled = [table_crc(x) for _l, _h, x in wire_tables(docs[3][0])]
+    new = wire_tables(docs[2][0])
+    prefix = schedule_stream(new, commit=False)[:cut]
+    proc = run_controller(controller, ee, prefix + list(items))
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    assert list(map(int, proc.stdout.split()))[5:] == compiled
+    proc = run_controller(controller, ee, prefix + list(items) + schedule_stream(new, seq0=3))
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    assert list(map(int, proc.stdout.split()))[5:] == [table_crc(x) for _l, _h, x in new]
+
+
+# ---- the scheduled tree builds strictly for the target; C and Python agree ------------------
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="arm-none-eabi-gcc not installed")
+def test_the_scheduled_bench_link_builds_strictly_for_cortex_m3(tree, tmp_path):
+    from test_bench_build import FLAGS, TARGET_PROJECT_H
+    (tmp_path / "project.h").write_text(TARGET_PROJECT_H)
+    for src in ("bench_link.c", "shaper_schedule.c"):
+        proc = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-Os", *FLAGS,
+                               f"-I{tmp_path}", f"-I{tree}", "-c", str(tree / src), "-o",
+                               str(tmp_path / "x.o")], capture_output=True, text=True)
+        assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("cppcheck") is None, reason="cppcheck not installed")
+def test_the_scheduled_bench_link_is_cppcheck_clean(tree):
+    proc = subprocess.run(["cppcheck", "--quiet", "--error-exitcode=1", "--std=c99",
+                           "--enable=warning,style,performance,portability", "--inline-suppr",
+                           f"-I{tree}", f"-I{tree / 'host'}", str(tree / "bench_link.c"),
+                           str(tree / "shaper_schedule.c")], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
+
+
+def test_c_and_python_agree_on_the_schedule_layouts(tree):
+    import re
+    c = (tree / "bench_link.c").read_text()
+    h = (tree / "bench_link.h").read_text()
+    assert int(re.search(r"#define SCHED_READ_CHUNK (\d+)u", c)[1]) == P.SCHED_READ_CHUNK
+    assert int(re.search(r"#define SCHED_NO_TABLE (0x[0-9A-F]+)u", c)[1], 16) == P.SCHED_NO_TABLE
+    assert "#define BENCH_SCHED_SLOT_ROWS 64u" in h
+    assert P.schedule_crc([(0, 0, [0, 3, 5]), (1, 2, [0, 7, 9])]) == \
+        ref_schedule_crc([(0, 0, [0, 3, 5]), (1, 2, [0, 7, 9])])
+
+
+# ---- the command line, end to end over a real pty ------------------------------------------
+
+def _hand_made(doc, n_segments: int) -> dict:
+    """``doc`` re-split into n equal segments, each with the fallback's command (a valid UM
+    command that covers any segment): a schedule of n + 1 tables of the fallback's size."""
+    lo, hi = doc["envelope"]["hoisting_length_m"]
+    edges = np.linspace(lo, hi, n_segments + 1)
+    seg = {k: v for k, v in doc["fallback"].items()}
+    out = dict(doc)
+    out["segments"] = [dict(seg, hoisting_length_m=[float(edges[i]), float(edges[i + 1])])
+                       for i in range(n_segments)]
+    return out
+
+
+def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_line(tree, plain_tree, docs,
+                                                                                  tmp_path):
+    from test_bench_pty import Server, bench
+    import sys
+    doc2, path2 = docs[2]
+    path3 = docs[3][1]
+    b2 = bounds_of(wire_tables(doc2))
+    ee = tmp_path / "ee.bin"
+    argv = [sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(tree),
+            "--eeprom", str(ee), "--length"]
+    srv = Server(None, None, argv=argv + ["12"])
+    try:
+        up = bench(srv.port, "upload", str(path2))
+        assert up["schedule"] and up["verified"] and (up["tables"], up["segments"]) == (3, 2)
+        assert up["crc"] == ref_schedule_crc(wire_tables(doc2)) and up["schedule_source"] == "eeprom"
+        assert [r["hoisting_length_m"] for r in up["segment_tables"]] == \
+            [None] + [[b2[i] / 1000, b2[i + 1] / 1000] for i in range(2)]
+        st = bench(srv.port, "status")
+        assert (st["segment"], st["hoisting_length_m"]) == (segment_for_mm(b2, 12000), 12.0)
+        assert st["schedule"]["segments"] == 2 and not st["schedule"]["fallback_in_use"]
+        assert bench(srv.port, "verify", str(path2))["ok"]
+        plain = bench(srv.port, "verify")
+        assert plain["ok"] and plain["schedule"]["crc"] == up["crc"]
+        r = bench(srv.port, "verify", str(path3), check=False)
+        assert r.returncode == 2 and "is not SCHEDULE" in r.stderr and r.stderr.count("\n") == 1
+        # bad files: exit 2, one line naming the file and the segment, nothing sent
+        gap = json.loads(path2.read_text())
+        gap["segments"][1]["hoisting_length_m"][0] += 0.5
+        many = _hand_made(doc2, 16)                  # 17 tables, the controller holds 16
+        pool = _hand_made(doc2, 15)                  # 16 tables of 15 toggles: 240 > 204
+        for name, d, words in (("gap", gap, "segment 2: gap"), ("many", many, "segment 16"),
+                               ("pool", pool, "schedule memory")):
+            f = tmp_path / f"{name}.json"
+            f.write_text(json.dumps(d))
+            r = bench(srv.port, "upload", str(f), check=False)
+            assert r.returncode == 2 and str(f) in r.stderr and words in r.stderr, (name, r.stderr)
+            assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+        # the controller refuses (a maneuver runs): exit 1, one line, the old schedule stays
+        bench(srv.port, "arm")
+        bench(srv.port, "press")
+        r = bench(srv.port, "upload", str(path3), check=False)
+        assert r.returncode == 1 and "refused while a maneuver runs" in r.stderr, r.stderr
+        assert r.stderr.count("\n") == 1 and r.stdout == ""
+        bench(srv.port, "release")
+        assert bench(srv.port, "verify", str(path2))["ok"]
+    finally:
+        srv.stop()
+    srv = Server(None, None, argv=argv + ["25"])     # a restart: the stored schedule, a new length
+    try:
+        st = bench(srv.port, "status")
+        assert (st["segment"], st["hoisting_length_m"], st["table_source"]) == \
+            (segment_for_mm(b2, 25000), 25.0, "eeprom")
+    finally:
+        srv.stop()
+    srv = Server(None, None, argv=[*argv[:6], str(plain_tree), "--eeprom", str(tmp_path / "p.bin")])
+    try:
+        r = bench(srv.port, "upload", str(path2), check=False)
+        assert r.returncode == 1 and "no hoist-length schedule" in r.stderr and r.stderr.count("\n") == 1
+        st = bench(srv.port, "status")
+        assert st["segment"] is None and st["schedule"] is None
+    finally:
+        srv.stop()
