@@ -60,7 +60,7 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
         return Path(firmware)
     if not (shaper or schedule):
         raise UserError("--serve: give a SHAPER file, --firmware DIR or --schedule SCHEDULE")
-    from shapegen.firmware.table import parse_tick_us
+    from shapegen.shaping.grid import parse_tick_us
     tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
     tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
     if schedule:
