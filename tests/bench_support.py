@@ -25,12 +25,13 @@ def render(shaper_csv, out_dir, tick_us: int = 1000):
 UART_CONTROLLER_C = Path(__file__).with_name("drivers") / "uart_controller.c"
 
 
-def build_uart_controller(fw: Path, d: Path, sanitize: bool) -> Path | None:
-    """The rendered firmware ``fw`` + drivers/uart_controller.c as one executable in ``d``;
-    with ``sanitize`` under AddressSanitizer and UBSan, where any UB aborts the process
-    (-fno-sanitize-recover). None when the sanitizer runtime cannot be linked."""
+def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART_CONTROLLER_C) -> Path | None:
+    """The rendered firmware ``fw`` + ``driver`` (drivers/uart_controller.c; a scheduled tree:
+    drivers/schedule_controller.c) as one executable in ``d``; with ``sanitize`` under
+    AddressSanitizer and UBSan, where any UB aborts the process (-fno-sanitize-recover). None
+    when the sanitizer runtime cannot be linked."""
     san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
-    sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [UART_CONTROLLER_C]
+    sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [driver]
     cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
            f"-I{fw}", f"-I{fw / 'host'}", "-c"]
     objs = []

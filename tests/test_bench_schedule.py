@@ -24,7 +24,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench_support import client_for, command_frame, ideal_run_edges, render, run_edges
+from bench_support import (build_uart_controller, client_for, command_frame, ideal_run_edges, render,
+                           run_edges, uart_records)
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import ScheduleRefused
@@ -40,6 +41,7 @@ pytestmark = [pytest.mark.timeout(600),
 
 TICK_US = 1000
 MAX_AGE_TICKS = 20          # HoistEncoder(max_age_ms=20) at 1 ms
+SCHEDULE_CONTROLLER_C = Path(__file__).with_name("drivers") / "schedule_controller.c"
 
 
 # ---- fixtures ------------------------------------------------------------------------------
@@ -347,108 +349,14 @@ def test_a_controller_without_a_schedule_refuses_schedule_commands(plain_tree, t
 
 # ---- power loss during a schedule commit ---------------------------------------------------
 
-DRIVER = r"""
-/* Controller process: argv = EEPROM file, kill-after rows, torn bytes. Records (u16 length,
- * u8 ticks, bytes) on stdin go into the UART, each followed by ticks + 1 tick-ISR calls and
- * main-loop passes (main.c's sg_app_poll). Prints, after a few more passes: the active
- * table's count and CRC, the link's flags, whether the tick interrupt started, whether the
- * schedule is suspended, and the CRC of every table of the schedule in use. */
-#include <stdio.h>
-#include <stdlib.h>
-#include "project.h"
-#include "shaper_core.h"
-#include "shaper_schedule.h"
-#include "bench_link.h"
-
-extern sg_core_t g_core;
-extern sg_schedule_t g_schedule;
-void sg_app_init(void);
-void sg_app_poll(void);
-
-static void pass(void)
-{
-    uint8_t out[4096];
-    if (sg_host_tick_isr != 0) {
-        sg_host_tick_isr();
-    }
-    sg_app_poll();
-    while (host_uart_tx_pop(out, sizeof out) > 0u) {
-    }
-}
-
-int main(int argc, char **argv)
-{
-    static uint8_t data[65536];
-    unsigned char head[3];
-    const sg_schedule_config_t *cfg;
-    unsigned i;
-    if ((argc > 1) && (host_eeprom_set_path(argv[1]) != 0)) {
-        return 4;
-    }
-    if (argc > 3) {
-        host_eeprom_kill_after((int32_t)atol(argv[2]), (uint8_t)atoi(argv[3]));
-    }
-    sg_app_init();
-    sg_host_pins[SG_HOST_PIN_MODE] = 1u;
-    sg_host_pins[SG_HOST_PIN_SAFETY] = 1u;
-    while (fread(head, 1u, 3u, stdin) == 3u) {
-        size_t n = (size_t)head[0] | ((size_t)head[1] << 8);
-        unsigned k;
-        if (fread(data, 1u, n, stdin) != n) {
-            return 3;
-        }
-        (void)host_uart_rx_push(data, n);
-        for (k = 0u; k <= head[2]; k++) {
-            pass();
-        }
-    }
-    for (i = 0u; i < 3u; i++) {
-        pass();
-    }
-    cfg = sg_schedule_config(&g_schedule);
-    printf("%u %u %u %d %d", (unsigned)g_core.table->count, (unsigned)g_core.table->crc,
-           (unsigned)bench_link_flags(), sg_host_tick_isr != 0,
-           sg_schedule_selected(&g_schedule) == SG_SCHEDULE_SUSPENDED);
-    for (i = 0u; i <= cfg->segments; i++) {
-        printf(" %u", (unsigned)cfg->tables[i]->crc);
-    }
-    printf("\n");
-    return 0;
-}
-"""
-
-
-def build_driver(tree: Path, d: Path, sanitize: bool) -> Path | None:
-    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
-    (d / "driver.c").write_text(DRIVER)
-    sources = sorted(tree.glob("*.c")) + sorted((tree / "host").glob("*.c")) + [d / "driver.c"]
-    cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
-           f"-I{tree}", f"-I{tree / 'host'}", "-c"]
-    objs = []
-    for src in sources:
-        obj = d / (src.stem + ".o")
-        extra = ["-Dmain=sg_firmware_main"] if src.name == "main.c" else []
-        proc = subprocess.run([*cmd, *extra, str(src), "-o", str(obj)], capture_output=True, text=True)
-        assert proc.returncode == 0, proc.stderr
-        objs.append(obj)
-    exe = d / "controller"
-    proc = subprocess.run(["gcc", *san[:1], *map(str, objs), "-o", str(exe)], capture_output=True, text=True)
-    if proc.returncode != 0:
-        assert sanitize, proc.stderr
-        return None
-    return exe
 
 
 @pytest.fixture(scope="module")
 def controller(tree, tmp_path_factory):
     """The sanitized controller process where the runtime links, else the plain one (the
     power-cut guarantee is never skipped for want of libasan)."""
-    exe = build_driver(tree, tmp_path_factory.mktemp("asan"), sanitize=True)
-    return exe or build_driver(tree, tmp_path_factory.mktemp("plain"), sanitize=False)
-
-
-def _records(items) -> bytes:
-    return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
+    exe = build_uart_controller(tree, tmp_path_factory.mktemp("asan"), True, SCHEDULE_CONTROLLER_C)
+    return exe or build_uart_controller(tree, tmp_path_factory.mktemp("plain"), False, SCHEDULE_CONTROLLER_C)
 
 
 def schedule_stream(tables, seq0: int = 0, commit: bool = True) -> list:
@@ -483,7 +391,7 @@ def table_stream(ticks) -> list:
 
 
 def run_controller(exe, eeprom, records=(), kill_after=-1, torn=0):
-    return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=_records(records),
+    return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
                           capture_output=True, timeout=120)
 
 

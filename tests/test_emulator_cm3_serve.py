@@ -77,7 +77,10 @@ def test_a_main_loop_without_bench_link_poll_is_a_bench_timeout(fw_umei, tmp_pat
     host = Server(None, None, [sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(fw),
                                "--eeprom", str(tmp_path / "h.bin"), "--plant", "none"])
     try:
-        assert bench(host.port, "identify")["active_table"]["count"] == 5     # the host is blind
+        # the host build runs main.c's main-loop pass (sg_app_poll) too, so it sees it as well
+        r = bench(host.port, "identify", check=False)
+        assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1
+        assert re.search(r"no (answer|reply|response)|timed? ?out", r.stderr, re.I), r.stderr
     finally:
         host.stop()
     srv = arm_server(fw, tmp_path / "a.bin")
