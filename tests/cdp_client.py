@@ -13,6 +13,8 @@ import tempfile
 import time
 import urllib.request
 
+from proc_support import stop_process
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -102,11 +104,6 @@ class Browser:
             self._ws_cm.__exit__(None, None, None)
         except Exception:  # noqa: BLE001 - closing anyway
             pass
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        stop_process(self.proc)
         self._drain.wait(5)
         shutil.rmtree(self.profile, ignore_errors=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from bench_support import ideal_run_edges, render
+from proc_support import stop_process
 from shapegen.bench import protocol as P
 from shapegen.firmware.table import build_table
 from shapegen.shaping.document import load_shaper
@@ -57,13 +58,7 @@ class Server:
         raise AssertionError(f"the server never logged {text!r}: {self.log!r}")
 
     def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
         return self.proc.stderr.read()
 
 

@@ -19,6 +19,7 @@ from shapegen.firmware.render import render_tree
 
 sys.path.insert(0, str(Path(__file__).parent))
 from cdp_client import CHROMIUM, Browser  # noqa: E402
+from proc_support import stop_process  # noqa: E402
 
 pytest.importorskip("websockets")
 pytest.importorskip("pymodbus")
@@ -69,12 +70,7 @@ class Rig:
         if getattr(self, "browser", None):
             self.browser.close()
         for p in reversed(self.procs):
-            p.terminate()
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop_process(p)
 
 
 @pytest.fixture(scope="module", params=["psoc5lp", "s7-200"])
@@ -178,5 +174,4 @@ def test_hmi_over_the_bench_link_follows_a_maneuver(tmp_path):
         assert runs[0]["time_s"] == 0.0 and abs(runs[1]["time_s"] - 0.3) < 1e-9
     finally:
         for p in reversed(procs):
-            p.terminate()
-            p.wait(10)
+            stop_process(p)
