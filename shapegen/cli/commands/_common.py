@@ -71,6 +71,19 @@ def positive_float(option: str, value, allow_zero: bool = False) -> float:
     return v
 
 
+def hoist_profile_option(args, model: str, press_s):
+    """``--hoist-profile`` for ``model``: the rope length while the joystick is held
+    ``press_s()`` seconds (asked only once the model is known to hoist, so a multibody
+    model is the error named first), or None without the option."""
+    if not args.hoist_profile:
+        return None
+    if model == "multibody":
+        raise UserError("--hoist-profile: the multibody model has a constant hoisting length; "
+                        "use --model masoud or masoud-articulated")
+    from shapegen.dynamics.masoud import load_hoist_profile
+    return load_hoist_profile(args.hoist_profile, "--hoist-profile", press_s())
+
+
 def add_force_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="start a job larger than the work budget (docs/reliability.md)")

@@ -17,7 +17,7 @@ import sys
 from shapegen.errors import UserError, as_number
 from shapegen.cli.commands._common import (add_force_option, check_budget,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
-                      crane_from_args, positive_float)
+                      crane_from_args, hoist_profile_option, positive_float)
 from shapegen.cli.parameters import default
 
 TARGETS = ("psoc5lp", "s7-200")
@@ -200,16 +200,11 @@ def build(args):
     length = positive_float("--length", args.length) if args.length is not None else float(c["hoisting_length_m"])
     offset = positive_float("--offset", args.offset) if args.offset is not None else float(c["offset_m"])
     speed = positive_float("--speed", args.speed) if args.speed is not None else float(c["speed_m_s"])
-    from shapegen.dynamics.masoud import check_geometry, check_model, load_hoist_profile
+    from shapegen.dynamics.masoud import check_geometry, check_model
     model = check_model(args.model, "--model")
-    hoist = None
-    if args.hoist_profile:
-        if model == "multibody":
-            raise UserError("--hoist-profile: the multibody model has a constant hoisting length; "
-                            "use --model masoud or masoud-articulated")
-        hoist = load_hoist_profile(args.hoist_profile, "--hoist-profile", hold_s)
-        if args.length is None:
-            length = float(hoist.length_m[0])
+    hoist = hoist_profile_option(args, model, lambda: hold_s)
+    if hoist is not None and args.length is None:
+        length = float(hoist.length_m[0])
     crane = crane_from_args(args, length, offset)
     if model != "multibody":
         check_geometry(crane, [length] if hoist is None else hoist.length_m)

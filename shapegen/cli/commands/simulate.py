@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from shapegen.errors import UserError
 from shapegen.cli.commands._common import (add_force_option, add_crane_options, add_executor_option, add_standard_options, check_output_files,
-                      positive_float)
+                      hoist_profile_option, positive_float)
 from shapegen.cli.commands.sweep import grid_from_args
 
 COLUMNS = ("length_m", "offset_m", "unshaped_pp_m", "shaped_pp_m", "reduction_pct")
@@ -58,17 +58,12 @@ def _check_hold(times, amps, hold_s: float) -> None:
 
 def run(args) -> int:
     from shapegen.dynamics.envelope import rope_simulate_sweep, simulate_sweep
-    from shapegen.dynamics.masoud import check_model, load_hoist_profile
+    from shapegen.dynamics.masoud import check_model
     model = check_model(args.model, "--model")
-    hoist = None
-    if args.hoist_profile:
-        if model == "multibody":
-            raise UserError("--hoist-profile: the multibody model has a constant hoisting length; "
-                            "use --model masoud or masoud-articulated")
-        press = positive_float("--distance", args.distance) / positive_float("--speed", args.speed)
-        hoist = load_hoist_profile(args.hoist_profile, "--hoist-profile", press)
-        if args.length is None:
-            args.length = str(float(hoist.length_m[0]))
+    hoist = hoist_profile_option(args, model, lambda: positive_float("--distance", args.distance)
+                                 / positive_float("--speed", args.speed))
+    if hoist is not None and args.length is None:
+        args.length = str(float(hoist.length_m[0]))
     base, lengths, offsets = grid_from_args(args, "simulate_rows")
     distance = positive_float("--distance", args.distance)
     speed = positive_float("--speed", args.speed)
