@@ -71,25 +71,36 @@ def bench_emulate_process(table4):
 
 
 def bench_s7(table4):
+    """One S7-200 run (``emulate`` of the maneuver, no plant), native engine and interpreter."""
     from emulator.targets.psoc5lp import RenderedShaper
     from emulator.run import Setup, emulate
     from emulator.targets.s7200 import S7Target
     from shapegen.shaping.document import load_shaper
     t, a, meta = load_shaper(table4)
-    with RenderedShaper(t, a, meta, "s7-200", 1000) as rs:
-        s7 = S7Target(rs.directory)
-        for strategy, scan in (("interrupt", (1.0, 1.0)), ("scan", (8.0, 12.0))):
-            setup = Setup(hold_s=8.0, plant="none", s7_strategy=strategy, scan_ms=scan)
-            emulate(s7, setup, seed=0)
-            cpus = []
-            for i in range(3):
-                c0 = time.process_time()
-                em = emulate(s7, setup, seed=i)
-                cpus.append(time.process_time() - c0)
-            span = float(em.level_times_s[-1]) + 20.0
-            c = sorted(cpus)[1]
-            line(f"S7-200 {strategy} run, {span:.0f} s emulated (median of 3)", span / c, "x real",
-                 ">= 1000x", span / c >= 1000)
+    saved = os.environ.get("SHAPEGEN_S7_ENGINE")
+    try:
+        with RenderedShaper(t, a, meta, "s7-200", 1000) as rs:
+            s7 = S7Target(rs.directory)
+            for strategy, scan in (("interrupt", (1.0, 1.0)), ("scan", (8.0, 12.0))):
+                for engine in ("native", "compiled"):
+                    os.environ["SHAPEGEN_S7_ENGINE"] = engine
+                    setup = Setup(hold_s=8.0, plant="none", s7_strategy=strategy, scan_ms=scan)
+                    emulate(s7, setup, seed=0)
+                    cpus = []
+                    for i in range(3):
+                        c0 = time.process_time()
+                        em = emulate(s7, setup, seed=i)
+                        cpus.append(time.process_time() - c0)
+                    span = float(em.level_times_s[-1]) + 20.0
+                    c = sorted(cpus)[1]
+                    name = "native" if engine == "native" else "interpreter"
+                    line(f"S7-200 {strategy} run, {name}, {span:.0f} s emulated (median of 3)", span / c,
+                         "x real", ">= 1000x", span / c >= 1000)
+    finally:
+        if saved is None:
+            os.environ.pop("SHAPEGEN_S7_ENGINE", None)
+        else:
+            os.environ["SHAPEGEN_S7_ENGINE"] = saved
 
 
 def bench_design():

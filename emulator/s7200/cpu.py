@@ -275,14 +275,18 @@ class CPU:
         self.s = 0
         self.sync_inputs()
         key = (self.dirty, self.input_version)
-        if ev.quiet_key == key:
+        if ev.quiet_key == key and not self._inputs_change_within(self.t, ev.quiet_count):
             self.t += ev.quiet_count * self.instruction_ns
         else:
-            d0, n0 = self.dirty, self.executed
+            # A preempted OB1's own bookkeeping survives the routine: its time-dependent reads
+            # (timevar) and its instruction count (what a skipped OB1 is charged).
+            d0, n0, preempted_timevar = self.dirty, self.executed, self.timevar
             self.timevar = False
             self._exec(self.int_code[ev.int_no], preempt=False)
             ev.quiet_key = (self.dirty, self.input_version) if (self.dirty == d0 and not self.timevar) else None
             ev.quiet_count = self.executed - n0
+            self.executed = n0
+            self.timevar = preempted_timevar or self.timevar
         self.s = saved_s
         if self.ac != saved_ac:
             self.ac[:] = saved_ac
@@ -331,7 +335,8 @@ class CPU:
         first = self.scans == 1
         sm[0] = 0x01 | (0x02 if first else 0)   # SM0.0 always on, SM0.1 first scan
         key = (self.dirty, self.input_version)
-        if not first and self.ob1_quiet_key == key and not self.events_due_within(start):
+        if not first and self.ob1_quiet_key == key and not self.events_due_within(start) \
+                and not self._inputs_change_within(start, self.ob1_quiet_count):
             self.t += self.ob1_quiet_count * self.instruction_ns
         else:
             d0, n0 = self.dirty, self.executed
@@ -357,6 +362,13 @@ class CPU:
         self.t = end
         self._write_outputs()
         self.prev_scan_start = start
+
+    def _inputs_change_within(self, start: int, count: int) -> bool:
+        """With a nonzero instruction time an input may change while a block runs, where an
+        immediate read (LDI) sees it: a block is skipped only if no input event falls inside."""
+        if self.instruction_ns == 0 or self._ev_next is None:
+            return False
+        return self._ev_next <= start + count * self.instruction_ns
 
     def events_due_within(self, start: int) -> bool:
         """With a nonzero instruction time an interrupt may preempt a skipped OB1: execute it."""

@@ -69,12 +69,12 @@ def _area(c, name: str, lineno: int, offset: int, nbytes: int):
 
 def bit_accessors(c, text: str, lineno: int, immediate: bool = False):
     """(get, set) of a bit operand; ``immediate`` reaches the physical I/O point."""
-    m = _TC_RE.match(text)
-    if m and not immediate:
-        n = int(m.group(2))
+    tc = timer_counter(text)
+    if tc and not immediate:
+        n = tc[1]
         if n > 255:
-            raise err(lineno, f"{text}: no such {'timer' if m.group(1).upper() == 'T' else 'counter'}")
-        if m.group(1).upper() == "T":
+            raise err(lineno, f"{text}: no such {'timer' if tc[0] == 'T' else 'counter'}")
+        if tc[0] == "T":
             tm = c.timers[n]
             return (lambda: tm.bit(c)), None
         cnt = c.counters[n]
@@ -147,6 +147,18 @@ def ac_register(text: str):
 def address_of(text: str):
     """(area, byte offset) of an address constant ``&VB100``, or None."""
     m = _ADDR_OF_RE.match(text)
+    return (m.group(1).upper(), int(m.group(2))) if m else None
+
+
+def indirect_source(text: str):
+    """The pointer operand of an indirect address ``*AC1`` / ``*VD8`` / ``*MD4`` (its text), or None."""
+    m = _IND_RE.match(text)
+    return m.group(1) if m else None
+
+
+def timer_counter(text: str):
+    """(``"T"`` or ``"C"``, number) of a timer/counter operand ``T37`` / ``C5``, or None."""
+    m = _TC_RE.match(text)
     return (m.group(1).upper(), int(m.group(2))) if m else None
 
 
@@ -225,9 +237,9 @@ def value_accessors(c, text: str, size: str, lineno: int, write: bool = False):
                 ac[i] = new
                 c.dirty += 1
         return get_ac, set_ac
-    m = _IND_RE.match(t)
-    if m:
-        src, _ = value_accessors(c, m.group(1), "D", lineno)
+    inner = indirect_source(t)
+    if inner:
+        src, _ = value_accessors(c, inner, "D", lineno)
         n = SIZE_BYTES[size]
 
         def resolve():
@@ -246,12 +258,12 @@ def value_accessors(c, text: str, size: str, lineno: int, write: bool = False):
             mem, off = resolve()
             _mem_set(c, mem, off, size)(v)
         return get_ind, set_ind
-    m = _TC_RE.match(t)
-    if m:
-        n = int(m.group(2))
+    tc = timer_counter(t)
+    if tc:
+        n = tc[1]
         if size != "W" or n > 255:
             raise err(lineno, f"{t}: a timer/counter current value is a word (T0..T255, C0..C255)")
-        if m.group(1).upper() == "T":
+        if tc[0] == "T":
             tm = c.timers[n]
             return (lambda: tm.value(c)), (lambda v: tm.set_value(c, v))
         cnt = c.counters[n]

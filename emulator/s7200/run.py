@@ -7,6 +7,7 @@ returns the physical output edges ``[(time_s, output_name, level)]``.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,8 @@ class RunResult:
     t_end_s: float
     io_map: dict
     memory: dict = field(default_factory=dict, repr=False)   # final V memory etc.
+    engine: str = "compiled"           # what ran the listing: native, compiled or reference
+    engine_note: str = ""              # why the native engine did not, when it was asked for
 
     def output_edges(self, name: str) -> list:
         return [(t, lvl) for t, n, lvl in self.edges if n == name]
@@ -84,10 +87,13 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         preempt OB1 at instruction boundaries and outputs move by the code's run time.
     initial_inputs : dict, optional
         Input levels at power-up (default: safety closed, shaped mode, joystick neutral).
-    engine : "compiled" or "reference"
+    engine : "compiled", "reference", "native" or "auto"
         ``compiled`` runs each block as one generated function with the hot instructions
         inlined; ``reference`` calls the instruction callables one by one (slower; the two
-        are tested to agree).
+        are tested to agree). ``native`` translates the listing to C and runs it compiled
+        (:mod:`.native`, tested to agree scan by scan); ``auto`` is ``native`` where the
+        translator and a host compiler can, else ``compiled``, saying why once per listing
+        on the progress channel. ``$SHAPEGEN_S7_ENGINE`` overrides ``auto``.
 
     Returns
     -------
@@ -104,11 +110,22 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         raise UserError(f"--scan-ms: MIN {smin:g} > MAX {smax:g}")
     if not math.isfinite(float(instruction_us)) or instruction_us < 0:
         raise UserError(f"instruction_us: must be >= 0, got {instruction_us}")
-    if engine not in ("compiled", "reference"):
-        raise UserError(f"engine: {engine!r} is not 'compiled' or 'reference'")
+    engine = resolve_engine(engine)
     if not math.isfinite(float(t_end_s)) or t_end_s <= 0:
         raise UserError(f"t_end_s: must be positive, got {t_end_s}")
-    listing = parse(listing_text)
+    native_prog, note = None, ""
+    if engine in ("native", "auto"):
+        from emulator.s7200 import native
+        native_prog, note, listing = native.program(listing_text)
+        if native_prog is None:
+            if engine == "native":
+                raise UserError(f"engine native: {note}")
+            _state_fallback(listing_text, note)
+            engine = "compiled"
+        else:
+            engine = "native"
+    else:
+        listing = parse(listing_text)
     io = dict(DEFAULT_IO)
     io.update({_canon(k): v for k, v in listing.symbols.items() if _canon(k) in DEFAULT_IO})
     io.update({_canon(k): v for k, v in (io_map or {}).items()})
@@ -140,21 +157,77 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
     events.sort(key=lambda e: (e[0], e[1]))
     cpu_events = [(t, b, m, lvl) for t, _, (b, m), lvl in events]
 
-    cpu = CPU(listing, instruction_ns=int(round(instruction_us * 1000)), input_events=cpu_events,
-              watch_outputs=out_bits.values(), engine=engine)
+    instruction_ns = int(round(instruction_us * 1000))
     t_end_ns = int(round(t_end_s * 1e9))
-    rng = np.random.default_rng(seed)
-    lo_ns, hi_ns = smin * 1e6, smax * 1e6
-    while cpu.t < t_end_ns:
-        draws = np.rint(rng.uniform(lo_ns, hi_ns, 4096) if hi_ns > lo_ns else
-                        np.full(4096, lo_ns)).astype(np.int64).tolist()
-        for d in draws:
+    names = {bm: n for n, bm in out_bits.items()}
+    if native_prog is not None:
+        from emulator.s7200.native import NativeRuntimeError
+        ncpu = native_prog.start(instruction_ns, cpu_events, out_bits.values())
+        try:
+            for draws in scan_draws(seed, smin, smax):
+                ncpu.run(draws, t_end_ns)
+                if ncpu.t >= t_end_ns:
+                    break
+        except NativeRuntimeError:
+            # the interpreter reports the error (a pointer outside memory, CALL nesting) itself
+            return run_listing(listing_text, input_events, t_end_s, scan_ms, seed, io_map,
+                               instruction_us, initial_inputs, engine="compiled")
+        scans, ints, lost = ncpu.counts()
+        mem = ncpu.memory()
+        edges = [(t / 1e9, names[(b, m)], lvl) for t, b, m, lvl in ncpu.edges() if t <= t_end_ns]
+        return RunResult(edges=edges, scans=scans, interrupts=ints, interrupts_lost=lost,
+                         t_end_s=float(t_end_s), io_map=io,
+                         memory={"V": mem["V"], "M": mem["M"], "AC": ncpu.ac}, engine="native")
+    cpu = CPU(listing, instruction_ns=instruction_ns, input_events=cpu_events,
+              watch_outputs=out_bits.values(), engine=engine)
+    for draws in scan_draws(seed, smin, smax):
+        for d in draws.tolist():
             cpu.scan(d)
             if cpu.t >= t_end_ns:
                 break
-    names = {bm: n for n, bm in out_bits.items()}
+        if cpu.t >= t_end_ns:
+            break
     edges = [(t / 1e9, names[(b, m)], lvl) for t, b, m, lvl in cpu.edges if t <= t_end_ns]
     return RunResult(edges=edges, scans=cpu.scans, interrupts=cpu.interrupts_run,
                      interrupts_lost=cpu.interrupts_lost, t_end_s=float(t_end_s), io_map=io,
                      memory={"V": bytes(cpu.mem["V"]), "M": bytes(cpu.mem["M"]),
-                             "AC": list(cpu.ac)})
+                             "AC": list(cpu.ac)}, engine=engine, engine_note=note)
+
+
+ENGINES = ("compiled", "reference", "native", "auto")
+ENV_ENGINE = "SHAPEGEN_S7_ENGINE"
+
+
+def resolve_engine(engine: str) -> str:
+    """``engine`` checked; ``auto`` becomes ``$SHAPEGEN_S7_ENGINE`` when that is set."""
+    if engine not in ENGINES:
+        raise UserError(f"engine: {engine!r} is not one of {', '.join(ENGINES)}")
+    if engine == "auto":
+        env = os.environ.get(ENV_ENGINE, "").strip()
+        if env:
+            if env not in ENGINES:
+                raise UserError(f"{ENV_ENGINE}: {env!r} is not one of {', '.join(ENGINES)}")
+            return env
+    return engine
+
+
+def scan_draws(seed: int, smin_ms: float, smax_ms: float):
+    """The scan-time draws (int64 ns) in batches of 4096: one seeded sequence for every engine."""
+    rng = np.random.default_rng(seed)
+    lo_ns, hi_ns = smin_ms * 1e6, smax_ms * 1e6
+    while True:
+        yield np.rint(rng.uniform(lo_ns, hi_ns, 4096) if hi_ns > lo_ns else
+                      np.full(4096, lo_ns)).astype(np.int64)
+
+
+_STATED: set = set()
+
+
+def _state_fallback(listing_text: str, note: str) -> None:
+    """Say once per listing and process that the interpreter runs it, and why."""
+    key = hash(listing_text)
+    if key in _STATED:
+        return
+    _STATED.add(key)
+    from shapegen.progress import note as progress_note
+    progress_note(f"s7-200: the interpreter runs this listing ({note})")

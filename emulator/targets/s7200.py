@@ -3,7 +3,8 @@
 A rendered ``s7-200`` directory holds one listing per timing strategy
 (:data:`shapegen.firmware.s7200.STRATEGY_FILES`); the listing chosen by ``--s7-timing`` is read
 exactly as it is on disk and run by :func:`emulator.s7200.run_listing` — its scan cycle, timers
-and timed interrupts are the interpreter's. This module only translates: the operator script
+and timed interrupts are the interpreter's, executed natively (the listing translated to C,
+bit-identical) where the translator supports every instruction, else by the interpreter. This module only translates: the operator script
 into the interpreter's input events, its output edges back to seconds from the press.
 
 The PLC powers up at t = 0 (first scan: SM0.1, the table initialisation in SBR_0, the
@@ -90,7 +91,8 @@ class S7Target:
         result = run_listing(self.listing(strategy), events, PRE_ROLL_S + t_end_s,
                              scan_ms=scan_ms, seed=seed, io_map=self.io_map,
                              instruction_us=instruction_us,
-                             initial_inputs={name: bool(lv) for name, lv in script.initial})
+                             initial_inputs={name: bool(lv) for name, lv in script.initial},
+                             engine="auto")
         edges_in = result.edges
         per = {name: ([], []) for name in OUTPUTS}
         for t, name, level in edges_in:
