@@ -23,7 +23,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import shutil
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -408,18 +407,14 @@ def build(source: str) -> ctypes.CDLL:
     """The translated listing as a loaded library (build cache; one load per process)."""
     from shapegen.errors import UserError
     from shapegen.firmware.build import cache as buildcache
-    from shapegen.firmware.build.host import HOST_CC, STRICT_FLAGS
+    from shapegen.firmware.build.host import HOST_CC, STRICT_FLAGS, run_host_cc
     digest = hashlib.sha256(source.encode()).hexdigest()
     if digest in _LIBS:
         return _LIBS[digest]
     flags = [*STRICT_FLAGS, "-O2", "-fPIC", "-shared"]
 
     def run_cc(work: Path, out: Path) -> None:
-        try:
-            proc = subprocess.run([HOST_CC, *flags, "listing.c", "-o", str(out)], cwd=work,
-                                  capture_output=True, text=True)
-        except OSError:
-            raise UserError(f"host compiler {HOST_CC!r} not found") from None
+        proc = run_host_cc([*flags, "listing.c", "-o", str(out)], cwd=work)
         if proc.returncode != 0:
             first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip())
             raise UserError(f"the translated listing does not compile: {first.strip()}")
