@@ -504,7 +504,8 @@ def test_hostile_schedule_frames_never_change_the_schedule_and_the_link_recovers
     ee = tmp_path_factory.mktemp("fz") / "ee.bin"
     compiled = [table_crc(x) for _l, _h, x in wire_tables(docs[3][0])]
     new = wire_tables(docs[2][0])
-    prefix = schedule_stream(new, commit=False)[:cut]
+    staging = schedule_stream(new, commit=False)
+    prefix = staging[:min(cut, len(staging) - 1)]       # never the whole staging: a commit may follow
     proc = run_controller(controller, ee, prefix + list(items))
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
     assert list(map(int, proc.stdout.split()))[5:] == compiled
