@@ -26,7 +26,7 @@ import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
-from shapegen.shaping.grid import maneuver_toggles
+from shapegen.shaping.grid import maneuver_toggles, ticks_to_cover
 
 from emulator.plants import crane as plant_crane
 
@@ -155,20 +155,25 @@ def ideal_command(reference_ticks, tick_s: float, min_safe_hold_ticks: int, hold
     safe hold is deferred to it (the core's documented early-release behaviour). Unshaped
     mode: run follows the joystick.
     """
-    release_tick = int(math.ceil(hold_s / tick_s - 1e-9))
+    release_tick = _release_tick(tick_s, min_safe_hold_ticks, hold_s, shaped)
     if not shaped:
         return np.array([0.0, release_tick * tick_s]), np.array([1.0, -1.0])
     ticks = np.asarray(reference_ticks, dtype=np.int64)
     amps = np.where(np.arange(ticks.size) % 2 == 0, 1.0, -1.0)
-    release_tick = max(release_tick, int(min_safe_hold_ticks))
     t, a = maneuver_toggles(ticks.astype(float), amps, float(release_tick))
     return np.rint(t).astype(np.int64) * tick_s, a
 
 
+def _release_tick(tick_s: float, min_safe_hold_ticks: int, hold_s: float, shaped: bool) -> int:
+    """The tick the release transition starts on: the first at or after ``hold_s``, deferred
+    to the minimum safe hold in shaped mode."""
+    release_tick = ticks_to_cover(hold_s, tick_s)
+    return max(release_tick, int(min_safe_hold_ticks)) if shaped else release_tick
+
+
 def release_start_s(tick_s: float, min_safe_hold_ticks: int, hold_s: float, shaped: bool = True) -> float:
     """When the ideal release transition starts (the same rule as :func:`ideal_command`)."""
-    release_tick = int(math.ceil(hold_s / tick_s - 1e-9))
-    return (max(release_tick, int(min_safe_hold_ticks)) if shaped else release_tick) * tick_s
+    return _release_tick(tick_s, min_safe_hold_ticks, hold_s, shaped) * tick_s
 
 
 def transition_errors(errors_s, ideal_times_s, release_s: float):

@@ -18,6 +18,7 @@ from shapegen.errors import UserError
 from shapegen.firmware import modbus_map, templates_root
 from shapegen.firmware.table import ToggleTable
 from shapegen.firmware.templating import Code, c_environment
+from shapegen.shaping.grid import ticks_to_cover
 
 TARGET = "psoc5lp"
 
@@ -146,7 +147,7 @@ def dead_time_ticks(dead_time_ms: float, tick_us: int) -> int:
     The same for every target of a render (``render_tree`` passes it to the S7-200 too)."""
     if not (math.isfinite(dead_time_ms) and dead_time_ms >= 0):
         raise UserError(f"--dead-time-ms: must be a non-negative number, got {dead_time_ms!r}")
-    return int(math.ceil(dead_time_ms * 1e3 / tick_us - 1e-9))
+    return ticks_to_cover(dead_time_ms * 1e3, tick_us)
 
 
 def render_context(table: ToggleTable, opts: PsocOptions) -> dict:

@@ -33,7 +33,7 @@ from shapegen._version import __version__
 from shapegen.errors import UserError
 from shapegen.fileio import write_json_atomic, write_text_atomic
 from shapegen.crc import table_crc
-from shapegen.shaping.grid import min_safe_hold_ticks
+from shapegen.shaping.grid import min_safe_hold_ticks, ticks_to_cover
 from shapegen.firmware.templating import stl_environment
 from shapegen.firmware import modbus_map
 
@@ -164,7 +164,7 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
         dead = int(prov["dead_time_ticks"])
     else:
         # as the PSoC renderer: the dead time rounded up to whole ticks
-        dead = int(np.ceil(float(prov.get("dead_time_s", DEFAULT_DEAD_TIME_S)) * 1e6 / tick_us - 1e-9))
+        dead = ticks_to_cover(float(prov.get("dead_time_s", DEFAULT_DEAD_TIME_S)) * 1e6, tick_us)
     if not 0 <= dead <= TIMER_MAX_COUNT:
         raise UserError(f"dead time: {dead} ticks is outside 0..{TIMER_MAX_COUNT}")
     symbols = [{"name": k.upper(), "address": io[k], "comment": f"{v[1]}: {v[2]}"}

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from shapegen.errors import UserError
 from shapegen.firmware.table import ToggleTable, build_table
+from shapegen.shaping.grid import ticks_to_cover
 
 SCHEDULE_FORMAT = "shapegen.schedule/1"
 _C_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -147,7 +148,7 @@ def schedule_context(doc: dict, fallback: ToggleTable, tables: list[ToggleTable]
 
     hoist.validate()
     tick_us = fallback.tick_us
-    max_age_ticks = max(1, int(math.ceil(hoist.max_age_ms * 1e3 / tick_us - 1e-9)))
+    max_age_ticks = max(1, ticks_to_cover(hoist.max_age_ms * 1e3, tick_us))
     segments = []
     for i, (tab, seg) in enumerate(zip(tables, doc["segments"]), 1):
         ticks = list(tab.toggle_ticks)

@@ -39,7 +39,7 @@ from shapegen.errors import UserError, as_number
 from shapegen.shaping.sensitivity import residual_vibration, worst_per_band
 from shapegen.shaping.document import is_unity_magnitude
 from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, open_gaps,
-                                   quantisation_report)
+                                   quantisation_report, ticks_to_cover)
 from shapegen.threads import single_threaded
 
 # Without an explicit cap, look for designs of at most this many impulses first (the paper's
@@ -484,7 +484,7 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
     t_end = float(np.asarray(times)[-1])
     best = None
     for extra in sorted({int(round(x * t_end / tick_s)) for x in stretch}):
-        last = int(math.ceil(t_end / tick_s - 1e-9)) + extra
+        last = ticks_to_cover(t_end, tick_s) + extra
         t = np.asarray(times, float) * (last * tick_s / t_end)
         gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s),
                         None if scale is None else scale ** 2)

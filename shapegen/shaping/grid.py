@@ -75,9 +75,16 @@ def quantise_to_ticks(times_s, tick_s: float, option: str = "--tick-us") -> np.n
     return ticks
 
 
+def ticks_to_cover(duration, tick) -> int:
+    """The fewest whole ticks that last at least ``duration`` (both in one unit): a dead time,
+    a hold, a minimum interval is never shortened by the grid. A billionth of a tick of slack,
+    so a duration of exactly k ticks is k ticks in floating point too."""
+    return int(math.ceil(duration / tick - 1e-9))
+
+
 def min_gap_ticks(min_interval_s: float, tick_s: float) -> int:
     """The fewest whole ticks that keep two toggles at least ``min_interval_s`` apart (≥ 1)."""
-    return max(1, int(math.ceil(min_interval_s / tick_s - 1e-9)))
+    return max(1, ticks_to_cover(min_interval_s, tick_s))
 
 
 def open_gaps(ticks, min_gap: int) -> np.ndarray:
