@@ -38,8 +38,8 @@ from shapegen.shaping.convolution import convolve
 from shapegen.errors import UserError, as_number
 from shapegen.shaping.sensitivity import residual_vibration, worst_per_band
 from shapegen.shaping.document import is_unity_magnitude
-from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, open_gaps,
-                                   quantisation_report, ticks_to_cover)
+from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, nearest_ticks,
+                                   open_gaps, quantisation_report, ticks_to_cover)
 from shapegen.threads import single_threaded
 
 # Without an explicit cap, look for designs of at most this many impulses first (the paper's
@@ -490,7 +490,7 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
                         None if scale is None else scale ** 2)
         t = np.concatenate([[0.0], np.cumsum(gaps)])
         t *= last * tick_s / t[-1]
-        ticks = open_gaps(np.rint(t / tick_s).astype(np.int64), min_gap)
+        ticks = open_gaps(nearest_ticks(t, tick_s), min_gap)
         ticks, _ = descend_on_grid(ticks, cost, min_gap, pair_moves=True, max_sweeps=40)
         if weight is None:
             worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))

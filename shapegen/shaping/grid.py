@@ -58,13 +58,18 @@ def check_tick_s(tick_s, option: str = "--tick-us") -> float:
 
 # ----------------------------------------------------------------------------- quantising
 
+def nearest_ticks(times_s, tick_s: float) -> np.ndarray:
+    """Instants rounded to the nearest tick (int64), coincident ones left coincident."""
+    return np.rint(np.asarray(times_s, dtype=float) / tick_s).astype(np.int64)
+
+
 def quantise_to_ticks(times_s, tick_s: float, option: str = "--tick-us") -> np.ndarray:
     """Round instants to the nearest tick; two toggles on one tick is a UserError.
 
     Returns int64 ticks (first at 0).
     """
     t = np.asarray(times_s, dtype=float)
-    ticks = np.rint(t / tick_s).astype(np.int64)
+    ticks = nearest_ticks(t, tick_s)
     merged = np.nonzero(np.diff(ticks) <= 0)[0]
     if merged.size:
         i = int(merged[0])
