@@ -15,7 +15,10 @@ pytestmark = pytest.mark.skipif(not c.have_toolchain(), reason="arm-none-eabi-gc
 def test_native_counts_equal_the_python_hook(tmp_path, table4):
     times, amps = table4
     tree = tmp_path / "fw"
-    render_tree(np.asarray(times), np.asarray(amps), {}, "psoc5lp", 1000, tree)
+    # A 10 ms tick: the scenario visits every phase of the core (every code path, so every
+    # basic block the counting rule sees) in a tenth of the 1 ms ticks; the Python hook costs
+    # ~1 µs per block, and this comparison is about the rule, not the tick rate.
+    render_tree(np.asarray(times), np.asarray(amps), {}, "psoc5lp", 10000, tree)
     man = load_manifest(tree, "DIR")
     rows = c.maneuver_inputs(man["toggle_ticks"], man["min_safe_hold_ticks"], man["dead_time_ticks"])
     script = c.script_bytes(rows)

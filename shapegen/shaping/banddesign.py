@@ -90,19 +90,38 @@ def _dense_violations(times, amps, bands, zeta, vtol):
 
 # ----------------------------------------------------------------------------- local solves
 
+class _NodeV2:
+    """V² at the nodes and its gradient, remembered for the last gaps asked about: SLSQP asks
+    for a constraint's value and its Jacobian at the same point, and both come from one
+    evaluation (the numbers are the same bits as two separate calls)."""
+
+    def __init__(self, amps, w, zeta):
+        self.amps, self.w, self.zeta = amps, w, zeta
+        self._key = None
+        self._value = None
+
+    def __call__(self, gaps):
+        key = np.asarray(gaps, float).tobytes()
+        if key != self._key:
+            self._value = _v2_and_grad(gaps, self.amps, self.w, self.zeta)
+            self._key = key
+        return self._value
+
+
 def _minimax(gaps0, amps, w, zeta, d_min):
     """Minimise max V² over nodes at fixed duration (epigraph form) — spreads a seed's zeros."""
     from scipy.optimize import minimize   # scipy on first use: start-up of other commands
     n = gaps0.size
     total = float(gaps0.sum())
+    v2 = _NodeV2(amps, w, zeta)
 
     def cons(x):
-        return x[-1] - _v2_and_grad(x[:-1], amps, w, zeta)[0]
+        return x[-1] - v2(x[:-1])[0]
 
     def cons_jac(x):
-        return np.hstack([-_v2_and_grad(x[:-1], amps, w, zeta)[1], np.ones((w.size, 1))])
+        return np.hstack([-v2(x[:-1])[1], np.ones((w.size, 1))])
 
-    x0 = np.concatenate([gaps0, [float(_v2_and_grad(gaps0, amps, w, zeta)[0].max())]])
+    x0 = np.concatenate([gaps0, [float(v2(gaps0)[0].max())]])
     res = minimize(lambda x: x[-1], x0, jac=lambda x: np.concatenate([np.zeros(n), [1.0]]),
                    bounds=[(d_min, None)] * n + [(0.0, None)], method="SLSQP",
                    constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac},
@@ -116,11 +135,12 @@ def _shortest(gaps0, amps, w, zeta, d_min, vtol):
     """Minimise the duration subject to V² ≤ ((1 − margin)·Vtol)² at the nodes."""
     from scipy.optimize import minimize
     cap = (vtol * (1.0 - NODE_MARGIN)) ** 2
+    v2 = _NodeV2(amps, w, zeta)
     res = minimize(lambda g: g.sum(), gaps0, jac=lambda g: np.ones_like(g),
                    bounds=[(d_min, None)] * gaps0.size, method="SLSQP",
                    constraints=[{"type": "ineq",
-                                 "fun": lambda g: cap - _v2_and_grad(g, amps, w, zeta)[0],
-                                 "jac": lambda g: -_v2_and_grad(g, amps, w, zeta)[1]}],
+                                 "fun": lambda g: cap - v2(g)[0],
+                                 "jac": lambda g: -v2(g)[1]}],
                    options={"maxiter": 250, "ftol": 1e-12})
     return np.maximum(res.x, d_min)
 

@@ -493,9 +493,18 @@ def wrap_start_now(toggle_ticks, min_safe_hold_ticks: int) -> int:
 
 def worst_by_phase(counts: np.ndarray, labels) -> dict:
     """The worst count of every phase of the scenario (phase label -> instructions)."""
+    # The labels come in runs (one per segment of the scenario): the worst of each run, then
+    # of each label, in the order the labels first appear.
+    counts = np.asarray(counts)
+    labels = list(labels)
+    if counts.size != len(labels):
+        raise ValueError(f"{counts.size} counts for {len(labels)} labels")
+    starts = [i for i in range(len(labels)) if i == 0 or labels[i] != labels[i - 1]]
     worst: dict = {}
-    for c, lab in zip(np.asarray(counts).tolist(), labels):
-        worst[lab] = max(worst.get(lab, 0), int(c))
+    if not starts:
+        return worst
+    for lab, w in zip((labels[i] for i in starts), np.maximum.reduceat(counts, starts).tolist()):
+        worst[lab] = max(worst.get(lab, 0), int(w))
     return worst
 
 
