@@ -84,34 +84,8 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
            "pressed_hold_s": ideal["pressed_hold_s"], "criterion": crit, "hoisting": latch,
            "dominance": sched["design"].get("fallback_dominance")}
     out = parent.pending("schedule", res)
-<<<<<<< HEAD
     _report(run, s, out, sched, res, vtol, min_iv, speed)
     png = save_png(schedule_figure(segs, fb, rows), run.path("fig_schedule.png"), "--out")
-=======
-    s.paragraph(f"The crane knows its hoisting length (the hoist drive's absolute encoder), and f₁ depends "
-                f"mostly on it: one band-guaranteed command per ℓ segment only has to cover that segment's "
-                f"bands, at the same V ≤ {100 * vtol:g} % and ≥ {min_iv:g} s between toggles. The "
-                f"full-envelope command stays as the fallback for an invalid or stale hoist reading. "
-                f"Hoisting while travelling: {cfg['maneuver.max_hoist_speed_m_s']:g} m/s "
-                f"(widens each segment by {sched['design']['hoist_widening_m']:.2f} m).")
-    s.table(["segment", "ℓ (m)", "toggles", "duration (s)", "worst V low / high band (%)"],
-            [[str(i), f"{g['hoisting_length_m'][0]:.2f} – {g['hoisting_length_m'][1]:.2f}",
-              out.num("segments", i - 1, "toggles", fmt="d"),
-              out.num("segments", i - 1, "duration_s", fmt=".3f"),
-              " / ".join(f"{100 * w['worst_v']:.2f}" for w in g["worst_v_per_band"])]
-             for i, g in enumerate(segs, 1)]
-            + [["fixed", "whole envelope", str(fb["toggles"]),
-                out.num("fallback_duration_s", fmt=".3f"),
-                " / ".join(f"{100 * w['worst_v']:.2f}" for w in fb["worst_v_per_band"])]],
-            caption="Commands of the schedule", table_id="schedule")
-    s.paragraph(f"Move-time saving over the envelope: worst case {sched['saving_vs_fallback_pct']['worst']:.1f} %, "
-                f"mean over ℓ {sched['saving_vs_fallback_pct']['mean']:.1f} %. Residual sway on the nonlinear "
-                f"model (ideal actuator) over the {len(rows)} configurations: mean {mean_sched:.4f} m scheduled "
-                f"vs {mean_fixed:.4f} m fixed; "
-                + ("no configuration is worse than the fixed command by more than 10 % of its residual."
-                   if not worse else f"{len(worse)} configuration(s) worse than fixed by more than 10 %."))
-    png = save_png(schedule_figure(segs, fb, rows), run.path("fig_schedule.png"), "--out")
->>>>>>> main
     run.wrote(png)
     s.figure(png, "Hoist-length schedule: (a) each segment's command duration against the fixed command; "
                   "(b) emulated residual sway of the scheduled and the fixed controller at every "
