@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -38,6 +39,11 @@ from emulator.run import Setup, attach_plant, emulate_controller, ideal_command,
 PERCENTILES = (5, 25, 50, 75, 95)
 DEFAULT_WORKERS = 2
 _CONTROLLERS: dict = {}
+#: One controller run at a time per process: a loaded controller is shared by the chunks of a
+#: threaded executor (dask workers are threads), and both its Python state (a scheduled tree's
+#: hoist reading) and the compiled core's static state belong to one run. The plants, the
+#: expensive part, still integrate in parallel.
+_CONTROLLER_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -97,9 +103,10 @@ def _envelope_runs(controller, setup: Setup, seed: int, indices, envelope: Envel
         length, offset = envelope.draw(seed, i)
         s = replace(setup, crane=replace(setup.crane, hoisting_length_m=length, offset_m=offset))
         segment = None
-        if getattr(controller, "schedule", None) is not None:
-            segment = controller.set_hoist(length, envelope.hoist_fault)
-        em = emulate_controller(controller, s, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+        with _CONTROLLER_LOCK:
+            if getattr(controller, "schedule", None) is not None:
+                segment = controller.set_hoist(length, envelope.hoist_fault)
+            em = emulate_controller(controller, s, np.random.default_rng([seed, int(i)]), monte_carlo=True)
         attach_plant(s, [em], with_ideal=False)
         ems.append(em)
         draws.append({"length_m": length, "offset_m": offset, "segment": segment})
@@ -113,8 +120,9 @@ def run_chunk(spec: ControllerSpec, setup: Setup, seed: int, indices, ideal_resi
     if envelope is not None:
         ems, draws = _envelope_runs(controller, setup, seed, indices, envelope)
     else:
-        ems = [emulate_controller(controller, setup, np.random.default_rng([seed, int(i)]), monte_carlo=True)
-               for i in indices]
+        with _CONTROLLER_LOCK:
+            ems = [emulate_controller(controller, setup, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+                   for i in indices]
         attach_plant(setup, ems, with_ideal=False, ideal_residual=ideal_residual)
         draws = [{} for _ in indices]
     out = []

@@ -23,7 +23,7 @@ from shapegen.report.figures import save_png
 
 SCHEDULE_MAX_SEGMENTS = 4     # the full demo's hoist schedule: auto over 1 … 4 segments
 HOIST_SPEEDS_M_S = (0.0, 0.25, 0.5)   # the latched-segment study: pays rope out at these speeds
-QUICK_HOIST_SPEEDS_M_S = (0.0, 0.5)
+QUICK_HOIST_SPEEDS_M_S = (0.5,)     # its row carries the rope-held reference too
 HOIST_MODEL = "masoud-articulated"
 
 
