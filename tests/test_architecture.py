@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Higher layers may import lower ones (and their own); never the reverse.
 LAYERS = {
     "shapegen.errors": 0, "shapegen.fileio": 0, "shapegen.crc": 0, "shapegen._version": 0,
-    "shapegen.threads": 0, "shapegen.executors": 0, "shapegen.progress": 0,
+    "shapegen.threads": 0, "shapegen.executors": 0, "shapegen.progress": 0, "shapegen.cachedir": 0,
     "shapegen.dynamics": 1, "shapegen.shaping": 1, "shapegen.settings": 1,
     "shapegen.firmware": 2, "shapegen.firmware_templates": 2,
     "shapegen.bench": 2, "shapegen.report": 2, "shapegen.hmi": 2, "emulator": 2,

@@ -183,6 +183,7 @@ def test_a_missing_probe_symbol_is_a_one_line_failure_not_a_traceback(trees, cap
     # A tree whose ISR is not the function the harness times (a stale tree, or a template
     # renamed without the measurement): the build reports the missing symbol in one line.
     real = cortexm3.build_image
+    monkeypatch.setenv("SHAPEGEN_RESULT_CACHE", "0")    # measure it (a stored measurement has no image)
 
     def without_isr(*args, **kwargs):
         image = real(*args, **kwargs)

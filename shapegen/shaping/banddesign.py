@@ -371,11 +371,17 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
     return results
 
 
-@single_threaded("scipy.optimize")
+#: The modules a band design's result depends on (with numpy's and scipy's versions): the
+#: stored results of :func:`design_band_command` ``(cache=True)`` are keyed by their source.
+DESIGN_CODE = ("shapegen.shaping.banddesign", "shapegen.shaping.shapers", "shapegen.shaping.convolution",
+               "shapegen.shaping.sensitivity", "shapegen.shaping.document", "shapegen.shaping.grid",
+               "shapegen.threads", "shapegen.errors")
+
+
 def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
                         tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
                         safety_stop_s: float | None = SAFETY_STOP_S,
-                        reference: ReferenceCap | None = None):
+                        reference: ReferenceCap | None = None, cache: bool = False):
     """The shortest UM command with V ≤ Vtol in every band; returns (times_s, amplitudes, report).
 
     Parameters
@@ -397,6 +403,8 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     reference : ReferenceCap, optional
         Also keep V ≤ ratio·V_ref + floor of a reference command everywhere in the bands (the
         report's ``reference`` gives the worst V / cap per band).
+    cache : bool
+        Keep the result in the user's cache directory (below).
 
     Returns
     -------
@@ -404,7 +412,48 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
         min_interval_s, worst_v_per_band (dense grid), the seed used, the comparison with the
         convolution of per-band UM-EI shapers, the design time and (with tick_s) the
         quantisation figures.
+
+    With ``cache=True`` the result is also kept in the user's cache directory
+    (:mod:`shapegen.cachedir`), keyed by the validated inputs and the source of
+    :data:`DESIGN_CODE`: a later call with the same inputs returns the same bits without the
+    search (the report's ``design_time_s`` is then the time of the lookup). A computed result
+    is returned as it is stored (plain lists and floats in the report), so a hit and a miss give
+    the same data. ``SHAPEGEN_RESULT_CACHE=0`` turns the store off.
     """
+    bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
+                                               damping, tick_s)
+    if int(max_seeds) != max_seeds or max_seeds < 1:
+        raise UserError(f"max_seeds: need a whole number ≥ 1, got {max_seeds!r}")
+    args = (bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s, max_seeds, safety_stop_s,
+            reference)
+    if not cache:
+        return _design_band_command(*args)
+    from dataclasses import asdict
+
+    from shapegen import cachedir
+    t0 = time.monotonic()
+    inputs = {"bands_hz": [list(b) for b in bands], "vtol": v, "min_interval_s": d_min,
+              "max_impulses": max_imp, "damping": zeta,
+              "tick_s": None if tick_s is None else float(tick_s), "max_seeds": int(max_seeds),
+              "reference": None if reference is None else cachedir.plain(asdict(reference))}
+    key = cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
+    hit = cachedir.load_result(key)
+    if hit is None:
+        t, a, report = _design_band_command(*args)
+        hit = cachedir.store_result(key, {"times_s": cachedir.plain(t), "amplitudes": cachedir.plain(a),
+                                          "report": cachedir.plain(report)})
+    else:
+        hit["report"]["design_time_s"] = time.monotonic() - t0
+    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
+            hit["report"])
+
+
+@single_threaded("scipy.optimize")
+def _design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
+                         tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
+                         safety_stop_s: float | None = SAFETY_STOP_S,
+                         reference: ReferenceCap | None = None):
+    """:func:`design_band_command`, computed (no cache)."""
     bands, vtol, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
                                                   damping, tick_s)
     if int(max_seeds) != max_seeds or max_seeds < 1:

@@ -123,7 +123,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                     maneuver_time_s: float = 8.0, band_margin_pct: float = 0.0, damping: float = 0.0,
                     tick_s: float | None = None, progress: Callable[[str], None] | None = None,
                     design_fn: Callable | None = None,
-                    dominance: tuple[float, float] | None = DOMINANCE) -> dict:
+                    dominance: tuple[float, float] | None = DOMINANCE, cache: bool = False) -> dict:
     """A hoist-length schedule of band-guaranteed UM commands, with the full-envelope fallback.
 
     Parameters
@@ -157,14 +157,20 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
         Each segment's command also keeps V(f) ≤ ratio·V_fallback(f) + floor everywhere in its
         bands (:class:`~shapegen.shaping.banddesign.ReferenceCap`): the scheduled command never
         leaves more residual than the fixed one would at the same configuration. None: Vtol only.
+    cache : bool
+        Keep every segment's design in the user's cache directory (``design_band_command``'s
+        ``cache``; ignored with a ``design_fn``): the same schedule is then looked up, not searched.
 
     Returns
     -------
     dict
         The ``shapegen.schedule/1`` document (without the file-level provenance).
     """
-    from shapegen.shaping.banddesign import design_band_command
-    design_fn = design_fn or design_band_command
+    if design_fn is None:
+        import functools
+
+        from shapegen.shaping.banddesign import design_band_command
+        design_fn = functools.partial(design_band_command, cache=cache)
     lo_env, hi_env = float(length_range_m[0]), float(length_range_m[1])
     if not (0 < lo_env < hi_env and math.isfinite(hi_env)):
         raise UserError(f"hoisting_length_m: need 0 < min < max, got {list(length_range_m)}")

@@ -132,7 +132,7 @@ def _band_mode(args, damping, vtol):
         max_imp = int(v)
     tick_s = _tick(args)
     t, a, report = design_band_command(bands, vtol, min_iv, max_impulses=max_imp, damping=damping,
-                                       tick_s=tick_s)
+                                       tick_s=tick_s, cache=True)
     extra = {"design": {"mode": "band", "bands_hz": [list(b) for b in bands], "vtol": vtol,
                         "min_interval_s": min_iv, "max_impulses": max_imp, "damping": damping},
              # design_time_s is a timing, not a result: the document stays reproducible
@@ -195,7 +195,7 @@ def _schedule_mode(args, damping, vtol) -> int:
                           max_hoist_speed_m_s=cfg["maneuver.max_hoist_speed_m_s"],
                           maneuver_time_s=cfg["maneuver.distance_m"] / cfg["maneuver.trolley_speed_m_s"],
                           band_margin_pct=cfg["shaper.band_margin_pct"], damping=damping,
-                          tick_s=_tick(args), progress=progress)
+                          tick_s=_tick(args), progress=progress, cache=True)
     doc["provenance"] = {"config": str(cfg.path) if cfg.path else "built-in default crane"}
     if args.out:
         from shapegen.fileio import write_json_atomic

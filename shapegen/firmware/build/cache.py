@@ -35,7 +35,6 @@ import hashlib
 import json
 import os
 import shutil
-import stat
 import subprocess
 import tempfile
 import time
@@ -43,62 +42,14 @@ from pathlib import Path, PurePosixPath
 from typing import Callable, Mapping, Sequence
 
 from shapegen.errors import UserError
+# The directory and its checks are shared with the result store (layer 0).
+from shapegen.cachedir import CacheError, ENV_DIR, _refuse, cache_root, default_root, private_dir  # noqa: F401
 
-ENV_DIR = "SHAPEGEN_CACHE_DIR"
 ENV_MAX_MB = "SHAPEGEN_CACHE_MAX_MB"
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
 #: Bump when the layout or the key's composition changes: old entries become misses.
 SCHEMA = 1
 _STALE_TMP_S = 3600.0
-
-
-class CacheError(UserError):
-    """The cache directory is not private to this user; nothing was loaded from it."""
-
-
-def default_root() -> Path:
-    """The cache root by the environment (not created, not checked)."""
-    explicit = os.environ.get(ENV_DIR)
-    if explicit:
-        return Path(explicit).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    # XDG: a relative XDG_CACHE_HOME is invalid and must be ignored
-    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
-    return base / "shapegen"
-
-
-def _refuse(path: Path, why: str):
-    raise CacheError(f"build cache: {path} {why}; refusing to use it (remove it or set "
-                     f"{ENV_DIR} to a directory only you can write)")
-
-
-def private_dir(path: Path | str) -> Path:
-    """``path`` as a directory private to this user: created 0700 if missing, else checked
-    (a directory, not a symlink, owned by this user, no group/other bits). Raises
-    :class:`CacheError` otherwise."""
-    path = Path(path)
-    try:
-        os.makedirs(path, mode=0o700, exist_ok=True)
-        st = os.lstat(path)
-    except OSError as exc:
-        _refuse(path, f"cannot be created ({exc.strerror or exc.__class__.__name__})")
-    if stat.S_ISLNK(st.st_mode):
-        _refuse(path, "is a symbolic link")
-    if not stat.S_ISDIR(st.st_mode):
-        _refuse(path, "is not a directory")
-    if st.st_uid != os.geteuid():
-        _refuse(path, f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})")
-    if st.st_mode & 0o077:
-        _refuse(path, f"has mode {stat.S_IMODE(st.st_mode):04o}, not 0700")
-    parent = os.stat(path.parent)
-    if parent.st_mode & stat.S_IWOTH and not parent.st_mode & stat.S_ISVTX:
-        _refuse(path, f"is in {path.parent}, which anyone may write (others could swap it)")
-    return path
-
-
-def cache_root(root: Path | str | None = None) -> Path:
-    """The checked cache root (``root`` overrides the environment, e.g. a test's tmp dir)."""
-    return private_dir(Path(root) if root is not None else default_root())
 
 
 def _sha256(data: bytes) -> str:

@@ -23,6 +23,7 @@ the image layout; each part is small, the file is the one place that knows the m
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import re
 import shutil
@@ -646,7 +647,13 @@ def measure(tree: Path, manifest: dict, work: Path | None = None) -> dict:
     own = work is None
     work = Path(work or tempfile.mkdtemp(prefix="shapegen-cm3-"))
     try:
-        return _measure(tree, manifest, work)
+        key = _measurement_key(tree, manifest)
+        stored = _load_measurement(key, manifest)
+        if stored is not None:
+            return stored
+        m = _measure(tree, manifest, work)
+        _store_measurement(key, m, work)
+        return m
     except (RuntimeError, UcError) as exc:
         # A harness that does not return, outputs that disagree, or a fault in the emulated
         # code: the tree does not behave as measured, reported as one line, not a traceback.
@@ -734,3 +741,99 @@ def _measure(tree: Path, manifest: dict, work: Path) -> dict:
         "worst_by_phase": worst_by_phase(both["handler"], labels),
         "commit": commit,
     }
+
+
+# ----------------------------------------------------------------------------- stored measurements
+# A measurement is a function of the images' sources (the tree's C and the stand-in), the
+# flags, the cross compiler, the scenario (the manifest's numbers below), the harness code
+# and unicorn: the same tree measured again (the demo's next run, a test session's second
+# build of one tree) is read from the build cache instead of executing ~10⁷ instructions.
+_MEASURED_MANIFEST_KEYS = ("toggle_ticks", "dead_time_ticks", "min_safe_hold_ticks", "schedule", "psoc5lp")
+_MEASUREMENT_CODE = ("cortexm3.py", "cm3_count.c", "cm3_thumb.h")
+_RECOMPUTED = ("labels", "inputs", "fir_inputs")      # functions of the manifest: not stored
+
+
+def _measurement_key(tree: Path, manifest: dict) -> str | None:
+    from shapegen import cachedir
+    from shapegen.bench import protocol
+    from shapegen.firmware.build import cache as buildcache
+    if not cachedir.results_enabled():
+        return None
+    import unicorn
+    inputs = support_files(tree, manifest)
+    for p in sorted(Path(tree).glob("*.[ch]")):
+        inputs[f"tree/{p.name}"] = p.read_bytes()
+    here = Path(__file__).parent
+    for name in _MEASUREMENT_CODE:
+        inputs[f"code/{name}"] = (here / name).read_bytes()
+    inputs["code/protocol.py"] = Path(protocol.__file__).read_bytes()
+    scenario = {k: manifest.get(k) for k in _MEASURED_MANIFEST_KEYS}
+    inputs["scenario.json"] = json.dumps(scenario, sort_keys=True).encode()
+    flags = [*TARGET_FLAGS, *LINK_FLAGS, f"unicorn {unicorn.__version__}", f"numpy {np.__version__}"]
+    return buildcache.cache_key("cm3-measurement", inputs, flags, tools=[ARM_CC])
+
+
+def _tagged(x):
+    """JSON that keeps what plain JSON would lose: dict keys that are ints, tuples."""
+    if isinstance(x, dict):
+        return {"__items": [[_tagged(k), _tagged(v)] for k, v in x.items()]}
+    if isinstance(x, (list, tuple)):
+        return [_tagged(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _untagged(x):
+    if isinstance(x, dict):
+        return {_untagged(k): _untagged(v) for k, v in x["__items"]}
+    if isinstance(x, list):
+        return [_untagged(v) for v in x]
+    return x
+
+
+def _store_measurement(key: str | None, m: dict, work: Path) -> None:
+    if key is None:
+        return
+    from shapegen.firmware.build import cache as buildcache
+    arrays, scalars = {}, {}
+    for k, v in m.items():
+        if k in _RECOMPUTED:
+            continue
+        if isinstance(v, np.ndarray):
+            arrays[f"a.{k}"] = v
+        elif k == "counts":
+            arrays.update({f"c.{name}": a for name, a in v.items()})
+        else:
+            scalars[k] = v
+    doc = {"scalars": _tagged(scalars), "order": list(m), "counts": list(m.get("counts", {}))}
+    arrays["scalars"] = np.frombuffer(json.dumps(doc).encode(), dtype=np.uint8)
+    path = work / "measurement.npz"
+    np.savez(path, **arrays)
+    buildcache.store(key, path, ".npz", meta={"kind": "cm3-measurement"})
+
+
+def _load_measurement(key: str | None, manifest: dict) -> dict | None:
+    if key is None:
+        return None
+    from shapegen.firmware.build import cache as buildcache
+    path = buildcache.lookup(key)
+    if path is None:
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            doc = json.loads(bytes(z["scalars"]).decode())
+            m = _untagged(doc["scalars"])
+            m["counts"] = {name: z[f"c.{name}"] for name in doc["counts"]}
+            m.update({name[2:]: z[name] for name in z.files if name.startswith("a.")})
+            order = doc["order"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None                    # verified by its hash, yet unreadable: measure afresh
+    ticks = manifest["toggle_ticks"]
+    hold_min = int(manifest["min_safe_hold_ticks"])
+    m["inputs"], m["labels"] = maneuver_inputs(ticks, hold_min, int(manifest.get("dead_time_ticks", 0)),
+                                               with_labels=True)
+    m["fir_inputs"] = fir_inputs(ticks, hold_min)
+    if set(order) != set(m):
+        return None
+    return {k: m[k] for k in order}

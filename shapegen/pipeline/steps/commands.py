@@ -153,7 +153,8 @@ def configured_command(run: Run, paper, convolve):
         design_band_command = need("shapegen.shaping.banddesign", "design_band_command")
         t, a, rep = design_band_command(
             run.bands_hz, vtol, cfg["shaper.min_interval_s"],
-            max_impulses=cfg["shaper.max_impulses"] or None, damping=zeta, tick_s=run.tick_s)
+            max_impulses=cfg["shaper.max_impulses"] or None, damping=zeta, tick_s=run.tick_s,
+            cache=True)
         return t, a, "band-guaranteed (shapegen)", rep
     if kind == "convolved":
         return paper[0], paper[1], "convolved UM-EI (as configured)", {}

@@ -26,7 +26,8 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
                             vtol, min_iv, segments=segments, max_segments=max_seg,
                             max_hoist_speed_m_s=cfg["maneuver.max_hoist_speed_m_s"],
                             maneuver_time_s=dist / speed, band_margin_pct=cfg["shaper.band_margin_pct"],
-                            tick_s=run.tick_s)   # on the controller's grid, as it will run
+                            tick_s=run.tick_s,   # on the controller's grid, as it will run
+                            cache=True)          # a rerun with the same envelope looks it up
     save = run.path("schedule.json")
     write_json_atomic(save, jsonable(sched))
     run.wrote(save)
