@@ -182,10 +182,10 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     if not (0 < lo_env < hi_env and math.isfinite(hi_env)):
         raise UserError(f"hoisting_length_m: need 0 < min < max, got {list(length_range_m)}")
     say = progress or (lambda _msg: None)
-    cache: dict = {}
+    designed: dict = {}      # this call's designs by bands (the fallback is asked for twice)
     fallback_bands = segment_bands_hz(base, (lo_env, hi_env), offset_range_m, band_margin_pct)
     say("fallback: the full envelope")
-    fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, cache)
+    fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, designed)
     fallback = _segment_entry(lo_env, hi_env, (lo_env, hi_env), fallback_bands, fb, vtol)
     fb_times, fb_amps = tuple(float(x) for x in fb[0]), tuple(float(x) for x in fb[1])
     # ℓ can move by this much while one latched command runs (press → end of the release transition)
@@ -206,7 +206,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                 # f₂ keeps the plain Vtol.
                 reference = ReferenceCap(fb_times, fb_amps, float(dominance[0]), float(dominance[1]),
                                          within_hz=(tuple(bands[0]),))
-            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, cache, reference)
+            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, designed, reference)
             out.append(_segment_entry(lo, hi, design_range, bands, res, vtol))
         return out
 
