@@ -104,3 +104,38 @@ def test_view_cells_point_at_the_values_they_show():
     assert escape("a/b~c") == "a~1b~0c"
     sub = View({"rows": [{"x": 1}]}, "/steps/maneuvers/hoisting")
     assert sub.at("rows", 0).num("x").pointer == "/steps/maneuvers/hoisting/rows/0/x"
+
+
+def test_a_failing_step_is_kept_to_itself_and_the_next_steps_see_it(tmp_path, monkeypatch):
+    """The sequencer: a step that raises is "failed" with its traceback in logs/, a step that
+    cannot run is "unavailable" with its reason, the others run and keep their numbers."""
+    from shapegen.pipeline import demo
+    from shapegen.pipeline.context import StepUnavailable
+    from shapegen.settings.config import default_config
+
+    def first(run, section, out):
+        out["value"] = np.float64(1.5)
+        section.table(["v"], [[out.num("value")]])
+
+    def broken(run, section, out):
+        out["partial"] = 1.0
+        raise RuntimeError("a bug")
+
+    def dependent(run, section, out):
+        if run.results.status("broken") != "ok":
+            raise StepUnavailable("no input (step 2 did not run)")
+
+    monkeypatch.setattr(demo, "STEPS", (("first", "First", first), ("broken", "Broken", broken),
+                                        ("dependent", "Dependent", dependent)))
+    messages = []
+    doc = demo.run_steps(default_config(), tmp_path, progress=messages.append)
+    steps = json.loads((tmp_path / "results.json").read_text())["steps"]
+    assert steps["first"] == {"status": "ok", "value": 1.5}
+    assert steps["broken"]["status"] == "failed" and "partial" not in steps["broken"]
+    assert "RuntimeError: a bug" in steps["broken"]["reason"]
+    assert "a bug" in (tmp_path / "logs" / "step2_broken.txt").read_text()
+    assert steps["dependent"] == {"status": "unavailable", "reason": "no input (step 2 did not run)"}
+    assert set(doc["timing_s"]) == {"first", "broken", "dependent"}
+    html = (tmp_path / "report.html").read_text()
+    assert 'data-json="/steps/first/value"' in html and "it failed — RuntimeError: a bug" in html
+    assert any("Broken: failed" in m for m in messages)
