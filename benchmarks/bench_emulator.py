@@ -1,7 +1,7 @@
 """Emulator benchmarks (figures for docs/emulator.md).
 
 1. One full emulated maneuver: Table 4 held 8 s, 1 ms ticks, the generated PSoC core (and the
-   S7-200 listing on the interpreter), run/direction relays with delays, spread and bounce, the
+   S7-200 listing on the native engine), run/direction relays with delays, spread and bounce, the
    speed drive, the nonlinear crane payload, and the ideal-actuator reference — ≈ 36 s of
    maneuver. Target: ≥ 200× real time.
 2. A 1000-run Monte Carlo over the disturbance distributions on 2 worker processes.
@@ -69,9 +69,9 @@ def main() -> None:
         s7 = S7Target(rs.directory)
         print("== one full emulated maneuver (Table 4, hold 8 s, 1 ms ticks, relays, drive, crane) ==")
         bench_single(psoc, realistic_setup(), "psoc5lp (generated C core)")
-        bench_single(s7, realistic_setup(s7_strategy="interrupt"), "s7-200 interrupt (STL interpreter)",
+        bench_single(s7, realistic_setup(s7_strategy="interrupt"), "s7-200 interrupt (STL, native engine)",
                      repeats=3)
-        bench_single(s7, realistic_setup(s7_strategy="scan"), "s7-200 scan (STL interpreter)", repeats=3)
+        bench_single(s7, realistic_setup(s7_strategy="scan"), "s7-200 scan (STL, native engine)", repeats=3)
 
         print("== Monte Carlo, 1000 runs, ProcessPoolExecutor(2) ==")
         spec = ControllerSpec("psoc5lp", str(rp.directory))

@@ -220,6 +220,23 @@ def scan_draws(seed: int, smin_ms: float, smax_ms: float):
                       np.full(4096, lo_ns)).astype(np.int64)
 
 
+def prepare(listing_text: str, engine: str = "auto") -> str:
+    """Translate and build the native engine for ``listing_text`` now (in this process: pool
+    workers then load it from the build cache); returns the engine runs will use. A fallback
+    to the interpreter is stated here, where the progress channel reaches the user."""
+    engine = resolve_engine(engine)
+    if engine not in ("native", "auto"):
+        return engine
+    from emulator.s7200 import native
+    prog, note, _ = native.program(listing_text)
+    if prog is not None:
+        return "native"
+    if engine == "native":
+        raise UserError(f"engine native: {note}")
+    _state_fallback(listing_text, note)
+    return "compiled"
+
+
 _STATED: set = set()
 
 

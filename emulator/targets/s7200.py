@@ -69,7 +69,8 @@ class S7Target:
 
     def check(self, strategy: str) -> None:
         """Parse and compile the listing now, so that a syntax error or an unsupported
-        instruction is reported (with its line number) before any work."""
+        instruction is reported (with its line number) before any work; then build its
+        native engine, or say why the interpreter runs it."""
         from emulator.s7200.cpu import CPU
         from emulator.s7200.parser import parse
         path = self.directory / STRATEGY_FILES[strategy]
@@ -83,6 +84,8 @@ class S7Target:
             for prefix in (f"{path}: ", "listing: "):
                 msg = msg[len(prefix):] if msg.startswith(prefix) else msg
             raise UserError(f"--firmware: {path}: {msg}") from None
+        from emulator.s7200.run import prepare
+        prepare(text)
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
