@@ -7,7 +7,9 @@
 - :mod:`.timers` — TON/TONR/TOF with the three update rules by resolution (1/10/100 ms);
 - :mod:`.instructions` — one small function per instruction, compiled to Python callables;
 - :mod:`.cpu` — the scan cycle, timed interrupts preempting at instruction boundaries;
-- :mod:`.run` — :func:`run_listing`, the API the emulator uses.
+- :mod:`.run` — :func:`run_listing`, the API the emulator uses;
+- :mod:`.native` — the parsed listing translated to C (``native_runtime.h``: the CPU model above
+  in C), built through the build cache and run natively, bit-identical to the interpreter.
 """
 
 from emulator.s7200.run import RunResult, run_listing  # noqa: F401

@@ -58,6 +58,13 @@ def _lit(v: int) -> str:
     return f"({int(v)}LL)"
 
 
+def _mem(area: str, line: int) -> str:
+    """The C array of a memory area (an area added to the interpreter later is not translated)."""
+    if area not in _AREA_C:
+        raise Unsupported(f"line {line}: memory area {area}")
+    return _AREA_C[area]
+
+
 def _read(text: str, size: str, line: int) -> str:
     """C expression (int64_t) of a readable byte/word/double-word operand."""
     const = parse_constant(text, size, line)
@@ -80,7 +87,7 @@ def _read(text: str, size: str, line: int) -> str:
     sized = sized_address(text)
     if sized is not None:
         area, _, a = sized
-        return f"s7_r{size.lower()}({_AREA_C[area]}, {a})"
+        return f"s7_r{size.lower()}({_mem(area, line)}, {a})"
     raise Unsupported(f"line {line}: operand {text!r}")
 
 
@@ -98,7 +105,7 @@ def _write(text: str, size: str, line: int, expr: str) -> str:
     sized = sized_address(text)
     if sized is not None:
         area, _, a = sized
-        return f"s7_w{size.lower()}({_AREA_C[area]}, {a}, {expr});"
+        return f"s7_w{size.lower()}({_mem(area, line)}, {a}, {expr});"
     raise Unsupported(f"line {line}: operand {text!r} as an output")
 
 
@@ -114,7 +121,7 @@ def _bit_read(text: str, line: int, immediate: bool = False) -> str:
         return f"(s7_sync_inputs(c), (c->PI[{byte}] >> {bit}) & 1)"
     if area == "SM" and byte == 0 and bit in (4, 5):
         return f"s7_clock(c, {60_000_000_000 if bit == 4 else 1_000_000_000}LL)"
-    return f"(({_AREA_C[area]}[{byte}] >> {bit}) & 1)"
+    return f"(({_mem(area, line)}[{byte}] >> {bit}) & 1)"
 
 
 def _bit_target(text: str, line: int):
@@ -122,7 +129,7 @@ def _bit_target(text: str, line: int):
     if decoded is None:
         raise Unsupported(f"line {line}: bit output {text!r}")
     area, byte, bit = decoded
-    return _AREA_C[area], byte, 1 << bit
+    return _mem(area, line), byte, 1 << bit
 
 
 # ---- statements -------------------------------------------------------------------------------
@@ -236,7 +243,7 @@ class _Block:
         q = (f" s7_write_q_immediate(c, i_ >> 3, 1 << (i_ & 7), {value});"
              if mn in ("SI", "RI") else "")
         return [f"if (c->s & 1u) {{ int i_; for (i_ = {first}; i_ < {first + n}; i_++) {{ "
-                f"s7_bit({_AREA_C[area]}, i_ >> 3, 1 << (i_ & 7), {value});{q} }} }}"]
+                f"s7_bit({_mem(area, line)}, i_ >> 3, 1 << (i_ & 7), {value});{q} }} }}"]
 
     def compare(self, mn, ops, line):
         for kind in ("LD", "A", "O"):
@@ -460,6 +467,8 @@ def program(listing_text: str):
         source = translate(listing)
     except Unsupported as exc:
         result = (None, f"the translator does not support {exc}", listing)
+    except Exception as exc:         # noqa: BLE001 - a translator bug must not cost the run
+        result = (None, f"the translator failed ({type(exc).__name__}: {exc})", listing)
     else:
         if shutil.which(_host_cc()) is None:
             result = (None, f"no host compiler ({_host_cc()})", listing)
