@@ -11,6 +11,7 @@ import numpy as np
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import BenchClient
+from shapegen.crc import table_crc
 from shapegen.firmware.render import render_tree
 from shapegen.shaping.document import load_shaper
 from shapegen.shaping.grid import maneuver_toggles
@@ -52,6 +53,26 @@ def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART
 def uart_records(items) -> bytes:
     """uart_controller.c's stdin: (bytes, ticks) pairs as (u16 length, u8 ticks, bytes)."""
     return b"".join(struct.pack("<HB", len(d), t) + d for d, t in items)
+
+
+def run_uart_controller(exe, eeprom, records=(), kill_after=-1, torn=0, timeout_s=120):
+    """One run of a driver of build_uart_controller on the EEPROM file ``eeprom``, the power
+    cut after ``kill_after`` row writes (``torn`` bytes of that row written)."""
+    return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
+                          capture_output=True, timeout=timeout_s)
+
+
+def table_upload_records(ticks) -> list:
+    """identify, upload_begin, the chunks, commit: the records of one table commit (a fresh
+    process each time, so the session starts at seq 0)."""
+    recs = [(command_frame(0, P.Op.IDENTIFY), 2),
+            (command_frame(1, P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), table_crc(ticks))), 2)]
+    seq = 2
+    for i in range(0, len(ticks), P.CHUNK_TICKS):
+        recs.append((command_frame(seq & 15, P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS])), 2))
+        seq += 1
+    recs.append((command_frame(seq & 15, P.Op.COMMIT), 5))
+    return recs
 
 
 class BufferedPort:

@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench_support import (build_uart_controller, client_for, command_frame, ideal_run_edges, render,
-                           run_edges, uart_records)
+                           run_edges, run_uart_controller, table_upload_records)
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import ScheduleRefused
@@ -379,24 +379,8 @@ def schedule_stream(tables, seq0: int = 0, commit: bool = True) -> list:
     return recs
 
 
-def table_stream(ticks) -> list:
-    recs = [(command_frame(0, P.Op.IDENTIFY), 2),
-            (command_frame(1, P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), table_crc(ticks))), 2)]
-    seq = 2
-    for i in range(0, len(ticks), P.CHUNK_TICKS):
-        recs.append((command_frame(seq & 15, P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS])), 2))
-        seq += 1
-    recs.append((command_frame(seq & 15, P.Op.COMMIT), 5))
-    return recs
-
-
-def run_controller(exe, eeprom, records=(), kill_after=-1, torn=0):
-    return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
-                          capture_output=True, timeout=120)
-
-
 def boot(exe, eeprom) -> dict:
-    proc = run_controller(exe, eeprom)
+    proc = run_uart_controller(exe, eeprom)
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
     f = list(map(int, proc.stdout.split()))
     return {"table": (f[0], f[1]), "flags": f[2], "started": bool(f[3]), "suspended": bool(f[4]),
@@ -432,10 +416,10 @@ def test_a_schedule_commit_killed_at_every_row_leaves_the_old_or_the_new_one(con
     mid = wire_tables(docs[2][0])
     base = tmp_path / "base.bin"
     steps = {"a stored schedule": [schedule_stream(mid)],
-             "a table, then a schedule": [table_stream(t4), schedule_stream(mid)],
-             "a schedule, then a table": [schedule_stream(mid), table_stream(t4)]}[history]
+             "a table, then a schedule": [table_upload_records(t4), schedule_stream(mid)],
+             "a schedule, then a table": [schedule_stream(mid), table_upload_records(t4)]}[history]
     for recs in steps:
-        proc = run_controller(controller, base, recs)
+        proc = run_uart_controller(controller, base, recs)
         assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-1500:]
     old = boot(controller, base)
     if history == "a schedule, then a table":
@@ -451,7 +435,7 @@ def test_a_schedule_commit_killed_at_every_row_leaves_the_old_or_the_new_one(con
         for torn in (0, 7):
             ee = tmp_path / f"cut{n}-{torn}.bin"
             shutil.copyfile(base, ee)
-            proc = run_controller(controller, ee, schedule_stream(new), kill_after=n, torn=torn)
+            proc = run_uart_controller(controller, ee, schedule_stream(new), kill_after=n, torn=torn)
             assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
             got = boot(controller, ee)
             assert got["started"] and got["flags"] & P.FLAG_TABLE_STORED
@@ -505,10 +489,10 @@ def test_hostile_schedule_frames_never_change_the_schedule_and_the_link_recovers
     compiled = [table_crc(x) for _l, _h, x in wire_tables(docs[3][0])]
     new = wire_tables(docs[2][0])
     prefix = schedule_stream(new, commit=False)[:cut]
-    proc = run_controller(controller, ee, prefix + list(items))
+    proc = run_uart_controller(controller, ee, prefix + list(items))
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
     assert list(map(int, proc.stdout.split()))[5:] == compiled
-    proc = run_controller(controller, ee, prefix + list(items) + schedule_stream(new, seq0=3))
+    proc = run_uart_controller(controller, ee, prefix + list(items) + schedule_stream(new, seq0=3))
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
     assert list(map(int, proc.stdout.split()))[5:] == [table_crc(x) for _l, _h, x in new]
 

@@ -26,7 +26,7 @@ import eeprom_support as E
 import numpy as np
 import pytest
 from bench_support import (BufferedPort, build_uart_controller, client_for, command_frame, read_frames,
-                           render, uart_records)
+                           render, run_uart_controller, table_upload_records)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -93,27 +93,8 @@ def controller(request, fw, tmp_path_factory):
         return build_uart_controller(fw, tmp_path_factory.mktemp("plain"), sanitize=False)
 
 
-def _upload_stream(ticks):
-    """identify, upload_begin, the chunks, commit: the records of one commit (a fresh
-    process each time, so the session starts at seq 0)."""
-    recs = [(command_frame(0, P.Op.IDENTIFY), 2),
-            (command_frame(1, P.Op.UPLOAD_BEGIN, P.UPLOAD_BEGIN_ARGS.pack(len(ticks), table_crc(ticks))), 2)]
-    seq = 2
-    for i in range(0, len(ticks), P.CHUNK_TICKS):
-        recs.append((command_frame(seq & 15, P.Op.UPLOAD_CHUNK, P.chunk_args(i, ticks[i:i + P.CHUNK_TICKS])), 2))
-        seq += 1
-    recs.append((command_frame(seq & 15, P.Op.COMMIT), 5))
-    return recs
-
-
-def _run(exe, eeprom, records=(), kill_after=-1, torn=0):
-    proc = subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
-                          capture_output=True, timeout=60)
-    return proc
-
-
 def _boot(exe, eeprom):
-    proc = _run(exe, eeprom)
+    proc = run_uart_controller(exe, eeprom)
     assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
     count, crc, _, flags, started = map(int, proc.stdout.split())
     return count, crc, flags, started
@@ -132,7 +113,7 @@ def test_commit_killed_at_every_row_leaves_the_old_or_the_new_table(controller, 
     old = umei
     prior = [t4[:5], old] if history == "slots alternated twice" else [old]
     for tbl in prior:                          # the stored history before the cut commit
-        proc = _run(controller, base, _upload_stream(tbl))
+        proc = run_uart_controller(controller, base, table_upload_records(tbl))
         assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-1500:]
     assert _boot(controller, base)[:2] == (len(old), table_crc(old))
     new = long_table
@@ -142,7 +123,7 @@ def test_commit_killed_at_every_row_leaves_the_old_or_the_new_table(controller, 
         for torn in (0, 7):
             ee = tmp_path / f"cut{n}-{torn}.bin"
             shutil.copyfile(base, ee)
-            proc = _run(controller, ee, _upload_stream(new), kill_after=n, torn=torn)
+            proc = run_uart_controller(controller, ee, table_upload_records(new), kill_after=n, torn=torn)
             # the hook really cut the commit at row n: rows 0..n-1 landed, row n did not
             assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
             count, crc, flags, started = _boot(controller, ee)
