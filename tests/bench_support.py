@@ -13,8 +13,15 @@ from shapegen.bench import protocol as P
 from shapegen.bench.client import BenchClient
 from shapegen.crc import table_crc
 from shapegen.firmware.render import render_tree
+from shapegen.firmware.table import build_table
 from shapegen.shaping.document import load_shaper
 from shapegen.shaping.grid import maneuver_toggles
+
+
+def reference_ticks(shaper_csv, tick_us: int = 1000) -> list[int]:
+    """The toggle ticks the generator renders for a shaper file (its table at ``tick_us``)."""
+    t, a, m = load_shaper(shaper_csv)
+    return list(build_table(t, a, m, tick_us).toggle_ticks)
 
 
 def render(shaper_csv, out_dir, tick_us: int = 1000):

@@ -29,6 +29,25 @@ def table4(reference_dir):
     return data[:, 1], data[:, 0]
 
 
+@pytest.fixture(scope="session")
+def hoist_schedule():
+    """``hoist_schedule(segments)``: the default crane's hoist-length schedule over ℓ 10–30 m,
+    R 1.295–3.295 m at 5 % and ≥ 0.2 s, designed once per session for each segment count (a
+    copy each call: a test may change its own)."""
+    import copy
+
+    from shapegen.dynamics.crane import CraneParameters
+    from shapegen.shaping.schedule import design_schedule
+    designed = {}
+
+    def schedule(segments: int = 3) -> dict:
+        if segments not in designed:
+            designed[segments] = design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2,
+                                                 segments=segments)
+        return copy.deepcopy(designed[segments])
+    return schedule
+
+
 #: pytest-timeout's per-test limit (pyproject) and the longest a test's own subprocess may run:
 #: a subprocess must time out (and be killed by subprocess.run) before pytest kills the test,
 #: or it outlives the test run.

@@ -11,14 +11,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench_support import (client_for, command_frame, ideal_run_edges, read_frames, render,
-                           run_edges)
+from bench_support import (client_for, command_frame, ideal_run_edges, read_frames, reference_ticks,
+                           render, run_edges)
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import Refused
 from shapegen.crc import table_crc
-from shapegen.firmware.table import build_table
-from shapegen.shaping.document import load_shaper
 from shapegen.shaping.grid import min_safe_hold
 
 pytestmark = pytest.mark.timeout(300)
@@ -32,14 +30,12 @@ def fw(tmp_path_factory, reference_dir):
 
 @pytest.fixture(scope="module")
 def t4_ticks(reference_dir):
-    t, a, m = load_shaper(reference_dir / "table_4_convolved_command.csv")
-    return list(build_table(t, a, m, 1000).toggle_ticks)
+    return reference_ticks(reference_dir / "table_4_convolved_command.csv")
 
 
 @pytest.fixture(scope="module")
 def umei_ticks(reference_dir):
-    t, a, m = load_shaper(reference_dir / "um_ei_high_0.5070hz.csv")
-    return list(build_table(t, a, m, 1000).toggle_ticks)
+    return reference_ticks(reference_dir / "um_ei_high_0.5070hz.csv")
 
 
 @pytest.fixture

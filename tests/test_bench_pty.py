@@ -16,11 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from bench_support import ideal_run_edges, render
+from bench_support import ideal_run_edges, reference_ticks, render
 from proc_support import stop_process
 from shapegen.bench import protocol as P
-from shapegen.firmware.table import build_table
-from shapegen.shaping.document import load_shaper
 from shapegen.shaping.grid import min_safe_hold
 
 pytestmark = pytest.mark.timeout(180)
@@ -101,8 +99,7 @@ def fw_umei(tmp_path_factory, reference_dir):
 
 def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path, reference_dir):
     t4 = reference_dir / "table_4_convolved_command.csv"
-    t, a, m = load_shaper(t4)
-    ticks = list(build_table(t, a, m, 1000).toggle_ticks)
+    ticks = reference_ticks(t4)
     srv = Server(fw_umei, tmp_path / "ee.bin")
     try:
         ident = bench(srv.port, "identify")

@@ -13,11 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench_support import build_uart_controller, render, uart_records
+from bench_support import build_uart_controller, reference_ticks, render, uart_records
 from shapegen.bench import protocol as P
 from shapegen.crc import table_crc
-from shapegen.firmware.table import build_table
-from shapegen.shaping.document import load_shaper
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -31,8 +29,7 @@ def fuzz_exe(tmp_path_factory, reference_dir):
     exe = build_uart_controller(fw, d, sanitize=True)
     if exe is None:
         pytest.skip("sanitizer runtime not available")
-    t, a, m = load_shaper(reference_dir / "table_4_convolved_command.csv")
-    return exe, list(build_table(t, a, m, 1000).toggle_ticks)
+    return exe, reference_ticks(reference_dir / "table_4_convolved_command.csv")
 
 
 chunk = st.one_of(

@@ -30,11 +30,9 @@ from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import ScheduleRefused
 from shapegen.crc import table_crc
-from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
 from shapegen.firmware.render import render_schedule_tree
 from shapegen.firmware.schedule import HoistEncoder, schedule_tables, segment_for_mm
-from shapegen.shaping.schedule import design_schedule
 
 pytestmark = [pytest.mark.timeout(600),
               pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")]
@@ -47,13 +45,13 @@ SCHEDULE_CONTROLLER_C = Path(__file__).with_name("drivers") / "schedule_controll
 # ---- fixtures ------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def docs(tmp_path_factory):
+def docs(tmp_path_factory, hoist_schedule):
     """The compiled-in schedule (3 segments) and the one uploaded over it (2 segments), both
     designed by the library (default crane, 5 %, >= 0.2 s), and their files."""
     d = tmp_path_factory.mktemp("docs")
     out = {}
     for n in (3, 2):
-        doc = design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=n)
+        doc = hoist_schedule(n)
         path = d / f"sched{n}.json"
         path.write_text(json.dumps(doc))
         out[n] = (doc, path)

@@ -11,10 +11,8 @@ import time
 
 import pytest
 
-from bench_support import ideal_run_edges, render
+from bench_support import ideal_run_edges, reference_ticks, render
 from shapegen.firmware.build import cortexm3
-from shapegen.firmware.table import build_table
-from shapegen.shaping.document import load_shaper
 from shapegen.shaping.grid import min_safe_hold
 from test_bench_pty import Server, bench, wait_state
 
@@ -35,8 +33,7 @@ def fw_umei(tmp_path_factory, reference_dir):
 def test_bench_upload_verify_press_release_trace_and_eeprom_against_the_arm_image(
         fw_umei, tmp_path, reference_dir):
     t4 = reference_dir / "table_4_convolved_command.csv"
-    t, a, m = load_shaper(t4)
-    ticks = list(build_table(t, a, m, 1000).toggle_ticks)
+    ticks = reference_ticks(t4)
     ee = tmp_path / "ee.bin"
     srv = arm_server(fw_umei, ee)
     try:

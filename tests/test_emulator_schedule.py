@@ -16,7 +16,6 @@ import pytest
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
-from shapegen.shaping.schedule import design_schedule
 
 from emulator import params as P
 from emulator.plants.crane import SpeedDrive
@@ -28,8 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def schedule_doc():
-    return design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=3)
+def schedule_doc(hoist_schedule):
+    return hoist_schedule(3)
 
 
 @pytest.fixture(scope="module")

@@ -15,11 +15,9 @@ import sys
 import numpy as np
 import pytest
 
-from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
 from shapegen.firmware.render import render_schedule_tree
 from shapegen.firmware.schedule import HoistEncoder, segment_for_mm
-from shapegen.shaping.schedule import design_schedule
 
 from tests._firmware_shared import ideal_run
 
@@ -31,8 +29,8 @@ MAX_AGE_MS = 20.0
 
 
 @pytest.fixture(scope="module")
-def schedule_doc():
-    return design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=3)
+def schedule_doc(hoist_schedule):
+    return hoist_schedule(3)
 
 
 @pytest.fixture(scope="module")

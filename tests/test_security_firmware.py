@@ -26,7 +26,7 @@ import eeprom_support as E
 import numpy as np
 import pytest
 from bench_support import (BufferedPort, build_uart_controller, client_for, command_frame, read_frames,
-                           render, run_uart_controller, table_upload_records)
+                           reference_ticks, render, run_uart_controller, table_upload_records)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -36,7 +36,6 @@ from shapegen.bench.client import BenchClient, BenchError, Refused
 from shapegen.crc import table_crc
 from shapegen.errors import UserError
 from shapegen.firmware.table import build_table, table_refusal
-from shapegen.shaping.document import load_shaper
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,8 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # ---- fixtures ------------------------------------------------------------------------------
 
 def _ticks(reference_dir, name):
-    t, a, m = load_shaper(reference_dir / name)
-    return list(build_table(t, a, m, 1000).toggle_ticks)
+    return reference_ticks(reference_dir / name)
 
 
 @pytest.fixture(scope="module")
