@@ -78,3 +78,79 @@ def commit_rows(count: int) -> int:
     """Row writes of one commit of ``count`` instants: the header row zeroed, every row of
     the image, the header row again."""
     return 1 + -(-(IMAGE_HEAD + 4 * count + 2) // ROW)
+
+
+# ---- scheduled firmware: a slot of 64 rows, a table or a schedule image ---------------------
+
+SCHED_SLOT_ROWS = 64
+SCHED_EXT_ROW0 = 2 * SLOT_ROWS                    # the extension rows after both table slots
+SCHED_MAX_TABLES = 16
+SCHED_POOL = (SCHED_SLOT_ROWS * ROW - 14 - 12 * SCHED_MAX_TABLES) // 4     # 204
+SCHED_MAGIC = b"SGS1"
+
+
+def sched_address(slot: int, i: int) -> int:
+    """Byte i of slot `slot` in a scheduled firmware's EEPROM: the first 33 rows where a table
+    slot always was, the rest in the extension rows."""
+    r, k = divmod(i, ROW)
+    row = slot * SLOT_ROWS + r if r < SLOT_ROWS else \
+        SCHED_EXT_ROW0 + slot * (SCHED_SLOT_ROWS - SLOT_ROWS) + (r - SLOT_ROWS)
+    return row * ROW + k
+
+
+def schedule_image(tables, seq: int, sched_crc: int | None = None, n: int | None = None,
+                   table_crcs=None) -> bytes:
+    """A schedule image: "SGS1", seq, tables, 0, schedule crc, per table lo, hi, count, table
+    crc, then the instants, image crc (LE). ``tables``: [(lo_mm, hi_mm, ticks)], fallback first."""
+    from shapegen.bench.protocol import schedule_crc
+    crcs = table_crcs or [table_crc([int(t) & 0xFFFFFFFF for t in ticks]) for _l, _h, ticks in tables]
+    body = SCHED_MAGIC + struct.pack("<IBBH", seq & 0xFFFFFFFF, (len(tables) if n is None else n) & 0xFF, 0,
+                                     (schedule_crc(tables) if sched_crc is None else sched_crc) & 0xFFFF)
+    for (lo, hi, ticks), c in zip(tables, crcs):
+        body += struct.pack("<IIHH", lo & 0xFFFFFFFF, hi & 0xFFFFFFFF, len(ticks) & 0xFFFF, c & 0xFFFF)
+    for _l, _h, ticks in tables:
+        body += b"".join(struct.pack("<I", int(t) & 0xFFFFFFFF) for t in ticks)
+    return body + struct.pack("<H", crc16_ccitt_false(body))
+
+
+def sched_eeprom(slot_a: bytes = b"", slot_b: bytes = b"") -> bytes:
+    mem = bytearray(EEPROM_SIZE)
+    for slot, img in ((0, slot_a), (1, slot_b)):
+        for i, b in enumerate(img[:SCHED_SLOT_ROWS * ROW]):
+            mem[sched_address(slot, i)] = b
+    return bytes(mem)
+
+
+def sched_slot(mem: bytes, slot: int):
+    """(kind, content, seq) of a scheduled firmware's slot if it holds an image the upload
+    rules accept — ("table", ticks) or ("schedule", [(lo, hi, ticks)]) — else None."""
+    from shapegen.bench.protocol import schedule_crc
+    img = bytes(mem[sched_address(slot, i)] for i in range(SCHED_SLOT_ROWS * ROW))
+    if img[:4] == MAGIC:
+        got, _blank = _slot(img + bytes(EEPROM_SIZE - len(img)), 0)
+        return None if got is None else ("table", got[0], got[1])
+    if img[:4] != SCHED_MAGIC:
+        return None
+    seq, n, _pad, scrc = struct.unpack_from("<IBBH", img, 4)
+    if not 2 <= n <= SCHED_MAX_TABLES:
+        return None
+    recs = [struct.unpack_from("<IIHH", img, 12 + 12 * i) for i in range(n)]
+    if any(c == 0 for _l, _h, c, _t in recs) or sum(c for _l, _h, c, _t in recs) > SCHED_POOL:
+        return None
+    end = 12 + 12 * n + 4 * sum(c for _l, _h, c, _t in recs)
+    if crc16_ccitt_false(img[:end]) != struct.unpack_from("<H", img, end)[0]:
+        return None
+    tables, off = [], 12 + 12 * n
+    for i, (lo, hi, c, tcrc) in enumerate(recs):
+        ticks = list(struct.unpack_from(f"<{c}I", img, off))
+        off += 4 * c
+        if table_crc(ticks) != tcrc or table_refusal(ticks, CAPACITY) is not None:
+            return None
+        ok = (lo, hi) == (0, 0) if i == 0 else \
+            (lo < hi <= 0xFFFFFF and (i == 1 or lo == tables[-1][1]))
+        if not ok:
+            return None
+        tables.append((lo, hi, ticks))
+    if schedule_crc(tables) != scrc:
+        return None
+    return "schedule", tables, seq

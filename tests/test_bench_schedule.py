@@ -467,6 +467,74 @@ def test_a_schedule_commit_killed_at_every_row_leaves_the_old_or_the_new_one(con
     ee.unlink()
 
 
+# ---- hostile EEPROM images: the loader adopts what the upload rules accept -----------------
+
+def _mutated(name: str):
+    """big_schedule() with one defect (image CRC recomputed, so only the content rules judge
+    it), as (tables, schedule_image keyword arguments)."""
+    t = big_schedule()
+    kw = {}
+    if name == "gap":
+        t[2] = (t[2][0] + 1, t[2][1], t[2][2])
+    elif name == "overlap":
+        t[2] = (t[2][0] - 1, t[2][1], t[2][2])
+    elif name == "fallback range":
+        t[0] = (0, 5, t[0][2])
+    elif name == "reversed":
+        t[3] = (t[3][0], t[3][0], t[3][2])
+    elif name == "table crc":
+        kw["table_crcs"] = [table_crc(x) ^ (1 if i == 1 else 0) for i, (_l, _h, x) in enumerate(t)]
+    elif name == "unacceptable table":
+        t[3] = (t[3][0], t[3][1], [0, 1, 2**31 - 1])
+    elif name == "even count":
+        t[1] = (t[1][0], t[1][1], t[1][2][:-1])
+    elif name == "schedule crc":
+        kw["sched_crc"] = P.schedule_crc(t) ^ 1
+    elif name == "one table":
+        t, kw["n"] = t[:1], 1
+    elif name == "pool":
+        t = [(0, 0, list(range(0, 254, 2))), (10000, 20000, list(range(0, 202, 2)))]   # 228 > 204
+    return t, kw
+
+
+MUTATIONS = ["none", "gap", "overlap", "fallback range", "reversed", "table crc", "unacceptable table",
+             "even count", "schedule crc", "one table", "pool", "flip"]
+
+
+@settings(max_examples=36, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(name=st.sampled_from(MUTATIONS), seq_b=st.sampled_from([2, 1, 0x80000001, 7]),
+       flip=st.integers(0, 717), a_valid=st.booleans())
+def test_the_loader_adopts_exactly_the_schedule_the_upload_rules_accept(controller, tmp_path_factory, docs,
+                                                                         name, seq_b, flip, a_valid):
+    """Slot A: a valid schedule (seq 1) or garbage; slot B: a schedule image with one defect
+    and a good image CRC (or a flipped byte), newer, older or equal. Start-up must adopt what
+    the Python model of the upload rules (tests/eeprom_support.py) picks: B if it is valid and
+    newer, else A if valid, else the compiled-in schedule with "stored table corrupt"."""
+    import eeprom_support as E
+    a_tables = wire_tables(docs[2][0])
+    img_a = E.schedule_image(a_tables, 1) if a_valid else b"SGS1" + bytes(range(60))
+    tables, kw = _mutated("none" if name == "flip" else name)
+    img_b = bytearray(E.schedule_image(tables, seq_b, **kw))
+    if name == "flip":
+        img_b[flip % len(img_b)] ^= 0x20
+    mem = E.sched_eeprom(img_a, bytes(img_b))
+    a, b = E.sched_slot(mem, 0), E.sched_slot(mem, 1)
+    if a is not None and b is not None:
+        pick = b if 1 <= ((b[2] - a[2]) & 0xFFFFFFFF) < 2**31 else a
+    else:
+        pick = a or b
+    ee = tmp_path_factory.mktemp("ld") / "ee.bin"
+    ee.write_bytes(mem)
+    got = boot(controller, ee)
+    assert got["started"]
+    if pick is None:
+        assert got["schedule"] == [table_crc(x) for _l, _h, x in wire_tables(docs[3][0])]
+        assert got["flags"] & P.FLAG_STORE_CORRUPT
+    else:
+        assert got["schedule"] == [table_crc(x) for _l, _h, x in pick[1]], (name, seq_b, a_valid)
+        assert not got["flags"] & P.FLAG_STORE_CORRUPT and got["flags"] & P.FLAG_TABLE_STORED
+
+
 # ---- hostile schedule frames (sanitizer build when available) ------------------------------
 
 def _sched_frame(seq, op, args):

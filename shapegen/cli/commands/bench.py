@@ -260,7 +260,8 @@ def _do_verify(client, ident, tick_s, shaper, args, P):
         if sched is not None:
             res["schedule"] = sched
             text += (f"; schedule of {sched['tables'] - 1} segments + the fallback, CRC "
-                     f"{sched['crc_hex']} verified")
+                     f"{sched['crc_hex']} verified"
+                     + (" (suspended: this table is active at every length)" if sched["suspended"] else ""))
     if shaper is not None:
         table = _table(shaper, ident)
         res["expected_crc"] = table.crc
