@@ -11,7 +11,12 @@ says PASS or MISS against the target:
   warm build cache ≥ 50× real time;
 - one S7-200 emulation run (interrupt and scan strategies) ≥ 1000× real time;
 - the band design of the paper's bands on the demo's 1 ms grid (no target: its CPU time);
-- `shapegen demo --quick` ≤ 12 s CPU, and with ``--full`` the full demo ≤ 30 s CPU.
+- `shapegen demo --quick` ≤ 12 s CPU, and with ``--full`` the full demo ≤ 30 s CPU, both with
+  the user's cache directory (builds, stored band designs and Cortex-M3 measurements: warm after
+  a first run);
+- with ``--fresh`` a first run into an empty cache directory (``--full --fresh``: the full demo,
+  ≤ 40 s wall, the issue's first run on a fresh install; matplotlib's font cache is built by
+  ``.ci/install``).
 """
 
 from __future__ import annotations
@@ -111,20 +116,35 @@ def bench_design():
     print(f"{'band design, paper bands, 1 ms grid (demo step 2)':58s} {c:10.3f} s CPU")
 
 
-def bench_demo(quick: bool):
+def bench_demo(quick: bool, fresh: bool = False):
+    """One demo run; ``fresh``: into an empty cache directory (no build, no stored design or
+    measurement: a first run after the install), else with the user's (warm) cache."""
     with tempfile.TemporaryDirectory(prefix="bench-targets-") as tmp:
+        env = dict(os.environ)
+        if fresh:
+            cache = Path(tmp) / "cache"
+            cache.mkdir(mode=0o700)
+            env["SHAPEGEN_CACHE_DIR"] = str(cache)
+        w0 = time.perf_counter()
         cpu, r = child_cpu(shapegen("demo", "--out", Path(tmp) / "out", "--json",
-                                    *(["--quick"] if quick else [])))
+                                    *(["--quick"] if quick else [])), env=env)
+        wall = time.perf_counter() - w0
         timing = json.loads((Path(tmp) / "out" / "results.json").read_text())["timing_s"]
+    name = f"demo {'--quick' if quick else '(full)'}, {'empty' if fresh else 'warm'} cache"
+    if fresh and not quick:
+        line(f"{name}: first run, wall", wall, "s wall", "<= 40 s", wall <= 40.0)
     target = 12.0 if quick else 30.0
-    line(f"demo {'--quick' if quick else '(full)'}", cpu, "s CPU", f"<= {target:g} s", cpu <= target)
-    print("    steps (wall s): " + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()))
+    line(f"{name}", cpu, "s CPU", f"<= {target:g} s", cpu <= target)
+    print(f"    wall {wall:.1f} s, load {os.getloadavg()[0]:.1f}; steps (wall s): "
+          + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="also the full demo (minutes)")
     ap.add_argument("--skip-demo", action="store_true", help="leave out the demo runs")
+    ap.add_argument("--fresh", action="store_true",
+                    help="also a first run into an empty cache directory (with --full: the full demo)")
     args = ap.parse_args()
     table4 = str(reference_dir() / "table_4_convolved_command.csv")
     print(f"cpus: {os.cpu_count()}, load average: {os.getloadavg()[0]:.2f} (figures are CPU time)")
@@ -133,6 +153,8 @@ def main():
     bench_s7(table4)
     bench_design()
     if not args.skip_demo:
+        if args.fresh:
+            bench_demo(quick=not args.full, fresh=True)
         bench_demo(quick=True)
         if args.full:
             bench_demo(quick=False)
