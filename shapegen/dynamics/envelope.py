@@ -94,6 +94,10 @@ def run_parallel(func: Callable, tasks: Sequence[tuple], workers: int | None = N
 #: step loop's overhead dominates), so batches are large; the split depends on the grid only,
 #: so local and cluster runs compute the same batches and give the same bits.
 BATCH_CONFIGS = 64
+#: The modules the multibody identification's result depends on (multibody_sweep(cache=True)).
+IDENTIFY_CODE = ("shapegen.dynamics.envelope", "shapegen.dynamics.fixedstep", "shapegen.dynamics.identify",
+                 "shapegen.dynamics.multibody", "shapegen.dynamics.linear", "shapegen.dynamics.crane",
+                 "shapegen.errors")
 
 
 def _chunks(items: Sequence, size: int = BATCH_CONFIGS) -> list[list]:
@@ -214,24 +218,39 @@ def identify_batch(configs: Sequence[CraneParameters], amplitude_deg: float = 2.
 
 def multibody_sweep(base: CraneParameters, lengths_m, offsets_m, amplitude_deg: float = 2.0,
                     method: str = "fit", workers: int | None = None,
-                    progress: bool = True, integrator: str = "rk4", executor=None) -> FrequencySweep:
+                    progress: bool = True, integrator: str = "rk4", executor=None,
+                    cache: bool = False) -> FrequencySweep:
     """Free-decay identification of f₁, f₂ on the multibody model at every grid point.
 
     ``integrator="rk4"`` (default) steps the records in batches of :data:`BATCH_CONFIGS`
     configurations; ``"dop853"`` solves each configuration on its own. Either way the tasks
-    go to a ``workers`` pool, or to ``executor``.
+    go to a ``workers`` pool, or to ``executor``. ``cache=True`` keeps the frequencies in the
+    user's cache directory (:mod:`shapegen.cachedir`), keyed by every configuration, the
+    method and the source of :data:`IDENTIFY_CODE`: the same sweep again is looked up.
     """
     configs = configurations(base, lengths_m, offsets_m)
     if integrator not in INTEGRATORS:
         raise UserError(f"integrator: must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-    if integrator == "rk4":
-        chunks = _chunks(configs)
-        parts = run_parallel(identify_batch, [(p, amplitude_deg, method) for p in chunks],
-                             workers, "sweep (multibody)", progress, executor, [len(p) for p in chunks])
-        res = [pair for part in parts for pair in part]
-    else:
-        res = run_parallel(_identify_task, [(c, amplitude_deg, method) for c in configs], workers,
-                           "sweep (multibody)", progress, executor)
+    key = None
+    if cache:
+        import dataclasses
+
+        from shapegen import cachedir
+        inputs = {"configs": [cachedir.plain(dataclasses.asdict(c)) for c in configs],
+                  "amplitude_deg": float(amplitude_deg), "method": method, "integrator": integrator}
+        key = cachedir.result_key("multibody-sweep", inputs, cachedir.code_hash(*IDENTIFY_CODE))
+        res = cachedir.load_result(key)
+    if key is None or res is None:
+        if integrator == "rk4":
+            chunks = _chunks(configs)
+            parts = run_parallel(identify_batch, [(p, amplitude_deg, method) for p in chunks],
+                                 workers, "sweep (multibody)", progress, executor, [len(p) for p in chunks])
+            res = [pair for part in parts for pair in part]
+        else:
+            res = run_parallel(_identify_task, [(c, amplitude_deg, method) for c in configs], workers,
+                               "sweep (multibody)", progress, executor)
+        if key is not None:
+            res = cachedir.store_result(key, [list(map(float, pair)) for pair in res])
     ell = np.asarray(lengths_m, dtype=float)
     r = np.asarray(offsets_m, dtype=float)
     f = np.asarray(res, dtype=float).reshape(ell.size, r.size, 2)

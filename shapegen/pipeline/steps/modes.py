@@ -21,7 +21,8 @@ def run(run: Run, s: Section, out: View) -> None:
     lin_rows = lin.rows()
     out["linear"] = {"rows": lin_rows, "bands": lin.bands(), "summary": lin.summary()}
     write_csv(run.path("modes_linear.csv"), lin_rows)
-    mb = multibody_sweep(base, run.lengths_m, run.offsets_m, progress=False)
+    mb = multibody_sweep(base, run.lengths_m, run.offsets_m, progress=False,
+                         cache=True)      # the same envelope again: looked up
     mb_rows = mb.rows()
     out["multibody"] = {"rows": mb_rows, "bands": mb.bands(), "summary": mb.summary()}
     write_csv(run.path("modes_multibody.csv"), mb_rows)

@@ -1,5 +1,6 @@
-"""The stored band designs (design_band_command(cache=True)): a hit is the computed result bit
-for bit, a changed input or code is a miss, a corrupt entry is recomputed, never used."""
+"""Stored results (shapegen.cachedir): band designs (design_band_command(cache=True)) and the
+multibody identification (multibody_sweep(cache=True)). A hit is the computed result bit for
+bit, a changed input or code is a miss, a corrupt entry is recomputed, never used."""
 
 from __future__ import annotations
 
@@ -109,3 +110,21 @@ def test_the_store_is_bounded(store, monkeypatch):
     cachedir.store_result(f"{6:064x}", {"i": 6})
     assert [p.stem[-1] for p in _entries(store)] == ["4", "5", "6"]     # the least recently used go
     assert cachedir.load_result(f"{6:064x}") == {"i": 6}
+
+
+def test_a_stored_multibody_sweep_is_the_computed_one(store, monkeypatch):
+    from shapegen.dynamics import envelope
+    from shapegen.dynamics.crane import CraneParameters
+    base = CraneParameters()
+    computed = envelope.multibody_sweep(base, [12.0, 24.0], [2.0], progress=False, workers=1)
+    first = envelope.multibody_sweep(base, [12.0, 24.0], [2.0], progress=False, workers=1, cache=True)
+
+    def no_run(*_a, **_k):
+        raise AssertionError("integrated although the sweep was stored")
+    monkeypatch.setattr(envelope, "run_parallel", no_run)
+    second = envelope.multibody_sweep(base, [12.0, 24.0], [2.0], progress=False, workers=1, cache=True)
+    for got in (first, second):
+        for name in ("f1_hz", "f2_hz"):
+            assert np.asarray(getattr(got, name)).tobytes() == np.asarray(getattr(computed, name)).tobytes()
+    with pytest.raises(AssertionError, match="integrated"):          # another grid: computed
+        envelope.multibody_sweep(base, [12.0, 25.0], [2.0], progress=False, workers=1, cache=True)
