@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import struct
 import subprocess
 from pathlib import Path
@@ -67,6 +68,20 @@ def run_uart_controller(exe, eeprom, records=(), kill_after=-1, torn=0, timeout_
     cut after ``kill_after`` row writes (``torn`` bytes of that row written)."""
     return subprocess.run([str(exe), str(eeprom), str(kill_after), str(torn)], input=uart_records(records),
                           capture_output=True, timeout=timeout_s)
+
+
+def power_cuts(exe, base, records, rows: int, work: Path):
+    """Every power cut of one commit of ``records`` over the EEPROM image ``base``: after n = 0
+    … ``rows`` row writes, the last row written whole or torn (7 bytes). Yields (n, torn, the
+    image after the cut), once the driver has shown that the cut really happened there (exit
+    75: rows 0..n-1 landed, row n did not; 0 when the whole commit landed)."""
+    for n in range(rows + 1):
+        for torn in (0, 7):
+            ee = work / f"cut{n}-{torn}.bin"
+            shutil.copyfile(base, ee)
+            proc = run_uart_controller(exe, ee, records, kill_after=n, torn=torn)
+            assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
+            yield n, torn, ee
 
 
 def table_upload_records(ticks) -> list:

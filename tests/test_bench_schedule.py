@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench_support import (build_uart_controller, client_for, command_frame, ideal_run_edges, render,
-                           run_edges, run_uart_controller, table_upload_records)
+                           power_cuts, run_edges, run_uart_controller, table_upload_records)
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
 from shapegen.bench.client import ScheduleRefused
@@ -429,22 +429,17 @@ def test_a_schedule_commit_killed_at_every_row_leaves_the_old_or_the_new_one(con
     rows = image_rows(new)
     assert rows == 46
     outcomes = []
-    for n in range(rows + 1):
-        for torn in (0, 7):
-            ee = tmp_path / f"cut{n}-{torn}.bin"
-            shutil.copyfile(base, ee)
-            proc = run_uart_controller(controller, ee, schedule_stream(new), kill_after=n, torn=torn)
-            assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
-            got = boot(controller, ee)
-            assert got["started"] and got["flags"] & P.FLAG_TABLE_STORED
-            assert not got["flags"] & (P.FLAG_STORE_CORRUPT | P.FLAG_TABLE_DEFAULT), (n, torn, got)
-            if got["schedule"] == want_new and not got["suspended"]:
-                outcomes.append("new")
-            else:
-                assert (got["schedule"], got["table"], got["suspended"]) == \
-                    (old["schedule"], old["table"], old["suspended"]), (n, torn, got)
-                outcomes.append("old")
-            assert outcomes[-1] == ("old" if n < rows else "new"), (n, torn)
+    for n, torn, ee in power_cuts(controller, base, schedule_stream(new), rows, tmp_path):
+        got = boot(controller, ee)
+        assert got["started"] and got["flags"] & P.FLAG_TABLE_STORED
+        assert not got["flags"] & (P.FLAG_STORE_CORRUPT | P.FLAG_TABLE_DEFAULT), (n, torn, got)
+        if got["schedule"] == want_new and not got["suspended"]:
+            outcomes.append("new")
+        else:
+            assert (got["schedule"], got["table"], got["suspended"]) == \
+                (old["schedule"], old["table"], old["suspended"]), (n, torn, got)
+            outcomes.append("old")
+        assert outcomes[-1] == ("old" if n < rows else "new"), (n, torn)
     assert outcomes.count("old") == 2 * rows and outcomes.count("new") == 2
     ee.unlink()
 

@@ -26,7 +26,7 @@ import eeprom_support as E
 import numpy as np
 import pytest
 from bench_support import (BufferedPort, build_uart_controller, client_for, command_frame, read_frames,
-                           reference_ticks, render, run_uart_controller, table_upload_records)
+                           power_cuts, reference_ticks, render, run_uart_controller, table_upload_records)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -117,20 +117,14 @@ def test_commit_killed_at_every_row_leaves_the_old_or_the_new_table(controller, 
     new = long_table
     rows = E.commit_rows(len(new))
     outcomes = []
-    for n in range(rows + 1):
-        for torn in (0, 7):
-            ee = tmp_path / f"cut{n}-{torn}.bin"
-            shutil.copyfile(base, ee)
-            proc = run_uart_controller(controller, ee, table_upload_records(new), kill_after=n, torn=torn)
-            # the hook really cut the commit at row n: rows 0..n-1 landed, row n did not
-            assert proc.returncode == (75 if n < rows else 0), (n, proc.returncode, proc.stderr[-500:])
-            count, crc, flags, started = _boot(controller, ee)
-            got = {(len(old), table_crc(old)): "old", (len(new), table_crc(new)): "new"}.get((count, crc))
-            assert got is not None, f"cut after {n} rows (torn {torn}): table {count}/{crc:#06x}"
-            assert started and flags & P.FLAG_TABLE_STORED and not flags & P.FLAG_STORE_CORRUPT
-            # the new slot becomes current only with its last row (its header)
-            assert got == ("old" if n < rows else "new"), (n, torn)
-            outcomes.append(got)
+    for n, torn, ee in power_cuts(controller, base, table_upload_records(new), rows, tmp_path):
+        count, crc, flags, started = _boot(controller, ee)
+        got = {(len(old), table_crc(old)): "old", (len(new), table_crc(new)): "new"}.get((count, crc))
+        assert got is not None, f"cut after {n} rows (torn {torn}): table {count}/{crc:#06x}"
+        assert started and flags & P.FLAG_TABLE_STORED and not flags & P.FLAG_STORE_CORRUPT
+        # the new slot becomes current only with its last row (its header)
+        assert got == ("old" if n < rows else "new"), (n, torn)
+        outcomes.append(got)
     assert outcomes.count("old") == 2 * rows and outcomes.count("new") == 2
 
 
