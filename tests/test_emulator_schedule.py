@@ -106,7 +106,7 @@ def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_
     assert proc.returncode == 0 and json.loads(proc.stdout)["segment"] == 0
     for args, option in ((("--schedule", str(p), "--hoist-fault", "bogus"), "--hoist-fault"),
                          (("--schedule", str(p), "--runs", "3"), "--runs"),
-                         (("--schedule", str(p), "--target", "s7-200"), "--target")):
+                         (("--schedule", str(p), "--target", "s7-200", "--cpu", "cortex-m3"), "--cpu")):
         proc = _cli(*args)
         assert proc.returncode == 2, (args, proc.stderr)
         assert proc.stderr.count("\n") == 1 and option in proc.stderr

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from emulator.s7200 import codegen
 from emulator.s7200.instructions import REGISTRY, KNOWN_UNSUPPORTED, RETURN
-from emulator.s7200.memory import AREA_SIZES, err
+from emulator.s7200.memory import AI_BYTES, AREA_SIZES, err
 from emulator.s7200.timers import Counter, Timer
 
 MS_NS = 1_000_000
@@ -98,6 +98,7 @@ class CPU:
     def __init__(self, listing, instruction_ns: int = 0, input_events=(), watch_outputs=(),
                  engine: str = "compiled"):
         self.mem = {a: bytearray(n) for a, n in AREA_SIZES.items()}
+        self.mem["AI"] = bytearray(AI_BYTES)
         self.mem["PI"] = bytearray(AREA_SIZES["I"])
         self.mem["PQ"] = bytearray(AREA_SIZES["Q"])
         self.ac = [0, 0, 0, 0]
@@ -126,7 +127,8 @@ class CPU:
         self.scans = 0
         self.ob1_quiet_key = None
         self.ob1_quiet_count = 0
-        # input events: sorted (t_ns, byte, mask, level)
+        # input events: sorted (t_ns, byte, mask, level); mask 0 = an analog word written
+        # from outside the program: byte = ("AI" | "V", byte offset), level = its INT value
         self._ev = sorted(input_events, key=lambda e: e[0])   # stable: same-time order kept
         self._ev_i = 0
         self._ev_next = self._ev[0][0] if self._ev else None
@@ -185,10 +187,19 @@ class CPU:
         ev, i = self._ev, self._ev_i
         while i < len(ev) and ev[i][0] <= self.t:
             _, byte, mask, level = ev[i]
-            new = (pi[byte] | mask) if level else (pi[byte] & ~mask)
-            if new != pi[byte]:
-                pi[byte] = new
-                self.input_version += 1
+            if mask == 0:               # an analog word: byte = (area, offset), level = INT value
+                area, off = byte
+                mem = self.mem[area]
+                w = (level & 0xFFFF).to_bytes(2, "big")
+                if mem[off:off + 2] != w:
+                    mem[off:off + 2] = w
+                    self.input_version += 1
+                    self.dirty += 1
+            else:
+                new = (pi[byte] | mask) if level else (pi[byte] & ~mask)
+                if new != pi[byte]:
+                    pi[byte] = new
+                    self.input_version += 1
             i += 1
         self._ev_i = i
         self._ev_next = ev[i][0] if i < len(ev) else None

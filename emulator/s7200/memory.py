@@ -2,8 +2,9 @@
 
 Areas (CPU 226 sizes, the largest S7-200; a CPU 214 uses VB0–VB4095): process-image inputs
 I (IB0–IB15), outputs Q (QB0–QB15), bit memory M (MB0–MB31), variable memory V (VB0–VB10239),
-special memory SM (SMB0–SMB549), the accumulators AC0–AC3 (32 bit), timers T0–T255, counters
-C0–C255. The physical inputs and outputs (what immediate instructions reach) are separate from
+special memory SM (SMB0–SMB549), the analog inputs AIW0–AIW62 (read-only INT words, read from
+the module when the instruction executes: the S7-200 has no process image for analog I/O), the
+accumulators AC0–AC3 (32 bit), timers T0–T255, counters C0–C255. The physical inputs and outputs (what immediate instructions reach) are separate from
 the process images. Words and double words are big-endian (VW100 = VB100 high, VB101 low);
 INT/DINT values are signed, bytes unsigned.
 
@@ -19,6 +20,9 @@ import re
 from shapegen.errors import UserError
 
 AREA_SIZES = {"I": 16, "Q": 16, "M": 32, "V": 10240, "SM": 550}
+#: Analog input words AIW0..AIW62 (32 channels, even byte addresses), kept apart from the
+#: addressable areas: they have no bits, bytes, pointers or writes.
+AI_BYTES = 64
 AREA_CODES = {"I": 0x01, "Q": 0x02, "M": 0x03, "SM": 0x04, "V": 0x08}
 CODE_AREAS = {v: k for k, v in AREA_CODES.items()}
 SIZE_BYTES = {"B": 1, "W": 2, "D": 4}
@@ -30,6 +34,7 @@ _ADDR_OF_RE = re.compile(r"^&(SM|I|Q|M|V)B(\d+)$", re.I)
 _IND_RE = re.compile(r"^\*(AC[0-3]|VD\d+|MD\d+)$", re.I)
 _AC_RE = re.compile(r"^AC([0-3])$", re.I)
 _TC_RE = re.compile(r"^([TC])(\d+)$", re.I)
+_AIW_RE = re.compile(r"^AIW(\d+)$", re.I)
 
 
 def err(lineno: int, msg: str) -> UserError:
@@ -246,6 +251,24 @@ def value_accessors(c, text: str, size: str, lineno: int, write: bool = False):
             mem, off = resolve()
             _mem_set(c, mem, off, size)(v)
         return get_ind, set_ind
+    m = _AIW_RE.match(t)
+    if m:
+        off = int(m.group(1))
+        if size != "W":
+            raise err(lineno, f"{t} is an analog input word, this operand must be a "
+                              f"{dict(B='byte', W='word', D='double word')[size]}")
+        if off % 2 or off + 2 > AI_BYTES:
+            raise err(lineno, f"{t}: analog inputs are AIW0, AIW2, ... AIW{AI_BYTES - 2}")
+        if write:
+            raise err(lineno, f"{t}: an analog input cannot be an output")
+        ai = c.mem["AI"]
+        sync = c.sync_inputs
+        get_w = _mem_get(ai, off, "W")
+
+        def get_ai():
+            sync()                      # read from the module now, as the instruction executes
+            return get_w()
+        return get_ai, None
     m = _TC_RE.match(t)
     if m:
         n = int(m.group(2))

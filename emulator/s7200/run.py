@@ -52,6 +52,18 @@ def _bit(addr: str, want: str, option: str):
     return int(byte), 1 << int(bit)
 
 
+def _analog_word(word: str):
+    """("AI" | "V", byte offset) of an analog input word AIWn or a V word VWn."""
+    from emulator.s7200.memory import AI_BYTES, AREA_SIZES
+    w = str(word).strip().upper()
+    for prefix, area, size in (("AIW", "AI", AI_BYTES), ("VW", "V", AREA_SIZES["V"])):
+        if w.startswith(prefix) and w[len(prefix):].isdigit():
+            off = int(w[len(prefix):])
+            if off + 2 <= size and (area == "V" or off % 2 == 0):
+                return area, off
+    raise UserError(f"analog_events: {word!r} is not an analog input word (AIW0..AIW62) or a V word")
+
+
 def _canon(name: str) -> str:
     n = str(name).strip().lower()
     return ALIASES.get(n, n)
@@ -59,7 +71,8 @@ def _canon(name: str) -> str:
 
 def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1.0), seed: int = 0,
                 io_map: dict | None = None, instruction_us: float = 0.0,
-                initial_inputs: dict | None = None, engine: str = "compiled") -> RunResult:
+                initial_inputs: dict | None = None, engine: str = "compiled",
+                analog_events=()) -> RunResult:
     """Execute ``listing_text`` on the S7-200 model from power-up until ``t_end_s``.
 
     Parameters
@@ -84,6 +97,10 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         preempt OB1 at instruction boundaries and outputs move by the code's run time.
     initial_inputs : dict, optional
         Input levels at power-up (default: safety closed, shaped mode, joystick neutral).
+    analog_events : iterable of (time_s, word, value)
+        Values of analog input words (``AIW0`` .. ``AIW62``, what the module converts) or of V
+        words written from outside the program (``VW2600``: a drive link), INT -32768..32767,
+        from ``time_s`` on. Events at the same time apply in the given order.
     engine : "compiled" or "reference"
         ``compiled`` runs each block as one generated function with the hot instructions
         inlined; ``reference`` calls the instruction callables one by one (slower; the two
@@ -137,8 +154,21 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         if not math.isfinite(t_s) or t_s < 0:
             raise UserError(f"input_events: time {t_s} must be >= 0")
         events.append((int(round(t_s * 1e9)), seq, in_bits[n], int(bool(level))))
+    n_digital = len(events)
+    for seq, ev in enumerate(analog_events):
+        try:
+            t_s, word, value = ev
+            t_s, value = float(t_s), int(value)
+        except (TypeError, ValueError):
+            raise UserError(f"analog_events: expected (time_s, word, value), got {ev!r}") from None
+        if not math.isfinite(t_s) or t_s < 0:
+            raise UserError(f"analog_events: time {t_s} must be >= 0")
+        if not -32768 <= value <= 32767:
+            raise UserError(f"analog_events: {word} = {value} is not an INT (-32768..32767)")
+        events.append((int(round(t_s * 1e9)), n_digital + seq, _analog_word(word), value))
     events.sort(key=lambda e: (e[0], e[1]))
-    cpu_events = [(t, b, m, lvl) for t, _, (b, m), lvl in events]
+    cpu_events = [(t, loc, 0, v) if isinstance(loc[0], str) else (t, loc[0], loc[1], v)
+                  for t, _, loc, v in events]
 
     cpu = CPU(listing, instruction_ns=int(round(instruction_us * 1000)), input_events=cpu_events,
               watch_outputs=out_bits.values(), engine=engine)

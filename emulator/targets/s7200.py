@@ -14,6 +14,7 @@ interrupt grid.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from shapegen.firmware.s7200 import STRATEGY_FILES
 from shapegen.shaping.grid import min_safe_hold
 
 from emulator.operator import OperatorScript
-from emulator.targets.psoc5lp import ControllerRun
+from emulator.targets.psoc5lp import ControllerRun, _PrivateRender
 
 OUTPUTS = ("run", "dir_fwd", "dir_rev")
 #: Power-up to the operator's first press (the first scans, the interrupt attach).
@@ -47,11 +48,98 @@ class S7Target:
         ticks = np.asarray(manifest.get("toggle_ticks", []), dtype=np.int64)
         if ticks.size == 0:
             raise UserError(f"{option}: {d / 'shapegen_project.json'} lists no toggle_ticks")
-        self.reference_ticks = ticks
+        self._ticks = ticks
         msh = manifest.get("min_safe_hold_ticks")
-        self.min_safe_hold_ticks = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
+        self._msh = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
         self.io_map = manifest.get("io_map")
         self._listings: dict[str, str] = {}
+        # a hoist-length schedule: the V-memory map and the hoist input's scaling
+        sched = manifest.get("schedule")
+        s7s = manifest.get("s7200_schedule")
+        self.schedule = sched if isinstance(sched, dict) and isinstance(s7s, dict) else None
+        self.hoist_input = None
+        if self.schedule is not None:
+            from shapegen.firmware.s7200 import HoistAnalog
+            try:
+                self.hoist_input = HoistAnalog.from_manifest(s7s["hoist_input"])
+                self._bounds = [int(b) for b in self.schedule["bounds_mm"]]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise UserError(f"{option}: {d / 'shapegen_project.json'}: s7200_schedule is "
+                                f"incomplete ({exc.__class__.__name__}: {exc}); re-render it") from None
+            except UserError as exc:
+                raise UserError(f"{option}: {d / 'shapegen_project.json'}: s7200_schedule: {exc}") from None
+        self.hoist = None            # (plant length mm, fault, raw reading): set_hoist()
+        self.hoist_events = ()       # later changes of the hoist input: (time_s from the press, raw)
+        self.segment = None          # the segment the last run's press latched
+
+    def hoist_raw(self, length_m: float, fault: str = "none", option: str = "--length") -> int:
+        """The raw value the hoist input reports for the plant's hoisting length, or under a
+        fault: ``invalid`` the module's wire-break / overflow code 32767, ``stale`` a value
+        outside the live range (a dead 4-20 mA loop reads 0), ``out-of-range`` a live reading
+        of a length outside the schedule's envelope."""
+        from shapegen.firmware.s7200 import HOIST_FAULTS, WIRE_BREAK_CODES
+        h = self.hoist_input
+        if h is None:
+            raise UserError(f"{option}: {self.directory} has no hoist-length schedule")
+        if fault not in HOIST_FAULTS:
+            raise UserError(f"--hoist-fault: must be one of {', '.join(HOIST_FAULTS)}, got {fault!r}")
+        if fault == "invalid":
+            return WIRE_BREAK_CODES[0]
+        if fault == "stale":
+            for raw in (0, h.raw_min - h.raw_step, h.raw_max + h.raw_step):
+                if not h.raw_min <= raw <= h.raw_max and raw not in WIRE_BREAK_CODES \
+                        and -32768 < raw < 32767:
+                    return raw
+            raise UserError("--hoist-fault: stale needs raw values outside the live range")
+        if fault == "out-of-range":
+            lo, hi = self._bounds[0], self._bounds[-1]
+            for mm in (hi + 1000, lo - 1000, hi + h.mm_span // 100, lo - h.mm_span // 100):
+                raw = h.raw_of_mm(mm)
+                if h.raw_min <= raw <= h.raw_max and not lo <= h.mm_of_raw(raw) <= hi:
+                    return raw
+            raise UserError(f"--hoist-fault: out-of-range: the hoist input's live range "
+                            f"({h.mm_at_raw_min}-{h.mm_at_raw_max} mm) has no length outside the "
+                            f"envelope {lo}-{hi} mm")
+        mm = float(length_m) * 1000.0
+        if not math.isfinite(mm) or mm < 0:
+            raise UserError(f"{option}: {length_m} m is not a hoisting length")
+        return h.raw_of_mm(mm)
+
+    def set_hoist(self, length_m: float, fault: str = "none", option: str = "--length",
+                  changes=()) -> int:
+        """Feed a scheduled listing's hoist input (AIWn or the V word) with the plant's hoisting
+        length at the module's resolution, or a fault; ``changes``: later values
+        ``(time_s from the press, length_m)`` (the hoist moving). Returns the segment the
+        listing's rule selects for the first reading
+        (:func:`shapegen.firmware.s7200.hoist_reading`): its table is the ideal the run is
+        judged by (the press latches it, later readings cannot switch it)."""
+        raw = self.hoist_raw(length_m, fault, option)
+        self.hoist = (int(round(float(length_m) * 1000.0)), fault, raw)
+        self.hoist_events = tuple((float(t), self.hoist_raw(lm, fault, option)) for t, lm in changes)
+        return self.expected_segment
+
+    @property
+    def expected_segment(self) -> int | None:
+        if self.hoist is None:
+            return None
+        from shapegen.firmware.s7200 import hoist_reading
+        return hoist_reading(self.hoist_input, self._bounds, self.hoist[2])[0]
+
+    def _expected(self) -> dict | None:
+        i = self.expected_segment
+        return None if not i else self.schedule["segments"][i - 1]
+
+    @property
+    def reference_ticks(self) -> np.ndarray:
+        """The table the run is judged by: the tree's (the fallback), or the segment's that the
+        hoist reading at the press selects."""
+        seg = self._expected()
+        return self._ticks if seg is None else np.asarray(seg["toggle_ticks"], dtype=np.int64)
+
+    @property
+    def min_safe_hold_ticks(self) -> int:
+        seg = self._expected()
+        return self._msh if seg is None else int(seg["min_safe_hold_ticks"])
 
     def listing(self, strategy: str) -> str:
         if strategy not in STRATEGY_FILES:
@@ -87,10 +175,17 @@ class S7Target:
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
         from emulator.s7200 import run_listing
         events = [(PRE_ROLL_S + t, name, bool(lv)) for t, name, lv in script.events]
+        analog = []
+        if self.hoist is not None:
+            src = self.hoist_input.source
+            # the reading is there from power-up; later changes from the press on
+            analog = [(0.0, src, self.hoist[2])] + [(PRE_ROLL_S + max(0.0, t), src, raw)
+                                                     for t, raw in self.hoist_events]
         result = run_listing(self.listing(strategy), events, PRE_ROLL_S + t_end_s,
                              scan_ms=scan_ms, seed=seed, io_map=self.io_map,
                              instruction_us=instruction_us,
-                             initial_inputs={name: bool(lv) for name, lv in script.initial})
+                             initial_inputs={name: bool(lv) for name, lv in script.initial},
+                             analog_events=analog)
         edges_in = result.edges
         per = {name: ([], []) for name in OUTPUTS}
         for t, name, level in edges_in:
@@ -103,6 +198,25 @@ class S7Target:
             prev = np.concatenate([[False], l_a[:-1]])
             ch = l_a != prev
             edges[name] = (t_a[ch], l_a[ch])
-        return ControllerRun(edges, int(result.interrupts_lost),
-                             {"strategy": strategy, "scans": int(result.scans),
-                              "interrupts": int(result.interrupts)})
+        info = {"strategy": strategy, "scans": int(result.scans), "interrupts": int(result.interrupts)}
+        if self.hoist is not None:
+            from shapegen.firmware.s7200 import SCHEDULE_WORDS
+            v = result.memory["V"]
+
+            def word(name):
+                a = int(SCHEDULE_WORDS[name][2:])
+                return int.from_bytes(v[a:a + 2], "big", signed=True)
+            self.segment = word("latched_segment")
+            info["schedule"] = {"segment": self.segment, "hoist_mm": self.hoist[0],
+                                "hoist_fault": self.hoist[1], "hoist_raw": self.hoist[2],
+                                "hoist_status": word("status")}
+        return ControllerRun(edges, int(result.interrupts_lost), info)
+
+
+class RenderedS7Schedule(_PrivateRender):
+    """Render a hoist-length schedule for the S7-200 into a private temporary directory."""
+
+    def __init__(self, doc: dict, tick_us: int, psoc_options=None, hoist_input=None, **render_kw):
+        from shapegen.firmware.render import render_schedule_tree
+        super().__init__("s7-200", lambda out: render_schedule_tree(
+            doc, "s7-200", tick_us, out, psoc_options, hoist_input=hoist_input, **render_kw))

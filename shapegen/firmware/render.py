@@ -61,7 +61,7 @@ def _dump(obj) -> str:
 
 
 # Keys of the S7-200 renderer's own manifest that the final manifest keeps.
-S7_MANIFEST_KEYS = ("strategies", "default_strategy", "io_map", "modbus")
+S7_MANIFEST_KEYS = ("strategies", "default_strategy", "io_map", "modbus", "s7200_schedule")
 
 
 def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out: Path | str,
@@ -105,17 +105,20 @@ def render_tree(times_s, amplitudes, meta: dict, target: str, tick_us: int, out:
 
 def render_schedule_tree(doc: dict, target: str, tick_us: int, out: Path | str,
                          psoc_options: psoc5lp.PsocOptions | None = None, hoist=None, *,
-                         where: str = "SCHEDULE", source: str | None = None) -> dict:
+                         where: str = "SCHEDULE", source: str | None = None,
+                         hoist_input=None) -> dict:
     """Render a checked hoist-length schedule (:func:`shapegen.shaping.schedule.check_schedule`)
     for ``target``: the fallback as the tree's table, one table per segment, the boundaries in
     mm (:mod:`shapegen.firmware.schedule`). All or nothing, like :func:`render_tree`; the
-    manifest gains ``schedule``. ``hoist`` is a :class:`~shapegen.firmware.schedule.HoistEncoder`."""
+    manifest gains ``schedule``. ``hoist`` is a :class:`~shapegen.firmware.schedule.HoistEncoder`
+    (psoc5lp), ``hoist_input`` a :class:`~shapegen.firmware.s7200.HoistAnalog` (s7-200: the
+    analog input or V word and its scaling; the manifest gains ``s7200_schedule``, its V-memory
+    map)."""
     from shapegen.firmware import schedule as sched
 
     check_target(target)
-    if target != "psoc5lp":
-        raise UserError(f"--target: {target} does not render hoist-length schedules yet "
-                        f"(psoc5lp does); render the schedule's fallback as a shaper instead")
+    if target == "s7-200":
+        return _render_s7_schedule(doc, tick_us, out, psoc_options, hoist_input, where, source)
     hoist = hoist or sched.HoistEncoder()
     hoist.validate()
     fallback, tables, bounds = sched.schedule_tables(
@@ -125,8 +128,30 @@ def render_schedule_tree(doc: dict, target: str, tick_us: int, out: Path | str,
                        more={"schedule": sched.manifest_section(ctx)})
 
 
+def _render_s7_schedule(doc: dict, tick_us: int, out, psoc_options, hoist_input, where: str,
+                        source: str | None) -> dict:
+    from shapegen.firmware import schedule as sched
+    from shapegen.firmware import s7200
+
+    hoist = hoist_input or s7200.HoistAnalog()
+    hoist.validate()
+    fallback, tables, bounds = sched.schedule_tables(
+        doc, tick_us, table_capacity("s7-200"), s7200.SCHEDULE_MAX_TABLES, where, source)
+    layout = s7200.schedule_layout(
+        fallback.toggle_ticks,
+        [{"toggle_ticks": t.toggle_ticks, "min_safe_hold_ticks": t.min_safe_hold_ticks} for t in tables],
+        bounds, tick_us, hoist, where)
+    ctx = sched.schedule_context(doc, fallback, tables, bounds, sched.HoistEncoder(), source)
+    section = {k: v for k, v in sched.manifest_section(ctx).items()
+               if k not in ("hoist_encoder", "max_age_ticks")}
+    section["hoist_input"] = hoist.manifest()
+    return _write_tree(fallback, {}, "s7-200", out, psoc_options, more={"schedule": section},
+                       s7_schedule=layout)
+
+
 def _write_tree(table: ToggleTable, meta: dict, target: str, out, psoc_options,
-                schedule_ctx: dict | None = None, more: dict | None = None) -> dict:
+                schedule_ctx: dict | None = None, more: dict | None = None,
+                s7_schedule: dict | None = None) -> dict:
     out = Path(out)
     try:
         with atomic_directory(out, "--out", marker=MANIFEST) as tmp:
@@ -150,7 +175,7 @@ def _write_tree(table: ToggleTable, meta: dict, target: str, out, psoc_options,
                 prov = {**table.provenance, "min_safe_hold_ticks": table.min_safe_hold_ticks,
                         "dead_time_ticks": dead, "io_map": (meta or {}).get("io_map"),
                         "modbus_address": opts.modbus_address, "modbus_baud": opts.modbus_baud}
-                render_s7200(tmp, list(table.toggle_ticks), table.tick_us, prov)
+                render_s7200(tmp, list(table.toggle_ticks), table.tick_us, prov, s7_schedule)
                 s7 = json.loads((tmp / MANIFEST).read_text(encoding="utf-8"))
                 extra = {"dead_time_ticks": dead, **{k: s7[k] for k in S7_MANIFEST_KEYS if k in s7}}
             files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())

@@ -24,7 +24,9 @@ S7-200 facts that bound what can be rendered (S7-200 Programmable Controller Sys
 
 from __future__ import annotations
 
+import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -149,8 +151,12 @@ def modbus_layout(tick_us: int, prov: dict) -> dict:
             "map_version": modbus_map.MAP_VERSION}
 
 
-def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy: str) -> str:
-    """One strategy's listing as text with CRLF line ends (what Micro/WIN imports)."""
+def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy: str,
+                   schedule: dict | None = None) -> str:
+    """One strategy's listing as text with CRLF line ends (what Micro/WIN imports).
+
+    ``schedule``: a hoist-length schedule's :func:`schedule_layout` (``toggle_ticks`` is then
+    its fallback, table 0)."""
     if strategy not in STRATEGY_FILES:
         raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
     prov = dict(provenance or {})
@@ -181,7 +187,7 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
         design_basis=str(prov.get("design_basis", "-")),
         v_max=float(v_max) if isinstance(v_max, (int, float)) else None,
         version=str(prov.get("shapegen_version") or __version__),
-        mb=modbus_layout(tick_us, prov))
+        mb=modbus_layout(tick_us, prov), sched=schedule)
     return "\r\n".join(_number_networks(text.splitlines())) + "\r\n"
 
 
@@ -198,7 +204,8 @@ def _number_networks(lines):
             yield line.rstrip()
 
 
-def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenance: dict) -> None:
+def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenance: dict,
+                 schedule: dict | None = None) -> None:
     """Write both strategies' listings and the manifest into the existing directory ``out_dir``.
 
     Raises
@@ -209,7 +216,7 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
     """
     out_dir = Path(out_dir)
     prov = dict(provenance or {})
-    listings = {s: render_listing(toggle_ticks, tick_us, prov, s) for s in STRATEGY_FILES}
+    listings = {s: render_listing(toggle_ticks, tick_us, prov, s, schedule) for s in STRATEGY_FILES}
     ticks, _ = check_representable(toggle_ticks, tick_us)
     for strategy, text in listings.items():
         write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "--out", newline="")
@@ -229,4 +236,231 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
             library_memory_vb=MODBUS_LIBRARY_VB),
         "provenance": {k: v for k, v in prov.items() if k != "io_map"},
     }
+    if schedule is not None:
+        manifest["s7200_schedule"] = schedule_manifest(schedule)
     write_json_atomic(out_dir / MANIFEST, manifest, "--out")
+
+
+# --------------------------------------------------------------------------------------------
+# Hoist-length schedules (issue 15): one table per segment plus the full-envelope fallback
+# --------------------------------------------------------------------------------------------
+
+#: The table directory: one 24-byte descriptor per table (0 = the fallback, 1..n the segments):
+#: +0 VD first instant (&VB), +4 VD end of the table, +8 VW min safe hold, +10 VD the same as a
+#: DINT, +14 VW count, +16 VW CRC, +18 VW table number, +20 VD last instant.
+SCHEDULE_DIR_VB = 2100
+SCHEDULE_DESC_BYTES = 24
+#: Tables a schedule may hold, fallback included (the directory's size).
+SCHEDULE_MAX_TABLES = 16
+#: Segment boundaries in mm, one DINT each (n + 1 of them).
+SCHEDULE_BOUNDS_VB = SCHEDULE_DIR_VB + SCHEDULE_DESC_BYTES * SCHEDULE_MAX_TABLES + 16   # 2500
+#: The schedule's state words (the emulator and the Modbus map read them):
+SCHEDULE_STATE_VB = 2600
+SCHEDULE_WORDS = {
+    "raw": "VW2600",          # the hoist input as read this scan (raw counts)
+    "mm": "VD2602",           # its hoisting length, mm (valid when status = 0 or 3)
+    "reading_segment": "VW2606",   # the table a press would latch now (0 = fallback)
+    "status": "VW2608",       # 0 live and inside the envelope, 1 invalid, 2 stale, 3 outside
+    "candidate": "VD2610",    # pointer to that table's descriptor (the one word INT_0 reads)
+    "latched_segment": "VW2614",   # the table the last press latched (0 = fallback)
+    "segments": "VW2616",     # n
+}
+SCHEDULE_END_VB = 2618
+#: Latched last instant of the running table (the Modbus remaining time uses it).
+LATCHED_LAST_TICK = "VD54"
+assert SCHEDULE_BOUNDS_VB + 4 * (SCHEDULE_MAX_TABLES + 1) <= SCHEDULE_STATE_VB
+assert TABLE_BASE_VB + 2 * TABLE_CAPACITY <= SCHEDULE_DIR_VB and SCHEDULE_END_VB <= MODBUS_BASE_VB
+#: The Modbus library's V memory ends below this (MODBUS_LIBRARY_VB + its ~780 bytes).
+MODBUS_LIBRARY_END_VB = MODBUS_LIBRARY_VB + 800
+assert MODBUS_LIBRARY_END_VB <= V_MEMORY_BYTES
+#: Moves of SBR_0 per table descriptor (its directory entry) and per boundary: they share the
+#: program budget of TABLE_CAPACITY instants with the instants themselves.
+DESCRIPTOR_MOVES = 8
+#: Analog codes that are never a measurement: the S7-200 analog modules report overflow /
+#: wire break as 32767 and underflow as -32768.
+WIRE_BREAK_CODES = (32767, -32768)
+#: Faults of the hoist input the emulator can inject (emulator.targets.s7200).
+HOIST_FAULTS = ("none", "stale", "invalid", "out-of-range")
+#: Reading status codes (VW2608).
+HOIST_STATUS = {0: "live", 1: "invalid", 2: "stale", 3: "outside the envelope"}
+
+_SOURCE_RE = re.compile(r"^(AIW|VW)(\d{1,4})$")
+
+
+@dataclass(frozen=True)
+class HoistAnalog:
+    """How the listing reads the hoisting length: an analog input word or a V word, scaled
+    linearly from its live range to millimetres.
+
+    Attributes
+    ----------
+    source : str
+        ``AIW0`` .. ``AIW62`` (an EM 231 channel), or ``VWn`` written by another program part
+        or a drive link (outside the listing's own V memory).
+    raw_min, raw_max : int
+        The live range in raw counts (default 6400..32000: 4..20 mA on an EM 231). A reading
+        outside it is **stale** (the transmitter is not delivering: a dead 4-20 mA loop reads
+        about 0); 32767 / -32768 (overflow, wire break) are **invalid**.
+    mm_at_raw_min, mm_at_raw_max : int
+        Hoisting length at the ends of the live range (mm); either order (a falling signal).
+    raw_step : int
+        The module's resolution in raw counts (8: 12 bits left-justified in the word); the
+        emulator quantises the plant's length with it.
+    """
+
+    source: str = "AIW0"
+    raw_min: int = 6400
+    raw_max: int = 32000
+    mm_at_raw_min: int = 0
+    mm_at_raw_max: int = 40000
+    raw_step: int = 8
+
+    @property
+    def raw_span(self) -> int:
+        return self.raw_max - self.raw_min
+
+    @property
+    def mm_span(self) -> int:
+        return self.mm_at_raw_max - self.mm_at_raw_min
+
+    def validate(self) -> None:
+        m = _SOURCE_RE.match(str(self.source).strip().upper())
+        if not m:
+            raise UserError(f"--hoist-input: {self.source!r} is not AIW0..AIW62 or a V word VWn")
+        n = int(m.group(2))
+        if m.group(1) == "AIW" and (n % 2 or n > 62):
+            raise UserError(f"--hoist-input: {self.source}: analog inputs are AIW0, AIW2, ... AIW62")
+        if m.group(1) == "VW":
+            # not the listing's own memory: state, tables, schedule, Modbus registers and library
+            for lo, hi, what in ((0, SCHEDULE_END_VB, "the listing's state and tables"),
+                                 (MODBUS_BASE_VB, MODBUS_LIBRARY_END_VB, "the Modbus registers and library")):
+                if lo <= n + 1 and n < hi:
+                    raise UserError(f"--hoist-input: {self.source} overlaps {what} (VB{lo}-VB{hi - 1})")
+            if n + 2 > V_MEMORY_BYTES:
+                raise UserError(f"--hoist-input: {self.source} is beyond the CPU 214's V memory "
+                                f"(VB0-VB{V_MEMORY_BYTES - 1})")
+        for name, v in (("raw_min", self.raw_min), ("raw_max", self.raw_max),
+                        ("raw_step", self.raw_step), ("mm_at_raw_min", self.mm_at_raw_min),
+                        ("mm_at_raw_max", self.mm_at_raw_max)):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise UserError(f"--hoist-scaling: {name} must be a whole number, got {v!r}")
+        if not -32768 < self.raw_min < self.raw_max < 32767:
+            raise UserError(f"--hoist-raw: need -32768 < MIN < MAX < 32767 (the wire-break codes "
+                            f"are never live), got {self.raw_min}:{self.raw_max}")
+        if not 1 <= self.raw_step <= self.raw_span:
+            raise UserError(f"--hoist-raw-step: must be 1..{self.raw_span}, got {self.raw_step}")
+        if self.mm_span == 0 or not all(0 <= v < 2**31 for v in (self.mm_at_raw_min, self.mm_at_raw_max)):
+            raise UserError(f"--hoist-mm: need two different lengths >= 0 mm, got "
+                            f"{self.mm_at_raw_min}:{self.mm_at_raw_max}")
+        # the listing scales in DINT: (raw - raw_min) * mm span must not overflow
+        if self.raw_span * abs(self.mm_span) >= 2**31:
+            raise UserError(f"--hoist-mm: raw span {self.raw_span} x length span {abs(self.mm_span)} mm "
+                            f"overflows the S7-200's 32-bit multiplication; narrow the ranges")
+
+    def mm_of_raw(self, raw: int) -> int:
+        """The listing's scaling, integer for integer (``/D`` truncates toward zero)."""
+        num = (int(raw) - self.raw_min) * self.mm_span
+        q = abs(num) // self.raw_span
+        return self.mm_at_raw_min + (q if num >= 0 else -q)
+
+    def raw_of_mm(self, mm: float) -> int:
+        """What the module reports for a hoisting length: linear in the live range, truncated
+        to the module's resolution, saturating at the overflow codes."""
+        raw = self.raw_min + (float(mm) - self.mm_at_raw_min) * self.raw_span / self.mm_span
+        raw = int(math.floor(raw / self.raw_step)) * self.raw_step
+        return max(-32768, min(32767, raw))
+
+    def manifest(self) -> dict:
+        return {"source": self.source, "raw_min": self.raw_min, "raw_max": self.raw_max,
+                "mm_at_raw_min": self.mm_at_raw_min, "mm_at_raw_max": self.mm_at_raw_max,
+                "raw_step": self.raw_step, "wire_break_codes": list(WIRE_BREAK_CODES)}
+
+    @classmethod
+    def from_manifest(cls, d: dict) -> "HoistAnalog":
+        h = cls(**{k: d[k] for k in ("source", "raw_min", "raw_max", "mm_at_raw_min",
+                                      "mm_at_raw_max", "raw_step")})
+        h.validate()
+        return h
+
+
+def hoist_reading(hoist: HoistAnalog, bounds_mm: list[int], raw: int) -> tuple[int, int, int | None]:
+    """The listing's selection rule for one raw reading: (segment, status, mm).
+
+    Status 1 (invalid) for a wire-break code, 2 (stale) outside the live range, 3 a live reading
+    outside the envelope; segment 0 (the fallback) unless the status is 0. Inside the envelope
+    segment i covers bounds[i-1] <= mm < bounds[i], the last one including bounds[n] (the PSoC's
+    rule, :func:`shapegen.firmware.schedule.segment_for_mm`)."""
+    from shapegen.firmware.schedule import segment_for_mm
+    raw = int(raw)
+    if raw in WIRE_BREAK_CODES:
+        return 0, 1, None
+    if not hoist.raw_min <= raw <= hoist.raw_max:
+        return 0, 2, None
+    mm = hoist.mm_of_raw(raw)
+    seg = segment_for_mm(bounds_mm, mm)
+    return seg, (0 if seg else 3), mm
+
+
+def check_schedule_fits(tables: list[dict], bounds_mm: list[int], where: str) -> None:
+    """The S7-200's capacity for a schedule: directory entries, instants + SBR_0 moves within the
+    single-table budget, every table representable on the timers."""
+    n = len(tables)
+    if n > SCHEDULE_MAX_TABLES:
+        raise UserError(f"{where}: segment {SCHEDULE_MAX_TABLES}: the schedule needs {n} tables "
+                        f"(fallback included), the S7-200 listing holds {SCHEDULE_MAX_TABLES}")
+    used = 0
+    for t in tables:
+        used += t["count"] + DESCRIPTOR_MOVES
+        if used + len(bounds_mm) > TABLE_CAPACITY:
+            raise UserError(f"{where}: {t['name']}: the tables need {sum(x['count'] for x in tables)} "
+                            f"instants plus {DESCRIPTOR_MOVES} directory moves per table and "
+                            f"{len(bounds_mm)} boundaries, above the S7-200 listing's capacity of "
+                            f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)")
+    if bounds_mm[-1] >= 2**31:
+        raise UserError(f"{where}: segment {n - 1}: boundary {bounds_mm[-1]} mm is beyond a DINT")
+
+
+def schedule_layout(fallback_ticks, segments: list[dict], bounds_mm: list[int], tick_us: int,
+                    hoist: HoistAnalog, where: str) -> dict:
+    """Where every table, descriptor and boundary goes in V memory, checked against the CPU.
+
+    ``segments``: per segment ``{"toggle_ticks", "min_safe_hold_ticks"}``, in order. Returns what
+    the templates see under ``sched`` and the manifest's ``s7200_schedule``."""
+    hoist.validate()
+    tables = []
+    base = TABLE_BASE_VB
+    for i, (ticks, msh, name) in enumerate(
+            [(fallback_ticks, None, "fallback")]
+            + [(s["toggle_ticks"], s.get("min_safe_hold_ticks"), f"segment {k}")
+               for k, s in enumerate(segments, 1)]):
+        try:
+            tk, _ = check_representable(ticks, tick_us)
+        except UserError as exc:
+            raise UserError(f"{where}: {name}: {exc}") from None
+        msh = int(np.ceil(min_safe_hold(tk) - 1e-9)) if msh is None else int(msh)
+        if not 0 <= msh <= TIMER_MAX_COUNT:
+            raise UserError(f"{where}: {name}: min safe hold of {msh} ticks exceeds the timer range "
+                            f"{TIMER_MAX_COUNT}")
+        tables.append({"index": i, "name": name, "ticks": [int(t) for t in tk], "count": int(tk.size),
+                       "crc": table_crc(tk), "min_safe_hold": msh, "last_tick": int(tk[-1]),
+                       "base_vb": base, "end_vb": base + 2 * int(tk.size),
+                       "desc_vb": SCHEDULE_DIR_VB + SCHEDULE_DESC_BYTES * i})
+        base += 2 * int(tk.size)
+    check_schedule_fits(tables, bounds_mm, where)
+    return {"tables": tables, "bounds_mm": [int(b) for b in bounds_mm], "segments": len(segments),
+            "bounds": [{"vd": f"VD{SCHEDULE_BOUNDS_VB + 4 * i}", "mm": int(b)}
+                       for i, b in enumerate(bounds_mm)],
+            "hoist": hoist, "w": dict(SCHEDULE_WORDS), "last_tick_op": LATCHED_LAST_TICK,
+            "dir_vb": SCHEDULE_DIR_VB, "bounds_vb": SCHEDULE_BOUNDS_VB}
+
+
+def schedule_manifest(layout: dict) -> dict:
+    """The manifest's ``s7200_schedule``: the V-memory map of the schedule."""
+    return {"hoist_input": layout["hoist"].manifest(),
+            "status_codes": {str(k): v for k, v in HOIST_STATUS.items()},
+            "words": dict(layout["w"]), "directory_vb": SCHEDULE_DIR_VB,
+            "descriptor_bytes": SCHEDULE_DESC_BYTES, "bounds_vb": SCHEDULE_BOUNDS_VB,
+            "max_tables": SCHEDULE_MAX_TABLES,
+            "tables": [{k: t[k] for k in ("index", "name", "count", "crc", "min_safe_hold",
+                                          "last_tick", "base_vb", "desc_vb")}
+                       for t in layout["tables"]]}

@@ -33,9 +33,9 @@ MAX_TEXT = 200
 
 _C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
 # S7-200 operands the listings use: bits (I0.3, V1.0, SM0.1), timers (T32), sized memory
-# (VB0, VW100, VD26, SMB34, AC1) and the address-of form (&VB100).
+# (VB0, VW100, VD26, SMB34, AC1), analog input words (AIW0) and the address-of form (&VB100).
 _STL_OPERAND = re.compile(r"^&?(?:(?:I|Q|M|V|SM)\d{1,4}\.[0-7]|T\d{1,3}|C\d{1,3}|AC[0-3]"
-                          r"|(?:V|SM|M|I|Q)[BWD]\d{1,4})$")
+                          r"|(?:V|SM|M|I|Q)[BWD]\d{1,4}|AIW\d{1,2})$")
 _STL_MNEMONIC = re.compile(r"^[A-Z=+\-*/<>]{1,6}$")
 
 

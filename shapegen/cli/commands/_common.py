@@ -93,3 +93,45 @@ def check_output_files(args, options=("csv", "plot")) -> None:
         value = getattr(args, name, None)
         if value:
             check_writable(value, f"--{name}")
+
+
+def add_s7_hoist_options(p: argparse.ArgumentParser) -> None:
+    """The S7-200 listing's hoist input for a hoist-length schedule ([hoist_s7200] in --config)."""
+    g = p.add_argument_group("hoist-length schedule (s7-200): the hoist input and its scaling")
+    g.add_argument("--hoist-input", default="AIW0", metavar="AIWn|VWn",
+                   help="analog input word, or a V word a drive link writes (default AIW0)")
+    g.add_argument("--hoist-raw", default="6400:32000", metavar="MIN:MAX",
+                   help="live range in raw counts (default 6400:32000 = 4-20 mA on an EM 231); "
+                        "outside it the reading is stale, 32767/-32768 invalid")
+    g.add_argument("--hoist-mm", default="0:40000", metavar="AT_MIN:AT_MAX",
+                   help="hoisting length in mm at the live range's ends (default 0:40000)")
+    g.add_argument("--hoist-raw-step", default="8", metavar="N",
+                   help="the module's resolution in raw counts (default 8: 12 bits left-justified)")
+
+
+def _int_pair(option: str, text) -> tuple[int, int]:
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise UserError(f"{option}: expected MIN:MAX whole numbers, got {text!r}")
+    out = []
+    for s in parts:
+        try:
+            out.append(int(s.strip()))
+        except ValueError:
+            raise UserError(f"{option}: {s.strip()!r} is not a whole number") from None
+    return out[0], out[1]
+
+
+def s7_hoist_from_args(args):
+    """The :class:`shapegen.firmware.s7200.HoistAnalog` the options describe, validated."""
+    from shapegen.firmware.s7200 import HoistAnalog
+    raw_min, raw_max = _int_pair("--hoist-raw", args.hoist_raw)
+    mm_min, mm_max = _int_pair("--hoist-mm", args.hoist_mm)
+    try:
+        step = int(str(args.hoist_raw_step).strip())
+    except ValueError:
+        raise UserError(f"--hoist-raw-step: {args.hoist_raw_step!r} is not a whole number") from None
+    h = HoistAnalog(source=str(args.hoist_input).strip().upper(), raw_min=raw_min, raw_max=raw_max,
+                    mm_at_raw_min=mm_min, mm_at_raw_max=mm_max, raw_step=step)
+    h.validate()
+    return h

@@ -15,7 +15,8 @@ import math
 import sys
 
 from shapegen.errors import UserError, as_number
-from shapegen.cli.commands._common import (add_force_option, check_budget,
+from shapegen.cli.commands._common import (add_force_option, add_s7_hoist_options, check_budget,
+                                           s7_hoist_from_args,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       crane_from_args, positive_float)
 
@@ -31,11 +32,14 @@ def register(subparsers) -> None:
     p.add_argument("shaper", nargs="?", metavar="SHAPER", help="shaper document (JSON) or CSV amplitude,time_s")
     p.add_argument("--firmware", metavar="DIR", help="a rendered directory, used exactly as it is on disk")
     p.add_argument("--schedule", metavar="SCHEDULE",
-                   help="a hoist-length schedule (shapegen.schedule/1), rendered for psoc5lp; the "
-                        "crane's --length goes to the controller's hoist-encoder input (1 mm)")
-    p.add_argument("--hoist-fault", default="none", metavar="none|stale|invalid",
-                   help="scheduled controller: the hoist encoder delivers (none), stopped "
-                        "delivering (stale) or flags its readings invalid (default none)")
+                   help="a hoist-length schedule (shapegen.schedule/1), rendered for --target; the "
+                        "crane's --length goes to the controller's hoist input (psoc5lp: the "
+                        "encoder, 1 mm; s7-200: the analog input at the module's resolution)")
+    p.add_argument("--hoist-fault", default="none", metavar="none|stale|invalid|out-of-range",
+                   help="scheduled controller: the hoist input delivers (none), stopped "
+                        "delivering (stale: psoc5lp no readings, s7-200 a value outside the live "
+                        "range), flags its readings invalid (s7-200: the wire-break code 32767), "
+                        "or (s7-200) reads a live length outside the envelope (default none)")
     p.add_argument("--target", metavar="|".join(TARGETS), help="controller (default: DIR's, else psoc5lp)")
     p.add_argument("--tick-us", default=None, metavar="US", help="timer tick when rendering SHAPER (default 1000)")
     p.add_argument("--hold", default="8", metavar="S", help="joystick hold time (default 8)")
@@ -69,6 +73,7 @@ def register(subparsers) -> None:
                    help="crane: hoist during the move (CSV time_s,hoisting_length_m, or FROM:TO metres "
                         "while the joystick is held; rope models only)")
     add_crane_options(p)
+    add_s7_hoist_options(p)
     g = p.add_argument_group("Monte Carlo and output")
     g.add_argument("--runs", default="1", metavar="N", help="Monte Carlo runs (default 1)")
     g.add_argument("--seed", default="0", metavar="K", help="random seed (default 0)")
@@ -269,8 +274,6 @@ def run(args) -> int:
             from shapegen.firmware.table import parse_tick_us
             from emulator.targets.psoc5lp import RenderedSchedule
             target = cfg["target"] or "psoc5lp"
-            if target != "psoc5lp":
-                raise UserError(f"--target: {target} does not run hoist-length schedules yet (psoc5lp does)")
             check_target_options(args, target)
             if cfg["cpu"] != "host":
                 raise UserError("--cpu: the hoist-encoder input is emulated on the host build "
@@ -287,8 +290,14 @@ def run(args) -> int:
                 from shapegen.firmware.psoc5lp import PsocOptions
                 opts = PsocOptions(dead_time_ms=positive_float("--dead-time-ms", args.dead_time_ms,
                                                                allow_zero=True))
-            rendered = RenderedSchedule(doc, tick_us, opts, where=f"--schedule {args.schedule}",
-                                        source=str(args.schedule))
+            if target == "s7-200":
+                from emulator.targets.s7200 import RenderedS7Schedule
+                rendered = RenderedS7Schedule(doc, tick_us, opts, s7_hoist_from_args(args),
+                                              where=f"--schedule {args.schedule}",
+                                              source=str(args.schedule))
+            else:
+                rendered = RenderedSchedule(doc, tick_us, opts, where=f"--schedule {args.schedule}",
+                                            source=str(args.schedule))
             directory = rendered.directory
         else:
             from shapegen.firmware.table import parse_tick_us
@@ -315,7 +324,11 @@ def run(args) -> int:
         if getattr(controller, "schedule", None) is not None and cfg["cpu"] == "host":
             if cfg["runs"] > 1:
                 raise UserError("--runs: a Monte Carlo over a schedule is not implemented yet (use --runs 1)")
-            controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault)
+            if target == "s7-200":
+                controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault,
+                                     changes=_hoist_changes(cfg["setup_kw"]["hoist"]))
+            else:
+                controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault)
         elif args.hoist_fault != "none":
             raise UserError("--hoist-fault: needs a hoist-length-scheduled controller (--schedule, "
                             "or --firmware of a rendered schedule)")
@@ -331,6 +344,16 @@ def run(args) -> int:
     else:
         _print_human(result, target, setup)
     return 0
+
+
+def _hoist_changes(hoist, period_s: float = 0.1) -> list:
+    """A hoist profile as the analog input sees it: (time from the press, length) every
+    ``period_s`` until its last knot (the press latched the length at t = 0)."""
+    if hoist is None:
+        return []
+    import numpy as np
+    t = np.arange(period_s, float(hoist.t_s[-1]) + period_s, period_s)
+    return [(float(x), float(v)) for x, v in zip(t, np.interp(t, hoist.t_s, hoist.length_m))]
 
 
 def _check_ticks(args, cfg, tick_us: int) -> None:

@@ -1,7 +1,7 @@
 """``shapegen render SHAPER|SCHEDULE --target psoc5lp|s7-200 [--tick-us 1000] --out DIR``.
 
 A ``shapegen.schedule/1`` document (``shapegen design --schedule hoist``) renders the
-hoist-length-scheduled controller (psoc5lp): one table per segment and the fallback."""
+hoist-length-scheduled controller (psoc5lp, s7-200): one table per segment and the fallback."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from shapegen.firmware.render import TARGETS, check_target, render_schedule_tree
 from shapegen.firmware.schedule import HoistEncoder, peek_schedule, vtol_warning
 from shapegen.firmware.table import parse_tick_us
 from shapegen.shaping.document import load_shaper
-from shapegen.cli.commands._common import add_standard_options, positive_float
+from shapegen.cli.commands._common import (add_s7_hoist_options, add_standard_options, positive_float,
+                                           s7_hoist_from_args)
 
 
 def _pin(text: str) -> tuple[str, str]:
@@ -57,6 +58,7 @@ def register(subparsers) -> None:
                         "INSTANCE_ReadRxData)")
     h.add_argument("--hoist-max-age-ms", default="20", metavar="MS",
                    help="a hoist reading older than this selects the fallback table (default 20)")
+    add_s7_hoist_options(p)
     add_standard_options(p)
     p.set_defaults(func=run)
 
@@ -109,8 +111,10 @@ def _render_schedule(args, doc: dict, target: str, tick_us: int, opts) -> int:
 
     hoist = HoistEncoder(instance=args.hoist_encoder, read=args.hoist_read,
                          max_age_ms=positive_float("--hoist-max-age-ms", args.hoist_max_age_ms))
+    hoist_input = s7_hoist_from_args(args) if target == "s7-200" else None
     manifest = render_schedule_tree(doc, target, tick_us, args.out, opts, hoist,
-                                    where=f"SCHEDULE {args.shaper}", source=str(args.shaper))
+                                    where=f"SCHEDULE {args.shaper}", source=str(args.shaper),
+                                    hoist_input=hoist_input)
     sched = manifest["schedule"]
     warning = vtol_warning(doc, manifest, f"SCHEDULE {args.shaper}")
     if warning:
@@ -118,9 +122,15 @@ def _render_schedule(args, doc: dict, target: str, tick_us: int, opts) -> int:
     if args.json:
         emit_json({"out": str(args.out), **manifest})
         return 0
+    if target == "s7-200":
+        h = sched["hoist_input"]
+        how = (f"hoisting length from {h['source']} (live {h['raw_min']}..{h['raw_max']} raw = "
+               f"{h['mm_at_raw_min']}..{h['mm_at_raw_max']} mm), segment latched at the press in "
+               f"{manifest['s7200_schedule']['words']['latched_segment']}")
+    else:
+        how = f"hoist reading max age {sched['max_age_ticks']} ticks"
     print(f"rendered {target} schedule into {args.out}: {len(sched['segments'])} segments + the "
-          f"fallback ({manifest['count']} toggles) at {tick_us} us, hoist reading max age "
-          f"{sched['max_age_ticks']} ticks")
+          f"fallback ({manifest['count']} toggles) at {tick_us} us, {how}")
     for seg in sched["segments"]:
         print(f"  segment {seg['index']}: {seg['lo_mm']}-{seg['hi_mm']} mm, {seg['count']} toggles, "
               f"{seg['duration_s']:.3f} s, CRC 0x{seg['crc']:04X}, V max after quantisation "
