@@ -23,10 +23,10 @@ from shapegen.errors import UserError
 from shapegen.fileio import read_user_text
 from shapegen.firmware.render import load_manifest
 from shapegen.firmware.s7200 import STRATEGY_FILES
-from shapegen.shaping.grid import min_safe_hold
+from shapegen.shaping.grid import min_safe_hold_ticks
 
 from emulator.operator import OperatorScript
-from emulator.targets.psoc5lp import ControllerRun, _PrivateRender
+from emulator.targets.psoc5lp import ControllerRun, _PrivateRender, level_changes
 
 OUTPUTS = ("run", "dir_fwd", "dir_rev")
 #: Power-up to the operator's first press (the first scans, the interrupt attach).
@@ -50,7 +50,7 @@ class S7Target:
             raise UserError(f"{option}: {d / 'shapegen_project.json'} lists no toggle_ticks")
         self._ticks = ticks
         msh = manifest.get("min_safe_hold_ticks")
-        self._msh = int(np.ceil(min_safe_hold(ticks) - 1e-9)) if msh is None else int(msh)
+        self._msh = min_safe_hold_ticks(ticks) if msh is None else int(msh)
         self.io_map = manifest.get("io_map")
         self._listings: dict[str, str] = {}
         # a hoist-length schedule: the V-memory map and the hoist input's scaling
@@ -192,12 +192,7 @@ class S7Target:
             if name in per:
                 per[name][0].append(float(t) - PRE_ROLL_S)
                 per[name][1].append(bool(level))
-        edges = {}
-        for name, (tt, ll) in per.items():
-            t_a, l_a = np.array(tt, float), np.array(ll, bool)
-            prev = np.concatenate([[False], l_a[:-1]])
-            ch = l_a != prev
-            edges[name] = (t_a[ch], l_a[ch])
+        edges = {name: level_changes(np.array(tt, float), ll) for name, (tt, ll) in per.items()}
         info = {"strategy": strategy, "scans": int(result.scans), "interrupts": int(result.interrupts)}
         if self.hoist is not None:
             from shapegen.firmware.s7200 import SCHEDULE_WORDS

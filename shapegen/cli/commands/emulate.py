@@ -19,6 +19,7 @@ from shapegen.cli.commands._common import (add_force_option, add_s7_hoist_option
                                            s7_hoist_from_args,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       crane_from_args, positive_float)
+from shapegen.cli.parameters import default
 
 TARGETS = ("psoc5lp", "s7-200")
 CPUS = ("host", "cortex-m3")
@@ -41,21 +42,24 @@ def register(subparsers) -> None:
                         "range), flags its readings invalid (s7-200: the wire-break code 32767), "
                         "or (s7-200) reads a live length outside the envelope (default none)")
     p.add_argument("--target", metavar="|".join(TARGETS), help="controller (default: DIR's, else psoc5lp)")
-    p.add_argument("--tick-us", default=None, metavar="US", help="timer tick when rendering SHAPER (default 1000)")
+    p.add_argument("--tick-us", default=None, metavar="US",
+                   help=f"timer tick when rendering SHAPER (default {default('controller.tick_us')})")
     p.add_argument("--hold", default="8", metavar="S", help="joystick hold time (default 8)")
     p.add_argument("--unshaped", action="store_true", help="mode input off: the unshaped (direct) command")
     p.add_argument("--cpu", default="host", metavar="|".join(CPUS),
                    help="psoc5lp: run the generated core built for the host (default) or the linked "
                         "Cortex-M3 image, main.c and all, in an emulated core (processor in the loop)")
     p.add_argument("--cpu-clock-hz", default=None, metavar="HZ",
-                   help="Cortex-M3 core clock for --cpu cortex-m3 (default 64e6; [psoc5lp] cpu_clock_hz)")
+                   help=f"Cortex-M3 core clock for --cpu cortex-m3 (default {float(default('psoc5lp.cpu_clock_hz')):g}; "
+                        "[psoc5lp] cpu_clock_hz)")
     p.add_argument("--dead-time-ms", default=None, metavar="MS",
-                   help="direction-change dead time when rendering SHAPER for psoc5lp (default 200)")
+                   help="direction-change dead time when rendering SHAPER for psoc5lp "
+                        f"(default {default('controller.dead_time_ms')})")
     g = p.add_argument_group("disturbances (all zero by default)")
     g.add_argument("--jitter-us", default=None, metavar="J", help="tick ISR entry jitter, U[0, J] (PSoC)")
     g.add_argument("--scan-ms", default=None, metavar="MIN:MAX", help="S7-200 scan time range")
-    g.add_argument("--s7-timing", default="interrupt", metavar="|".join(S7_TIMINGS),
-                   help="S7-200 strategy (default interrupt)")
+    g.add_argument("--s7-timing", default=default("controller.s7_timing"), metavar="|".join(S7_TIMINGS),
+                   help=f"S7-200 strategy (default {default('controller.s7_timing')})")
     g.add_argument("--relay-operate-ms", default=None, metavar="X", help="relay operate delay")
     g.add_argument("--relay-release-ms", default=None, metavar="Y", help="relay release delay")
     g.add_argument("--min-interval-ms", default=None, metavar="M",
@@ -64,10 +68,13 @@ def register(subparsers) -> None:
     g = p.add_argument_group("plant")
     g.add_argument("--plant", default="none", metavar="|".join(PLANTS), help="none, lab rig or crane (default none)")
     g.add_argument("--length", default=None, metavar="M",
-                   help="crane hoisting length (default 30); with --plant lab the pendulum length")
-    g.add_argument("--offset", default=None, metavar="M", help="crane offset R (default 1.5)")
-    g.add_argument("--speed", default=None, metavar="M/S", help="crane trolley speed (default 2)")
-    g.add_argument("--model", default="multibody", metavar="MODEL",
+                   help=f"crane hoisting length (default {default('emulator:crane.hoisting_length_m')}); "
+                        "with --plant lab the pendulum length")
+    g.add_argument("--offset", default=None, metavar="M",
+                   help=f"crane offset R (default {default('emulator:crane.offset_m')})")
+    g.add_argument("--speed", default=None, metavar="M/S",
+                   help=f"crane trolley speed (default {default('emulator:crane.speed_m_s')})")
+    g.add_argument("--model", default=default("payload.model"), metavar="MODEL",
                    help="crane payload model: multibody (default) | masoud | masoud-articulated")
     g.add_argument("--hoist-profile", default=None, metavar="CSV",
                    help="crane: hoist during the move (CSV time_s,hoisting_length_m, or FROM:TO metres "
@@ -166,10 +173,11 @@ def check_target_options(args, target: str) -> None:
 
 
 def build(args):
-    """Validate everything and return (controller factory pieces, Setup). Raises UserError."""
+    """Validate every option and resolve it: the target, Monte Carlo and CPU choices, the emulator
+    parameters and the :class:`~emulator.setup.EmulationSettings` the Setup is built from once the
+    controller's tick is known. Raises UserError."""
     from emulator import params as P
-    from emulator.plants.crane import SpeedDrive
-    from emulator.run import Setup
+    from emulator.setup import EmulationSettings
 
     prm = P.load_params(args.params)
     target = _choice("--target", args.target, TARGETS) if args.target else None
@@ -184,7 +192,7 @@ def build(args):
     if args.scan_ms is None:
         scan = parse_scan_ms(f"{scan[0]}:{scan[1]}", "[s7] scan_ms")
     cpu = _choice("--cpu", args.cpu, CPUS)
-    cpu_clock_hz = 64e6 if args.cpu_clock_hz is None else positive_float("--cpu-clock-hz", args.cpu_clock_hz)
+    cpu_clock_hz = float(default("psoc5lp.cpu_clock_hz")) if args.cpu_clock_hz is None else positive_float("--cpu-clock-hz", args.cpu_clock_hz)
     if not 1e6 <= cpu_clock_hz <= 1e9:
         raise UserError(f"--cpu-clock-hz: must be between 1e6 and 1e9 Hz, got {args.cpu_clock_hz}")
     runs = _int("--runs", args.runs, 1)
@@ -210,41 +218,29 @@ def build(args):
     crane = crane_from_args(args, length, offset)
     if model != "multibody":
         check_geometry(crane, [length] if hoist is None else hoist.length_m)
-    relay_run = P.relay_model(prm, "run", None if operate is None else operate * 1e-3,
-                              None if release is None else release * 1e-3)
-    relay_dir = P.relay_model(prm, "direction", None if operate is None else operate * 1e-3,
-                              None if release is None else release * 1e-3)
-    drive: SpeedDrive = P.speed_drive(prm, speed)
-    lab = P.lab_rig(prm)
-    if plant == "lab" and args.length is not None:
-        from dataclasses import replace
-        lab = replace(lab, pendulum_length_m=length)
-    return dict(target=target, runs=runs, seed=seed, params=prm, jitter_us=jitter_us, cpu=cpu,
-                cpu_clock_hz=cpu_clock_hz,
-                setup_kw=dict(hold_s=hold_s, shaped=not args.unshaped, s7_strategy=args.s7_timing,
-                              scan_ms=scan, s7_instruction_us=positive_float(
-                                  "[s7] instruction_us", prm["s7"]["instruction_us"], allow_zero=True),
-                              relay_run=relay_run, relay_dir=relay_dir,
-                              min_interval_s=None if min_iv is None else min_iv * 1e-3, plant=plant,
-                              crane=crane, drive=drive, lab=lab, model=model, hoist=hoist,
-                              window_s=float(prm["residual"]["window_s"]),
-                              max_step_s=positive_float("[residual] max_step_ms",
-                                                        prm["residual"]["max_step_ms"]) * 1e-3,
-                              random_phase=bool(prm["timer"]["random_phase"])),
-                Setup=Setup)
+    lab = {"pendulum_length_m": length} if plant == "lab" and args.length is not None else {}
+    settings = EmulationSettings(
+        hold_s=hold_s, crane=crane, shaped=not args.unshaped, plant=plant, model=model, hoist=hoist,
+        s7_strategy=args.s7_timing, jitter_us=jitter_us, scan_ms=scan,
+        relay_operate_ms=operate, relay_release_ms=release, min_interval_ms=min_iv, speed_m_s=speed,
+        lab=lab)
+    return dict(target=target, runs=runs, seed=seed, params=prm, settings=settings, cpu=cpu,
+                cpu_clock_hz=cpu_clock_hz)
 
 
 def run(args) -> int:
     if args.serve:
         from emulator.virtual_bench.serve import serve
-        kw = build(args)["setup_kw"]
+        from emulator.setup import plant_models
+        cfg = build(args)
+        kw = plant_models(cfg["params"], cfg["settings"])
         models = {"run": kw["relay_run"], "dir": kw["relay_dir"], "plant": kw["plant"],
                   "crane": kw["crane"], "drive": kw["drive"], "rig": kw["lab"],
                   "window_s": kw["window_s"], "max_step_s": kw["max_step_s"]}
         return serve(args, plant_models=models)
     from shapegen.cli import emit_json
     from shapegen.shaping.document import load_shaper
-    from emulator import params as P
+    from emulator.setup import build_setup
     from emulator.targets.psoc5lp import PsocTarget, RenderedShaper
     from emulator.targets.s7200 import S7Target
 
@@ -271,7 +267,7 @@ def run(args) -> int:
             directory = args.firmware
         elif args.schedule is not None:
             from shapegen.firmware.schedule import peek_schedule
-            from shapegen.firmware.table import parse_tick_us
+            from shapegen.shaping.grid import parse_tick_us
             from emulator.targets.psoc5lp import RenderedSchedule
             target = cfg["target"] or "psoc5lp"
             check_target_options(args, target)
@@ -283,7 +279,7 @@ def run(args) -> int:
             doc = peek_schedule(args.schedule, "--schedule")
             if doc is None:
                 raise UserError(f"--schedule: {args.schedule} is not a shapegen.schedule/1 document")
-            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
+            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else default("controller.tick_us"))
             _check_ticks(args, cfg, tick_us)
             opts = None
             if args.dead_time_ms is not None:
@@ -300,10 +296,10 @@ def run(args) -> int:
                                             source=str(args.schedule))
             directory = rendered.directory
         else:
-            from shapegen.firmware.table import parse_tick_us
+            from shapegen.shaping.grid import parse_tick_us
             target = cfg["target"] or "psoc5lp"
             check_target_options(args, target)
-            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else "1000")
+            tick_us = parse_tick_us(args.tick_us if args.tick_us is not None else default("controller.tick_us"))
             _check_ticks(args, cfg, tick_us)
             times, amps, meta = load_shaper(args.shaper)
             opts = None
@@ -325,16 +321,14 @@ def run(args) -> int:
             if cfg["runs"] > 1:
                 raise UserError("--runs: a Monte Carlo over a schedule is not implemented yet (use --runs 1)")
             if target == "s7-200":
-                controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault,
-                                     changes=_hoist_changes(cfg["setup_kw"]["hoist"]))
+                controller.set_hoist(cfg["settings"].crane.hoisting_length_m, args.hoist_fault,
+                                     changes=_hoist_changes(cfg["settings"].hoist))
             else:
-                controller.set_hoist(cfg["setup_kw"]["crane"].hoisting_length_m, args.hoist_fault)
+                controller.set_hoist(cfg["settings"].crane.hoisting_length_m, args.hoist_fault)
         elif args.hoist_fault != "none":
             raise UserError("--hoist-fault: needs a hoist-length-scheduled controller (--schedule, "
                             "or --firmware of a rendered schedule)")
-        timer = P.timer_model(cfg["params"], controller.tick_s,
-                              None if cfg["jitter_us"] is None else cfg["jitter_us"] * 1e-6)
-        setup = cfg["Setup"](timer=timer, **cfg["setup_kw"])
+        setup = build_setup(cfg["params"], cfg["settings"], controller.tick_s)
         result, em = _emulate(controller, setup, cfg, directory, target, args)
     finally:
         if rendered is not None:
@@ -358,8 +352,8 @@ def _hoist_changes(hoist, period_s: float = 0.1) -> list:
 
 def _check_ticks(args, cfg, tick_us: int) -> None:
     """The ticks one run steps through (press, hold, release, observation), before any build."""
-    kw = cfg["setup_kw"]
-    check_budget(args, "emulated_ticks", (kw["hold_s"] + kw["window_s"]) / (tick_us * 1e-6),
+    window_s = float(cfg["params"]["residual"]["window_s"])
+    check_budget(args, "emulated_ticks", (cfg["settings"].hold_s + window_s) / (tick_us * 1e-6),
                  "--hold / --tick-us")
 
 
