@@ -21,6 +21,7 @@ import pytest
 from _s7200_shared import ideal_edges, run_edges
 from test_s7200_render import S7_200_STL
 from emulator import params as P
+from emulator.plants.crane import SpeedDrive
 from emulator.run import Setup, emulate
 from emulator.s7200 import run_listing
 from emulator.s7200.cpu import CPU
@@ -263,12 +264,18 @@ def _setup(length_m: float) -> Setup:
 def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment
-    em_s = emulate(scheduled, _setup(length_m), seed=0, keep_response=False)
-    em_f = emulate(fixed, _setup(length_m), seed=0, keep_response=False)
+    # as tests/test_emulator_schedule.py: a hold neither command stretches (the fixed one's
+    # minimum safe hold is 9.4 s), on the velocity-step actuator the commands are designed for
+    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
+    setup = replace(_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
+    em_s = emulate(scheduled, setup, seed=0, keep_response=False)
+    em_f = emulate(fixed, setup, seed=0, keep_response=False)
     assert em_s.schedule["segment"] == segment and em_s.schedule["hoist_raw"] == mm_to_raw(length_m * 1000)
     assert not em_s.edge_count_mismatch and np.max(np.abs(em_s.timing_errors_s)) < 1e-9
     assert em_s.residual_pp_m <= 1.10 * em_f.residual_pp_m
-    assert em_s.ideal_times_s[-1] < em_f.ideal_times_s[-1] - 1.0     # and the move is shorter
+    # and the press transition is shorter by the difference of the commands' durations
+    assert em_s.ideal_times_s[scheduled.reference_ticks.size - 1] < \
+        em_f.ideal_times_s[fixed.reference_ticks.size - 1] - 1.0
 
 
 @pytest.mark.parametrize("fault", ["stale", "invalid", "out-of-range"])
