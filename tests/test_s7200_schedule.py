@@ -218,14 +218,14 @@ def test_the_press_adds_only_the_latch_to_the_interrupt_routine(tree, tmp_path):
         run = cpu._run_interrupt
 
         def counted(e):
-            n0, t0 = cpu.executed, cpu.t
+            t0 = cpu.t
             run(e)
-            counts.append((t0, cpu.executed - n0))
+            counts.append((t0, e.quiet_count))     # what the routine executed (or is charged)
         cpu._run_interrupt = counted
         while cpu.t < 25_000_000_000:
             cpu.scan(10_000_000)
         assert cpu.interrupts_lost == 0
-        press = next(n for t, n in counts if t >= 100_000_000)
+        press = max(n for t, n in counts if 100_000_000 <= t < 150_000_000)   # the press tick
         return press, max(n for _, n in counts)
 
     fb = tree[1]["toggle_ticks"]

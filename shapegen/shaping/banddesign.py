@@ -38,8 +38,8 @@ from shapegen.shaping.convolution import convolve
 from shapegen.errors import UserError, as_number
 from shapegen.shaping.sensitivity import residual_vibration, worst_per_band
 from shapegen.shaping.document import is_unity_magnitude
-from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, open_gaps,
-                                   quantisation_report)
+from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, nearest_ticks,
+                                   open_gaps, quantisation_report, ticks_to_cover)
 from shapegen.threads import single_threaded
 
 # Without an explicit cap, look for designs of at most this many impulses first (the paper's
@@ -99,19 +99,38 @@ def _dense_violations(times, amps, bands, zeta, vtol, weight=None):
 
 # ----------------------------------------------------------------------------- local solves
 
+class _NodeV2:
+    """V² at the nodes and its gradient, remembered for the last gaps asked about: SLSQP asks
+    for a constraint's value and its Jacobian at the same point, and both come from one
+    evaluation (the numbers are the same bits as two separate calls)."""
+
+    def __init__(self, amps, w, zeta, scale2=None):
+        self.amps, self.w, self.zeta, self.scale2 = amps, w, zeta, scale2
+        self._key = None
+        self._value = None
+
+    def __call__(self, gaps):
+        key = np.asarray(gaps, float).tobytes()
+        if key != self._key:
+            self._value = _v2_and_grad(gaps, self.amps, self.w, self.zeta, self.scale2)
+            self._key = key
+        return self._value
+
+
 def _minimax(gaps0, amps, w, zeta, d_min, scale2=None):
     """Minimise max V² over nodes at fixed duration (epigraph form) — spreads a seed's zeros."""
     from scipy.optimize import minimize   # scipy on first use: start-up of other commands
     n = gaps0.size
     total = float(gaps0.sum())
+    v2 = _NodeV2(amps, w, zeta, scale2)
 
     def cons(x):
-        return x[-1] - _v2_and_grad(x[:-1], amps, w, zeta, scale2)[0]
+        return x[-1] - v2(x[:-1])[0]
 
     def cons_jac(x):
-        return np.hstack([-_v2_and_grad(x[:-1], amps, w, zeta, scale2)[1], np.ones((w.size, 1))])
+        return np.hstack([-v2(x[:-1])[1], np.ones((w.size, 1))])
 
-    x0 = np.concatenate([gaps0, [float(_v2_and_grad(gaps0, amps, w, zeta, scale2)[0].max())]])
+    x0 = np.concatenate([gaps0, [float(v2(gaps0)[0].max())]])
     res = minimize(lambda x: x[-1], x0, jac=lambda x: np.concatenate([np.zeros(n), [1.0]]),
                    bounds=[(d_min, None)] * n + [(0.0, None)], method="SLSQP",
                    constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac},
@@ -125,11 +144,12 @@ def _shortest(gaps0, amps, w, zeta, d_min, vtol, scale2=None):
     """Minimise the duration subject to V² ≤ ((1 − margin)·Vtol)² at the nodes."""
     from scipy.optimize import minimize
     cap = (vtol * (1.0 - NODE_MARGIN)) ** 2
+    v2 = _NodeV2(amps, w, zeta, scale2)
     res = minimize(lambda g: g.sum(), gaps0, jac=lambda g: np.ones_like(g),
                    bounds=[(d_min, None)] * gaps0.size, method="SLSQP",
                    constraints=[{"type": "ineq",
-                                 "fun": lambda g: cap - _v2_and_grad(g, amps, w, zeta, scale2)[0],
-                                 "jac": lambda g: -_v2_and_grad(g, amps, w, zeta, scale2)[1]}],
+                                 "fun": lambda g: cap - v2(g)[0],
+                                 "jac": lambda g: -v2(g)[1]}],
                    options={"maxiter": 250, "ftol": 1e-12})
     return np.maximum(res.x, d_min)
 
@@ -484,13 +504,13 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
     t_end = float(np.asarray(times)[-1])
     best = None
     for extra in sorted({int(round(x * t_end / tick_s)) for x in stretch}):
-        last = int(math.ceil(t_end / tick_s - 1e-9)) + extra
+        last = ticks_to_cover(t_end, tick_s) + extra
         t = np.asarray(times, float) * (last * tick_s / t_end)
         gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s),
                         None if scale is None else scale ** 2)
         t = np.concatenate([[0.0], np.cumsum(gaps)])
         t *= last * tick_s / t[-1]
-        ticks = open_gaps(np.rint(t / tick_s).astype(np.int64), min_gap)
+        ticks = open_gaps(nearest_ticks(t, tick_s), min_gap)
         ticks, _ = descend_on_grid(ticks, cost, min_gap, pair_moves=True, max_sweeps=40)
         if weight is None:
             worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))
