@@ -129,7 +129,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                     maneuver_time_s: float = 8.0, band_margin_pct: float = 0.0, damping: float = 0.0,
                     tick_s: float | None = None, progress: Callable[[str], None] | None = None,
                     design_fn: Callable | None = None,
-                    dominance: tuple[float, float] | None = DOMINANCE) -> dict:
+                    dominance: tuple[float, float] | None = DOMINANCE, cache: bool = False) -> dict:
     """A hoist-length schedule of band-guaranteed UM commands, with the full-envelope fallback.
 
     Parameters
@@ -164,22 +164,28 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
         Each segment's command also keeps V(f) ≤ ratio·V_fallback(f) + floor everywhere in its
         bands (:class:`~shapegen.shaping.banddesign.ReferenceCap`): the scheduled command never
         leaves more residual than the fixed one would at the same configuration. None: Vtol only.
+    cache : bool
+        Keep every segment's design in the user's cache directory (``design_band_command``'s
+        ``cache``; ignored with a ``design_fn``): the same schedule is then looked up, not searched.
 
     Returns
     -------
     dict
         The ``shapegen.schedule/1`` document (without the file-level provenance).
     """
-    from shapegen.shaping.banddesign import design_band_command
-    design_fn = design_fn or design_band_command
+    if design_fn is None:
+        import functools
+
+        from shapegen.shaping.banddesign import design_band_command
+        design_fn = functools.partial(design_band_command, cache=cache)
     lo_env, hi_env = float(length_range_m[0]), float(length_range_m[1])
     if not (0 < lo_env < hi_env and math.isfinite(hi_env)):
         raise UserError(f"hoisting_length_m: need 0 < min < max, got {list(length_range_m)}")
     say = progress or (lambda _msg: None)
-    cache: dict = {}
+    designed: dict = {}      # this call's designs by bands (the fallback is asked for twice)
     fallback_bands = segment_bands_hz(base, (lo_env, hi_env), offset_range_m, band_margin_pct)
     say("fallback: the full envelope")
-    fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, cache)
+    fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, designed)
     fallback = _segment_entry(lo_env, hi_env, (lo_env, hi_env), fallback_bands, fb, vtol)
     fb_times, fb_amps = tuple(float(x) for x in fb[0]), tuple(float(x) for x in fb[1])
     # ℓ can move by this much while one latched command runs (press → end of the release transition)
@@ -200,7 +206,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                 # f₂ keeps the plain Vtol.
                 reference = ReferenceCap(fb_times, fb_amps, float(dominance[0]), float(dominance[1]),
                                          within_hz=(tuple(bands[0]),))
-            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, cache, reference)
+            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, designed, reference)
             out.append(_segment_entry(lo, hi, design_range, bands, res, vtol))
         return out
 
