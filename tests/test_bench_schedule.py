@@ -28,7 +28,7 @@ from bench_support import (build_uart_controller, client_for, command_frame, ide
                            run_edges, run_uart_controller, table_upload_records)
 from emulator.virtual_bench.controller import VirtualController
 from shapegen.bench import protocol as P
-from shapegen.bench.client import ScheduleRefused
+from shapegen.bench.client import BenchClient, ScheduleRefused
 from shapegen.crc import table_crc
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
@@ -675,3 +675,80 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
         assert st["segment"] is None and st["schedule"] is None
     finally:
         srv.stop()
+
+
+# ---- older and nonsensical controllers ------------------------------------------------------
+
+def _ident_12(minor=2):
+    return bytes([P.Op.IDENTIFY | 0x80, 0]) + P.IDENTIFY_REPLY.pack(
+        1, minor, 0, 1, 0, 1000, 128, 264, 64, P.FLAG_TABLE_DEFAULT, 3, 0x1234) + b"fake"
+
+
+def _fake(over: dict):
+    from test_security_firmware import FakeController
+
+    def reply(op, args):
+        if op == P.Op.IDENTIFY:
+            return over.get("identify", _ident_12())
+        r = over.get(op, bytes([op | 0x80, 0]))
+        return r(args) if callable(r) else r
+    return BenchClient("fake", serial_port=FakeController(reply), timeout_s=0.02, retries=0)
+
+
+def test_a_1_1_controller_is_told_apart_and_its_short_status_still_reads(docs):
+    status = bytes([0x82, 0]) + P.STATUS_REPLY.pack(0, 0, P.FLAG_TABLE_DEFAULT, 5, 0, 0, 0, 0, 0, 0)
+    c = _fake({"identify": _ident_12(minor=1), P.Op.STATUS: status})
+    c.identify()
+    s = c.status()
+    assert (s.segment, s.tables, s.hoist_mm) == (None, None, None)
+    with pytest.raises(ScheduleRefused, match=r"speaks bench protocol 1\.1, which has no schedule upload"):
+        c.upload_schedule(wire_tables(docs[2][0]))
+
+
+_INFO_OK = bytes([0xC0, 0]) + P.SCHED_INFO_REPLY.pack(16, 204, 3, 0x1111, 0x1111, 1, 0, 20)
+
+
+@pytest.mark.parametrize("over, call, message", [
+    ({P.Op.SCHED_INFO: bytes([0xC0, 0]) + P.SCHED_INFO_REPLY.pack(4, 204, 9, 0, 0, 0, 0, 20)}, "info",
+     "9 tables of at most 4"),
+    ({P.Op.SCHED_INFO: bytes([0xC0, 0]) + P.SCHED_INFO_REPLY.pack(16, 204, 3, 0, 0, 7, 0, 20)}, "info", "source 7"),
+    ({P.Op.SCHED_INFO: bytes([0xC0, 0, 16])}, "info", "bytes of data"),
+    ({P.Op.SCHED_READ: lambda a: bytes([0xC6, 0]) + P.SCHED_READ_HEAD.pack(a[0], 0, 0, 20, 0, 0, 0, 0, 9)
+      + bytes(32)}, "read", "9 of 20"),
+    ({P.Op.SCHED_READ: lambda a: bytes([0xC6, 0]) + P.SCHED_READ_HEAD.pack(a[0], 0, 0, 500, 0, 0, 0, 0, 1)
+      + bytes(4)}, "read", "of 500"),
+    ({P.Op.SCHED_READ: lambda a: bytes([0xC6, 0]) + P.SCHED_READ_HEAD.pack(a[0], 0, 0, 5, 0, 0, 0, 0, 0)},
+     "read", "0 instants of 5"),
+    ({P.Op.STATUS: bytes([0x82, 0]) + P.STATUS_REPLY.pack(0, 0, 0, 5, 0, 0, 0, 0, 0, 0)
+      + P.STATUS_SCHED.pack(7, 4, 0, 0)}, "status", "segment 7 of 4"),
+    ({P.Op.SCHED_BEGIN: bytes([0xC1, 0, 16, 204, 0]), P.Op.SCHED_TABLE: bytes([0xC3, 0, 99, 0])}, "upload",
+     "99 instants staged"),
+])
+def test_the_client_refuses_nonsense_schedule_replies_in_one_line(docs, over, call, message):
+    from shapegen.bench.client import BenchError
+    c = _fake(over)
+    c.identify()
+    with pytest.raises(BenchError) as exc:
+        if call == "info":
+            c.sched_info()
+        elif call == "read":
+            c.read_schedule(2)
+        elif call == "status":
+            c.status()
+        else:
+            c.upload_schedule(wire_tables(docs[2][0]))
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_the_cli_says_a_1_1_controller_cannot_take_a_schedule_with_exit_1(docs):
+    from test_bench_pty import FakePeer, bench
+
+    def reply(f):
+        return P.encode_block(f.seq + 1, _ident_12(minor=1)) if f.payload[:1] == bytes([P.Op.IDENTIFY]) else None
+    peer = FakePeer(reply)
+    try:
+        r = bench(peer.port, "--timeout", "0.05", "--retries", "1", "upload", str(docs[2][1]), check=False)
+    finally:
+        peer.close()
+    assert r.returncode == 1 and r.stdout == "" and "no schedule upload" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
