@@ -177,7 +177,14 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
         g["runs"] += 1
         g["scheduled"].append(s["residual_pp_m"])
         g["fixed"].append(f["residual_pp_m"])
+    fixed = ControllerSpec("psoc5lp", str(fixed_dir)).load()
+    sched = ControllerSpec("psoc5lp", str(scheduled_dir)).load()
+    common_s = max([int(fixed.min_safe_hold_ticks)]
+                   + [int(g["min_safe_hold_ticks"]) for g in sched.schedule["segments"]]) * fixed.tick_s
     return {"runs": runs, "seed": seed,
+            # a press shorter than a command's minimum safe hold is stretched by the firmware:
+            # below common_hold_s the two controllers make different moves
+            "fixed_release_s": _release_s(fixed, setup.hold_s), "common_hold_s": common_s,
             "envelope": {"hoisting_length_m": list(envelope.hoisting_length_m),
                          "offset_m": list(envelope.offset_m), "distribution": "uniform"},
             "hold_s": float(setup.hold_s),

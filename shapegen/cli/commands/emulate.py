@@ -458,6 +458,10 @@ def _print_human(r: dict, target: str, setup) -> None:
             p = smc[key]["residual_pp_m"]
             out(f"    residual {key:9s}: p5 {p['p5']:.4g}, p50 {p['p50']:.4g}, p95 {p['p95']:.4g}, "
                 f"max {p['max']:.4g} m\n")
+        if smc["hold_s"] < smc["common_hold_s"] - 1e-9:
+            out(f"    NOTE: the fixed command releases at {smc['fixed_release_s']:g} s (its minimum safe hold), "
+                f"not at {smc['hold_s']:g} s: the two make different moves; --hold {smc['common_hold_s']:g} "
+                f"compares them at one release instant\n")
         q = smc["ratio_scheduled_to_fixed"]
         out(f"    scheduled / fixed: p5 {q['p5']:.3g}, p50 {q['p50']:.3g}, p95 {q['p95']:.3g}; worse than "
             f"fixed by more than {100 * smc['criterion_margin']:g} % in {smc['criterion_failures']} of "
