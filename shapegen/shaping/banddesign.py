@@ -9,7 +9,9 @@ a cap on the impulses and the damping ζ, find the shortest alternating sequence
 
 The semi-infinite constraint is handled by exchange: SLSQP (analytic gradients of V² w.r.t.
 the gaps) enforces it on a node set; the result is checked on a dense grid of every band and
-the grid's worst local maxima join the node set until the dense check passes.
+the grid's worst local maxima join the node set until the dense check passes (that local
+solve is :mod:`shapegen.shaping.bandsolve`; this module searches over seeds, puts the result
+on the tick grid and reports).
 
 Initial guesses are structured, not random: the convolutions of per-band exact UM shapers
 (UM-ZV, UM-ZVD, UM-EI and UM-2EI at several tolerances, at each band's geometric centre) that
@@ -38,6 +40,8 @@ from shapegen.shaping.convolution import convolve
 from shapegen.errors import UserError, as_number
 from shapegen.shaping.sensitivity import residual_vibration, worst_per_band
 from shapegen.shaping.document import is_unity_magnitude
+from shapegen.shaping.bandsolve import (DENSE_POINTS_PER_BAND, NODES_PER_BAND, band_nodes,
+                                        dense_violations, minimax_spread, optimise_seed)
 from shapegen.shaping.grid import (check_tick_s, descend_on_grid, min_gap_ticks, nearest_ticks,
                                    open_gaps, quantisation_report, ticks_to_cover)
 from shapegen.threads import single_threaded
@@ -47,135 +51,6 @@ from shapegen.threads import single_threaded
 # search up to EXTENDED_MAX_IMPULSES only if none is feasible.
 DEFAULT_MAX_IMPULSES = 15
 EXTENDED_MAX_IMPULSES = 35
-NODES_PER_BAND = 40
-DENSE_POINTS_PER_BAND = 4001
-# Node constraints are enforced with this relative margin on V so that V between nodes,
-# checked on the dense grid, stays below Vtol after a few exchange rounds.
-NODE_MARGIN = 2e-3
-EXCHANGE_ROUNDS = 6
-
-
-# ----------------------------------------------------------------------------- V² and gradient
-
-def _v2_and_grad(gaps, amps, w, zeta, scale2=None):
-    """V(ω_k)² at every node and its gradient w.r.t. the gaps (K × (n−1)); with ``scale2``
-    (one factor per node) the weighted (s_k·V_k)² of a frequency-dependent tolerance."""
-    t = np.concatenate([[0.0], np.cumsum(gaps)])
-    tau = t - t[-1]
-    c = complex(zeta, math.sqrt(1.0 - zeta * zeta))
-    p = w[:, None] * c
-    e = np.exp(p * tau[None, :])
-    z = e @ amps
-    dz = p * amps * e                         # ∂Z/∂τ_i
-    dz[:, -1] = -dz[:, :-1].sum(axis=1)       # t_N enters every τ_i: ∂Z/∂t_N
-    g_t = 2.0 * np.real(np.conj(z)[:, None] * dz)
-    # t_i = Σ_{j<i} g_j: ∂/∂g_j = Σ_{i>j} ∂/∂t_i (reverse cumulative sum)
-    g_gaps = np.cumsum(g_t[:, ::-1], axis=1)[:, ::-1][:, 1:]
-    if scale2 is not None:
-        return scale2 * np.abs(z) ** 2, scale2[:, None] * g_gaps
-    return np.abs(z) ** 2, g_gaps
-
-
-def _band_nodes(bands, per_band):
-    return np.concatenate([np.linspace(lo, hi, per_band) for lo, hi in bands])
-
-
-def _dense_violations(times, amps, bands, zeta, vtol, weight=None):
-    """Worst (weighted) V on the dense grid and the local maxima above (1 − 2·margin)·Vtol
-    (new nodes)."""
-    new, worst = [], 0.0
-    for lo, hi in bands:
-        f = np.linspace(lo, hi, DENSE_POINTS_PER_BAND)
-        v = residual_vibration(times, amps, f, zeta)
-        if weight is not None:
-            v = v * weight(f)
-        worst = max(worst, float(v.max()))
-        i = np.arange(1, f.size - 1)
-        peak = np.concatenate([[v[0] >= v[1]], (v[i] >= v[i - 1]) & (v[i] >= v[i + 1]), [v[-1] >= v[-2]]])
-        hot = peak & (v > vtol * (1.0 - 2 * NODE_MARGIN))
-        new.extend(f[hot].tolist())
-    return worst, np.array(new)
-
-
-# ----------------------------------------------------------------------------- local solves
-
-class _NodeV2:
-    """V² at the nodes and its gradient, remembered for the last gaps asked about: SLSQP asks
-    for a constraint's value and its Jacobian at the same point, and both come from one
-    evaluation (the numbers are the same bits as two separate calls)."""
-
-    def __init__(self, amps, w, zeta, scale2=None):
-        self.amps, self.w, self.zeta, self.scale2 = amps, w, zeta, scale2
-        self._key = None
-        self._value = None
-
-    def __call__(self, gaps):
-        key = np.asarray(gaps, float).tobytes()
-        if key != self._key:
-            self._value = _v2_and_grad(gaps, self.amps, self.w, self.zeta, self.scale2)
-            self._key = key
-        return self._value
-
-
-def _minimax(gaps0, amps, w, zeta, d_min, scale2=None):
-    """Minimise max V² over nodes at fixed duration (epigraph form) — spreads a seed's zeros."""
-    from scipy.optimize import minimize   # scipy on first use: start-up of other commands
-    n = gaps0.size
-    total = float(gaps0.sum())
-    v2 = _NodeV2(amps, w, zeta, scale2)
-
-    def cons(x):
-        return x[-1] - v2(x[:-1])[0]
-
-    def cons_jac(x):
-        return np.hstack([-v2(x[:-1])[1], np.ones((w.size, 1))])
-
-    x0 = np.concatenate([gaps0, [float(v2(gaps0)[0].max())]])
-    res = minimize(lambda x: x[-1], x0, jac=lambda x: np.concatenate([np.zeros(n), [1.0]]),
-                   bounds=[(d_min, None)] * n + [(0.0, None)], method="SLSQP",
-                   constraints=[{"type": "ineq", "fun": cons, "jac": cons_jac},
-                                {"type": "eq", "fun": lambda x: x[:-1].sum() - total,
-                                 "jac": lambda x: np.concatenate([np.ones(n), [0.0]])}],
-                   options={"maxiter": 200, "ftol": 1e-12})
-    return np.maximum(res.x[:-1], d_min)
-
-
-def _shortest(gaps0, amps, w, zeta, d_min, vtol, scale2=None):
-    """Minimise the duration subject to V² ≤ ((1 − margin)·Vtol)² at the nodes."""
-    from scipy.optimize import minimize
-    cap = (vtol * (1.0 - NODE_MARGIN)) ** 2
-    v2 = _NodeV2(amps, w, zeta, scale2)
-    res = minimize(lambda g: g.sum(), gaps0, jac=lambda g: np.ones_like(g),
-                   bounds=[(d_min, None)] * gaps0.size, method="SLSQP",
-                   constraints=[{"type": "ineq",
-                                 "fun": lambda g: cap - v2(g)[0],
-                                 "jac": lambda g: -v2(g)[1]}],
-                   options={"maxiter": 250, "ftol": 1e-12})
-    return np.maximum(res.x, d_min)
-
-
-def _scale2(weight, nodes):
-    return None if weight is None else weight(nodes) ** 2
-
-
-def _optimise_seed(times0, amps, bands, vtol, d_min, zeta, weight=None):
-    """Seed → (times, worst dense V) of the shortest feasible command near it, or None.
-    ``weight(f_hz)``: a frequency-dependent tolerance Vtol / weight(f) (V is weighted)."""
-    nodes = _band_nodes(bands, NODES_PER_BAND)
-    gaps = np.maximum(np.diff(times0), d_min)
-    gaps = _minimax(gaps, amps, 2 * np.pi * nodes, zeta, d_min, _scale2(weight, nodes))
-    previous = math.inf
-    for _ in range(EXCHANGE_ROUNDS):
-        gaps = _shortest(gaps, amps, 2 * np.pi * nodes, zeta, d_min, vtol, _scale2(weight, nodes))
-        times = np.concatenate([[0.0], np.cumsum(gaps)])
-        worst, extra = _dense_violations(times, amps, bands, zeta, vtol, weight)
-        if worst <= vtol:
-            return times, worst
-        if extra.size == 0 or (worst > 1.5 * vtol and worst > 0.9 * previous):
-            break        # stalled far from feasibility: this seed's basin is a poor one
-        previous = worst
-        nodes = np.unique(np.concatenate([nodes, extra]))
-    return None
 
 
 # ----------------------------------------------------------------------------- seeds
@@ -341,7 +216,7 @@ def _ranked_seeds(bands, vtol, zeta, cap, weight=None):
     """The seeds of ≤ cap impulses, most promising first: fewest impulses, then smallest seed
     (weighted) V over the band nodes (name breaks ties, so the order never depends on sort
     stability)."""
-    nodes = _band_nodes(bands, NODES_PER_BAND)
+    nodes = band_nodes(bands, NODES_PER_BAND)
     s_n = np.ones(nodes.size) if weight is None else weight(nodes)
     seeds = _seeds(bands, vtol, zeta, cap)
     seeds.sort(key=lambda s: (s[1].size, float(np.max(s_n * residual_vibration(s[1], s[2], nodes, zeta))),
@@ -363,7 +238,7 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
                       np.asarray(reference.amplitudes, float)))
     for name, t0, a in seeds:
         clock.check()
-        out = _optimise_seed(t0, a, bands, vtol, d_min, zeta, weight)
+        out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight)
         if out is not None:
             results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
             if len(results) >= SEEDS_AGREEING:
@@ -373,8 +248,8 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
 
 #: The modules a band design's result depends on (with numpy's and scipy's versions): the
 #: stored results of :func:`design_band_command` ``(cache=True)`` are keyed by their source.
-DESIGN_CODE = ("shapegen.shaping.banddesign", "shapegen.shaping.shapers", "shapegen.shaping.convolution",
-               "shapegen.shaping.sensitivity", "shapegen.shaping.document", "shapegen.shaping.grid",
+DESIGN_CODE = ("shapegen.shaping.banddesign", "shapegen.shaping.bandsolve", "shapegen.shaping.shapers",
+               "shapegen.shaping.convolution", "shapegen.shaping.sensitivity", "shapegen.shaping.document", "shapegen.shaping.grid",
                "shapegen.threads", "shapegen.errors")
 
 
@@ -495,7 +370,7 @@ def _design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damp
             if worst <= vtol:
                 break
             clock.check()
-            base = _optimise_seed(times, amps, bands, k * vtol, d_min, zeta, weight)
+            base = optimise_seed(times, amps, bands, k * vtol, d_min, zeta, weight)
             if base is None:
                 continue
             t_k, w_k = grid_refine(base[0], amps, bands, vtol, tick_s, d_min, zeta, weight=weight)
@@ -545,7 +420,7 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
     tolerance, :class:`ReferenceCap`) V is weighted.
     """
     amps = np.asarray(amps, float)
-    nodes = _band_nodes(bands, 3 * NODES_PER_BAND)
+    nodes = band_nodes(bands, 3 * NODES_PER_BAND)
     w = 2 * np.pi * nodes
     scale = None if weight is None else weight(nodes)
     min_gap = min_gap_ticks(d_min, tick_s)
@@ -555,7 +430,7 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
     for extra in sorted({int(round(x * t_end / tick_s)) for x in stretch}):
         last = ticks_to_cover(t_end, tick_s) + extra
         t = np.asarray(times, float) * (last * tick_s / t_end)
-        gaps = _minimax(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s),
+        gaps = minimax_spread(np.diff(t), amps, w, zeta, max(d_min, min_gap * tick_s),
                         None if scale is None else scale ** 2)
         t = np.concatenate([[0.0], np.cumsum(gaps)])
         t *= last * tick_s / t[-1]
@@ -564,7 +439,7 @@ def grid_refine(times, amps, bands, vtol, tick_s, d_min, zeta,
         if weight is None:
             worst = max(r["worst_v"] for r in worst_per_band(ticks * tick_s, amps, bands, zeta))
         else:
-            worst, _ = _dense_violations(ticks * tick_s, amps, bands, zeta, vtol, weight)
+            worst, _ = dense_violations(ticks * tick_s, amps, bands, zeta, vtol, weight)
         if best is None or worst < best[1] or (best[1] > vtol and worst <= vtol):
             best = (ticks, worst)
         if worst <= vtol:
@@ -611,7 +486,7 @@ def pareto_table(bands_hz, min_interval_s, damping=0.0, vtols=(0.05, 0.07, 0.10,
                 break
             clock.check()
             tried += 1
-            out = _optimise_seed(t0, a, bands, v, d_min, zeta)
+            out = optimise_seed(t0, a, bands, v, d_min, zeta)
             if out is not None:
                 best[t0.size] = (out[0], out[1])
         group = []
