@@ -181,3 +181,36 @@ def test_even_max_impulses_is_refused_with_the_reason(cli, n):
         f"of impulses, got {n}"]
     with pytest.raises(UserError, match="odd number"):
         design_band_command([(0.45, 0.55)], 0.1, 0.2, max_impulses=n)
+
+
+def test_stored_designs_are_keyed_by_every_module_the_design_runs():
+    """DESIGN_CODE (the source a stored band design is keyed by) names every shaping module
+    the design imports at module level, transitively: a module split off banddesign must join
+    it, or a change there would return a stale stored design."""
+    import ast
+    import importlib.util
+
+    from shapegen.shaping import banddesign
+
+    def is_module(m):
+        try:
+            return importlib.util.find_spec(m) is not None
+        except ModuleNotFoundError:        # a name imported from a module, not a module
+            return False
+
+    seen, todo = set(), ["shapegen.shaping.banddesign"]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        tree = ast.parse(open(importlib.import_module(name).__file__, encoding="utf-8").read())
+        for node in tree.body:
+            mods = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                    else [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                    if isinstance(node, ast.ImportFrom) and node.module else [])
+            for m in mods:
+                if m.startswith("shapegen.shaping.") and is_module(m):
+                    todo.append(m)
+    assert "shapegen.shaping.bandsolve" in seen
+    assert sorted(seen - set(banddesign.DESIGN_CODE)) == []
