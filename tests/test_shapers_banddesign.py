@@ -4,6 +4,7 @@ from the optimiser's nodes or its own report."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -204,7 +205,7 @@ def test_stored_designs_are_keyed_by_every_module_the_design_runs():
         if name in seen:
             continue
         seen.add(name)
-        tree = ast.parse(open(importlib.import_module(name).__file__, encoding="utf-8").read())
+        tree = ast.parse(Path(importlib.import_module(name).__file__).read_text(encoding="utf-8"))
         for node in tree.body:
             mods = ([a.name for a in node.names] if isinstance(node, ast.Import)
                     else [node.module] + [f"{node.module}.{a.name}" for a in node.names]
