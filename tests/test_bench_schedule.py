@@ -660,6 +660,14 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
             (segment_for_mm(b2, 25000), 25.0, "eeprom")
     finally:
         srv.stop()
+    for fault, reason in (("invalid", "invalid reading"), ("stale", "stale reading")):
+        srv = Server(None, None, argv=argv + ["25", "--hoist-fault", fault])
+        try:
+            st = bench(srv.port, "status")
+            assert st["segment"] == 0 and st["schedule"]["fallback_in_use"], st
+            assert st["schedule"]["fallback_reason"] == reason and st["hoisting_length_m"] is None
+        finally:
+            srv.stop()
     srv = Server(None, None, argv=[*argv[:6], str(plain_tree), "--eeprom", str(tmp_path / "p.bin")])
     try:
         r = bench(srv.port, "upload", str(path2), check=False)

@@ -81,20 +81,28 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
 
 def _hoist_input(args, vc) -> str | None:
     """A scheduled tree's hoist encoder: the crane's ``--length`` (1 mm resolution) before
-    every main-loop pass; without ``--length`` no reading (the fallback table). Returns what
-    the start-up line says about it."""
+    every main-loop pass; ``--hoist-fault invalid`` flags every reading as the encoder's error,
+    ``stale`` (or no ``--length``) delivers none, so the fallback table runs. Returns what the
+    start-up line says about it."""
     if not getattr(vc, "scheduled", False):
         return None
+    fault = getattr(args, "hoist_fault", None) or "none"
+    if fault not in ("none", "stale", "invalid"):
+        raise UserError(f"--hoist-fault: must be one of none, stale, invalid, got {fault!r}")
+    console = "stdin: hoist_mm N | hoist_invalid | hoist_off"
     length = getattr(args, "length", None)
-    if length is None:
-        return "hoist encoder silent (fallback table; stdin: hoist_mm N)"
-    import math
-    length_m = as_number("--length", length)
-    if not (math.isfinite(length_m) and length_m >= 0):
-        raise UserError(f"--length: must be a non-negative hoisting length in metres, got {length!r}")
-    mm = int(round(length_m * 1000.0))
-    vc.set_hoist(mm)
-    return f"hoist encoder {mm} mm every tick (--length; stdin: hoist_mm N | hoist_invalid | hoist_off)"
+    if fault == "stale" or (length is None and fault == "none"):
+        return f"hoist encoder silent (fallback table; {console})"
+    mm = 0
+    if length is not None:
+        import math
+        length_m = as_number("--length", length)
+        if not (math.isfinite(length_m) and length_m >= 0):
+            raise UserError(f"--length: must be a non-negative hoisting length in metres, got {length!r}")
+        mm = int(round(length_m * 1000.0))
+    vc.set_hoist(mm, valid=fault == "none")
+    what = "readings flagged invalid (--hoist-fault invalid)" if fault == "invalid" else f"{mm} mm every tick"
+    return f"hoist encoder {what} ({console})"
 
 
 def _eeprom_path(args, fw_dir: Path) -> tuple[Path, str]:
