@@ -342,6 +342,6 @@ def test_generated_c_is_strict_c99(tmp_path):
     CPU(parse(text))
     (tmp_path / "listing.c").write_text(native.translate(parse(text)))
     shutil.copy(native.RUNTIME, tmp_path / "native_runtime.h")
-    r = subprocess.run(["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-c",
+    r = subprocess.run(["gcc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-c",
                         "listing.c", "-o", "listing.o"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

@@ -418,7 +418,9 @@ def build(source: str) -> ctypes.CDLL:
     digest = hashlib.sha256(source.encode()).hexdigest()
     if digest in _LIBS:
         return _LIBS[digest]
-    flags = [*STRICT_FLAGS, "-O2", "-fPIC", "-shared"]
+    # -O1: within 30 % of -O2's speed at half its compile time (a listing compiles once per
+    # machine, but every fresh cache - CI, a new user - pays it)
+    flags = [*STRICT_FLAGS, "-O1", "-fPIC", "-shared"]
 
     def run_cc(work: Path, out: Path) -> None:
         proc = run_host_cc([*flags, "listing.c", "-o", str(out)], cwd=work)

@@ -64,6 +64,8 @@ typedef struct s7 {
     s7_edge_t *edges;
     int64_t n_edges, cap_edges;
     int32_t err, err_line;
+    const int64_t *draws;             /* this call's scan times */
+    int64_t n_draws, t_end;
     jmp_buf jb;
 } s7_t;
 
@@ -495,7 +497,7 @@ static inline void s7_run_interrupt(s7_t *c, int int_no)
     c->in_interrupt = 0;
 }
 
-static inline void s7_service_interrupts(s7_t *c, int64_t until)
+static void s7_service_interrupts(s7_t *c, int64_t until)
 {
     if (c->in_interrupt || !c->int_enabled)
         return;
@@ -523,15 +525,15 @@ static inline void s7_service_interrupts(s7_t *c, int64_t until)
     }
 }
 
-/* One instruction's time; with a nonzero instruction time an interrupt preempts here. */
-#define S7_STEP(c, preempt)                                                                 \
-    do {                                                                                    \
-        if ((c)->cost) {                                                                    \
-            (c)->t += (c)->cost;                                                            \
-            if ((preempt) && (c)->int_enabled && (c)->nev && s7_next_event(c)->next_ns <= (c)->t) \
-                s7_service_interrupts((c), (c)->t);                                         \
-        }                                                                                   \
-    } while (0)
+/* One instruction's time; with a nonzero instruction time an interrupt preempts here. Out of
+ * line: inlined at every instruction it doubles the compile time of a listing. */
+static void s7_step(s7_t *c, int preempt)
+{
+    c->t += c->cost;
+    if (preempt && c->int_enabled && c->nev && s7_next_event(c)->next_ns <= c->t)
+        s7_service_interrupts(c, c->t);
+}
+#define S7_STEP(c, preempt) do { if ((c)->cost) s7_step((c), (preempt)); } while (0)
 
 /* ---- the scan cycle -------------------------------------------------------------------------- */
 static inline void s7_scan(s7_t *c, int64_t drawn)
@@ -568,15 +570,15 @@ static inline void s7_scan(s7_t *c, int64_t drawn)
     c->prev_scan_start = start;
 }
 
-static inline int64_t s7_scans_until(s7_t *c, const int64_t *draws, int64_t n, int64_t t_end)
+static inline int64_t s7_scans_until(s7_t *c)
 {
     int64_t i;
-    for (i = 0; i < n; i++) {
-        s7_scan(c, draws[i]);
-        if (c->t >= t_end)
+    for (i = 0; i < c->n_draws; i++) {
+        s7_scan(c, c->draws[i]);
+        if (c->t >= c->t_end)
             return i + 1;
     }
-    return n;
+    return c->n_draws;
 }
 
 /* ---- the ctypes face ------------------------------------------------------------------------- */
@@ -611,6 +613,7 @@ s7_t *s7_new(int64_t cost, const int32_t *timer_kind, const int32_t *timers_10ms
     if (c == NULL)
         return NULL;
     c->cost = cost;
+    (void)s7_step;                  /* used by every translated instruction, even of an empty OB1 */
     for (n = 0; n < 256; n++) {
         c->tm[n].res_ms = s7_res_ms(n);
         c->tm[n].res_ns = c->tm[n].res_ms * S7_MS_NS;
@@ -661,14 +664,18 @@ void s7_watch(s7_t *c, int32_t byte, int32_t mask)
         c->watch[byte] = (uint8_t)(c->watch[byte] | mask);
 }
 
-/* Scans with the drawn times until t_end: the number of draws used, -1 on a run-time error. */
+/* Scans with the drawn times until t_end: the number of draws used, -1 on a run-time error.
+ * The arguments travel in the state: nothing local lives across the setjmp. */
 int64_t s7_run(s7_t *c, const int64_t *draws, int64_t n, int64_t t_end)
 {
     if (c->err)
         return -1;
+    c->draws = draws;
+    c->n_draws = n;
+    c->t_end = t_end;
     if (setjmp(c->jb))
         return -1;
-    return s7_scans_until(c, draws, n, t_end);
+    return s7_scans_until(c);
 }
 
 void s7_state(const s7_t *c, int64_t *out)
