@@ -16,7 +16,6 @@ import pytest
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
-from shapegen.shaping.schedule import design_schedule
 
 from emulator import params as P
 from emulator.plants.crane import SpeedDrive
@@ -28,8 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def schedule_doc():
-    return design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=3)
+def schedule_doc(hoist_schedule):
+    return hoist_schedule(3)
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +111,8 @@ def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_
     for args, option in ((("--schedule", str(p), "--hoist-fault", "bogus"), "--hoist-fault"),
                          (("--schedule", str(p), "--runs", "3", "--model", "masoud",
                            "--hoist-profile", "20:25"), "--hoist-profile"),
-                         (("--schedule", str(p), "--target", "s7-200"), "--target")):
+                         (("--schedule", str(p), "--target", "s7-200", "--runs", "3"), "--runs"),
+                         (("--schedule", str(p), "--target", "s7-200", "--cpu", "cortex-m3"), "--cpu")):
         proc = _cli(*args)
         assert proc.returncode == 2, (args, proc.stderr)
         assert proc.stderr.count("\n") == 1 and option in proc.stderr
