@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,7 +63,7 @@ class Gen:
         if u < 0.42 and size == "W":
             return "*AC1"            # AC1 points into VB100..VB140 (set at every OB1 start)
         if u < 0.5 and size == "W" and not write:
-            return self.pick(["T37", "T32", "T33", "T0", "C0", "C1"])
+            return self.pick(["T37", "T32", "T33", "T0", "C0", "C1", "AIW0", "AIW2"])
         return self.pick({"B": BYTES, "W": WORDS, "D": DWORDS}[size])
 
     def bit(self, immediate=False):
@@ -186,7 +187,7 @@ _USED_C = [0, 1, 2]
 
 
 def _interp_state(cpu, every=False):
-    mem = {a: bytes(cpu.mem[a]) for a in ("I", "Q", "M", "V", "SM", "PI", "PQ")}
+    mem = {a: bytes(cpu.mem[a]) for a in ("I", "Q", "M", "V", "SM", "PI", "PQ", "AI")}
     tms = cpu.timers if every else [cpu.timers[n] for n in _USED_T]
     timers = np.array([[tm.running, tm.val, tm.pt, tm.start_idx, tm.bit_, tm.prev_en, tm.last_ns]
                        for tm in tms], dtype=np.int64)
@@ -213,10 +214,16 @@ def _compare(a, b, where):
 
 
 def _events(rng, t_end_ns):
+    """Input bit changes, and analog words written from outside (AIW0/AIW2, and VW12 as a drive
+    link would): the interpreter's event tuples."""
     out = []
     for _ in range(int(rng.integers(10, 40))):
         t = int(rng.integers(0, t_end_ns))
-        out.append((t, 0, 1 << int(rng.integers(0, 8)), int(rng.integers(0, 2))))
+        if rng.random() < 0.25:
+            where = [("AI", 0), ("AI", 2), ("V", 12)][int(rng.integers(3))]
+            out.append((t, where, 0, int(rng.integers(-32768, 32768))))
+        else:
+            out.append((t, 0, 1 << int(rng.integers(0, 8)), int(rng.integers(0, 2))))
     return sorted(out, key=lambda e: e[0])
 
 
@@ -264,6 +271,27 @@ def test_generated_listings_agree(reference_dir, strategy, scan, cost):
     assert a.edges == b.edges and len(a.edges) > 30
     assert (a.scans, a.interrupts, a.interrupts_lost) == (b.scans, b.interrupts, b.interrupts_lost)
     assert a.memory == b.memory
+
+
+@pytest.mark.parametrize("strategy", ["interrupt", "scan"])
+def test_hoist_scheduled_listings_agree(tmp_path, strategy):
+    """The hoist-length-scheduled listing (AIW reads, segment tables by pointer): readings in
+    every segment, the wire-break code and a dead loop, changing during maneuvers."""
+    from shapegen.firmware.render import render_schedule_tree
+    from shapegen.firmware.s7200 import STRATEGY_FILES
+    doc = json.loads((Path(__file__).parent / "data" / "s7200_schedule_3seg.json").read_text())
+    render_schedule_tree(doc, "s7-200", 1000, tmp_path / "fw", source="sched.json")
+    text = (tmp_path / "fw" / STRATEGY_FILES[strategy]).read_text()
+    ev = [(0.3, "joy_fwd", 1), (1.5, "joy_fwd", 0), (4.0, "joy_fwd", 1), (9.0, "joy_fwd", 0),
+          (12.0, "joy_rev", 1), (14.0, "joy_rev", 0), (17.0, "joy_fwd", 1), (19.0, "joy_fwd", 0)]
+    analog = [(0.0, "AIW0", 12800), (3.0, "AIW0", 19200), (5.0, "AIW0", 24320), (11.0, "AIW0", 32767),
+              (16.0, "AIW0", 0), (16.5, "AIW0", 25600)]
+    runs = {engine: run_listing(text, ev, 21.0, scan_ms=(1.0, 4.0), seed=2, analog_events=analog,
+                                engine=engine) for engine in ("native", "compiled")}
+    a, b = runs["native"], runs["compiled"]
+    assert a.engine == "native" and b.engine == "compiled"
+    assert a.edges == b.edges and len(a.edges) > 20
+    assert a.memory == b.memory and (a.scans, a.interrupts) == (b.scans, b.interrupts)
 
 
 @pytest.mark.parametrize("shaper, strategy", [("table4", "interrupt"), ("um-zvd", "scan")])

@@ -161,6 +161,12 @@ def indirect_source(text: str):
     return m.group(1) if m else None
 
 
+def analog_input(text: str):
+    """The byte offset of an analog input word ``AIW4`` (in the AI area), or None."""
+    m = _AIW_RE.match(text)
+    return int(m.group(1)) if m else None
+
+
 def timer_counter(text: str):
     """(``"T"`` or ``"C"``, number) of a timer/counter operand ``T37`` / ``C5``, or None."""
     m = _TC_RE.match(text)
@@ -263,9 +269,8 @@ def value_accessors(c, text: str, size: str, lineno: int, write: bool = False):
             mem, off = resolve()
             _mem_set(c, mem, off, size)(v)
         return get_ind, set_ind
-    m = _AIW_RE.match(t)
-    if m:
-        off = int(m.group(1))
+    off = analog_input(t)
+    if off is not None:
         if size != "W":
             raise err(lineno, f"{t} is an analog input word, this operand must be a "
                               f"{dict(B='byte', W='word', D='double word')[size]}")

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from emulator.s7200.memory import (AREA_CODES, AREA_SIZES, SIZE_BYTES, ac_register, address_of,
-                                   bit_address, indirect_source, parse_constant, sized_address,
-                                   timer_counter)
+from emulator.s7200.memory import (AI_BYTES, AREA_CODES, AREA_SIZES, SIZE_BYTES, ac_register,
+                                   address_of, analog_input, bit_address, indirect_source,
+                                   parse_constant, sized_address, timer_counter)
 
 RUNTIME = Path(__file__).with_name("native_runtime.h")
 _AREA_C = {"I": "c->I", "Q": "c->Q", "M": "c->M", "V": "c->V", "SM": "c->SM"}
@@ -42,7 +42,9 @@ _MASK = {"B": "0xFFLL", "W": "0xFFFFLL", "D": "0xFFFFFFFFLL"}
 _BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200)
 #: state vector of s7_state(): t, scans, interrupts run/lost, error, its line, s, ENI, events, AC
 _STATE_LEN = 21
-_AREAS_OUT = ("I", "Q", "M", "V", "SM", "PI", "PQ")
+_AREAS_OUT = ("I", "Q", "M", "V", "SM", "PI", "PQ", "AI")
+#: area of an analog input event (mask 0) in the runtime's packed byte field
+_ANALOG_AREAS = {"AI": 1, "V": 2}
 
 
 class Unsupported(Exception):
@@ -84,6 +86,9 @@ def _read(text: str, size: str, line: int) -> str:
     tc = timer_counter(text)
     if tc is not None:
         return f"s7_tvalue(c, {tc[1]})" if tc[0] == "T" else f"c->cnt[{tc[1]}].value"
+    off = analog_input(text)
+    if off is not None:             # read from the module as the instruction executes
+        return f"(s7_sync_inputs(c), s7_rw(c->AI, {off}))"
     sized = sized_address(text)
     if sized is not None:
         area, _, a = sized
@@ -503,7 +508,10 @@ class NativeCPU:
                              t10.ctypes.data_as(P32), int(prog.timers_10ms.size))
         if not self._c:
             raise MemoryError("s7_new")
-        ev = list(input_events)
+        # the interpreter's events: (t_ns, byte, mask, level), or (t_ns, (area, offset), 0, value)
+        # for an analog word
+        ev = [(t_, (_ANALOG_AREAS[b[0]] << 16) | int(b[1]), 0, v) if m == 0 else (t_, b, m, v)
+              for t_, b, m, v in input_events]
         t = np.array([e[0] for e in ev], dtype=np.int64)
         cols = [np.array([int(e[k]) for e in ev], dtype=np.int32) for k in (1, 2, 3)]
         lib.s7_inputs(self._c, len(ev), t.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
@@ -545,10 +553,10 @@ class NativeCPU:
         return [int(v) for v in self.state()[9:13]]
 
     def memory(self) -> dict:
-        """The memory areas as bytes (I Q M V SM, physical PI PQ)."""
+        """The memory areas as bytes (I Q M V SM, physical PI PQ, analog AI)."""
         out = {}
         for i, name in enumerate(_AREAS_OUT):
-            size = AREA_SIZES.get(name, 16)
+            size = AI_BYTES if name == "AI" else AREA_SIZES.get(name, 16)
             out[name] = ctypes.string_at(self.lib.s7_area(self._c, i), size)
         return out
 

@@ -45,6 +45,7 @@ typedef struct {
 
 typedef struct s7 {
     uint8_t I[16], Q[16], M[32], V[10240], SM[550], PI[16], PQ[16];
+    uint8_t AI[64];                   /* analog input words AIW0..AIW62, read-only to the program */
     uint8_t watch[16];
     uint8_t edge_mem[S7_EDGE_SLOTS + 1];
     int32_t ac[4];
@@ -158,8 +159,14 @@ static inline void s7_sync_inputs(s7_t *c)
 {
     while (c->in_i < c->n_in && c->in_t[c->in_i] <= c->t) {
         int64_t i = c->in_i++;
-        uint8_t *b = &c->PI[c->in_byte[i]];
-        *b = (uint8_t)(c->in_level[i] ? (*b | c->in_mask[i]) : (*b & ~c->in_mask[i]));
+        if (c->in_mask[i] == 0) {
+            /* an analog word written from outside: byte = area << 16 | offset (1 AI, 2 V) */
+            int area = c->in_byte[i] >> 16, off = c->in_byte[i] & 0xFFFF;
+            s7_ww(area == 1 ? c->AI : c->V, off, c->in_level[i]);
+        } else {
+            uint8_t *b = &c->PI[c->in_byte[i]];
+            *b = (uint8_t)(c->in_level[i] ? (*b | c->in_mask[i]) : (*b & ~c->in_mask[i]));
+        }
     }
 }
 
@@ -738,6 +745,7 @@ uint8_t *s7_area(s7_t *c, int32_t which)
     case 4: return c->SM;
     case 5: return c->PI;
     case 6: return c->PQ;
+    case 7: return c->AI;
     default: return c->edge_mem;
     }
 }

@@ -132,11 +132,6 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
         raise UserError(f"t_end_s: must be positive, got {t_end_s}")
     native_prog, note = None, ""
     analog_events = list(analog_events)
-    if analog_events and engine in ("native", "auto"):
-        # the C engine has no analog inputs: the interpreter models the module
-        if engine == "native":
-            raise UserError("engine native: analog input events are emulated by the interpreter only")
-        engine, note = "compiled", "analog input events (the interpreter models the module)"
     if engine in ("native", "auto"):
         from emulator.s7200 import native
         native_prog, note, listing = native.program(listing_text)
