@@ -247,26 +247,22 @@ def constant_speed_hoist(length_m: float, speed_m_s: float, duration_s: float):
                       np.array([float(length_m), float(length_m) + float(speed_m_s) * float(duration_s)]))
 
 
-#: Sampling of the drive's velocity response for :func:`drive_residual_vibration` (s): 0.2 ms
-#: resolves the 32 ms speed-loop lag and puts the phase error at 0.56 Hz below 1e-3 rad.
-DRIVE_SAMPLE_S = 2e-4
-
-
 def drive_residual_vibration(times_s, amplitudes, freqs_hz, drive, tail_s: float = 3.0) -> np.ndarray:
     """V of a command as the payload receives it through a speed drive: |∫ v̇ e^{−jωt} dt| / v_max
-    of the drive's velocity response (:meth:`~emulator.plants.crane.SpeedDrive.profile`) to the
-    command's levels, for every frequency (undamped). An ideal drive gives the command's own V;
-    a drive that cannot finish a pulse before the next toggle gives more."""
+    of the drive's velocity response (:meth:`~emulator.plants.crane.SpeedDrive.profile`: pieces
+    a = A + B e^{−(t − tᵢ)/τ} and velocity jumps, integrated in closed form) to the command's
+    levels, for every frequency (undamped). An ideal drive gives the command's own V; a drive
+    that cannot finish a pulse before the next toggle gives more."""
     t = np.asarray(times_s, float)
     levels = np.cumsum(np.asarray(amplitudes, float))
-    end = float(t[-1]) + tail_s + drive.settle_s()
-    prof = drive.profile(t, levels, end)
-    grid = np.arange(0.0, end, DRIVE_SAMPLE_S)
-    _, v = prof.kinematics(grid)
-    dv = np.diff(v, prepend=0.0)
-    # the ideal drive's steps land on the grid as single jumps: exact for it
-    w = 2 * np.pi * np.atleast_1d(np.asarray(freqs_hz, float))
-    out = np.empty(w.size)
-    for k in range(0, w.size, 16):
-        out[k:k + 16] = np.abs(np.exp(-1j * np.outer(w[k:k + 16], grid)) @ dv)
-    return out / drive.speed_m_s
+    prof = drive.profile(t, levels, float(t[-1]) + tail_s + drive.settle_s())
+    t0 = prof.t0_s
+    t1 = np.append(t0[1:], prof.t_end_s)
+    w = 2 * np.pi * np.atleast_1d(np.asarray(freqs_hz, float))[:, None]
+    e0, e1 = np.exp(-1j * w * t0), np.exp(-1j * w * t1)
+    z = (prof.dv * e0).sum(axis=1)
+    z += (prof.A * (e1 - e0) / (-1j * w)).sum(axis=1)
+    if prof.inv_tau > 0:
+        decay = np.exp(-(t1 - t0) * prof.inv_tau)
+        z += (prof.B * (decay * e1 - e0) / (-(prof.inv_tau + 1j * w))).sum(axis=1)
+    return np.abs(z) / drive.speed_m_s
