@@ -618,6 +618,9 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
             "--eeprom", str(ee), "--length"]
     srv = Server(None, None, argv=argv + ["12"])
     try:
+        ident = bench(srv.port, "identify")["schedule"]
+        assert (ident["max_tables"], ident["pool"], ident["segments"], ident["source"]) == (16, 204, 3, "compiled-in")
+        assert ident["crc"] == ref_schedule_crc(wire_tables(docs[3][0]))
         up = bench(srv.port, "upload", str(path2))
         assert up["schedule"] and up["verified"] and (up["tables"], up["segments"]) == (3, 2)
         assert up["crc"] == ref_schedule_crc(wire_tables(doc2)) and up["schedule_source"] == "eeprom"
@@ -674,6 +677,7 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
         assert r.returncode == 1 and "no hoist-length schedule" in r.stderr and r.stderr.count("\n") == 1
         st = bench(srv.port, "status")
         assert st["segment"] is None and st["schedule"] is None
+        assert bench(srv.port, "identify")["schedule"] is None
     finally:
         srv.stop()
 

@@ -218,6 +218,16 @@ def _do_identify(client, ident, tick_s, shaper, args, P):
     text = (f"{ident.name} {res['firmware']}, bench protocol {res['protocol']}, tick {ident.tick_us} us, "
             f"capacity {ident.table_capacity} toggles; active table {ident.active_count} toggles, "
             f"CRC 0x{ident.active_crc:04X} ({res['table_source']})")
+    if ident.protocol[1] >= P.SCHEDULE_MINOR:
+        info = client.sched_info()
+        res["schedule"] = None if info["max_tables"] == 0 else {
+            "max_tables": info["max_tables"], "pool": info["pool"], "tables": info["tables"],
+            "segments": info["tables"] - 1, "crc": info["crc"], "crc_hex": f"0x{info['crc']:04X}",
+            "source": info["source"], "suspended": info["suspended"]}
+        if res["schedule"] is not None:
+            text += (f"; schedule of {info['tables'] - 1} segments + the fallback, CRC "
+                     f"0x{info['crc']:04X} ({info['source']}{', suspended' if info['suspended'] else ''}), "
+                     f"holds {info['max_tables']} tables / {info['pool']} toggles")
     if res["stored_table_corrupt"]:
         text += "; WARNING: the stored table was corrupt, the compiled-in table is active"
     return res, text
