@@ -13,14 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from schedule_support import crane_setup, scheduled_and_fixed
 
-from shapegen.dynamics.crane import CraneParameters
 from shapegen.firmware.build import host as hb
 
-from emulator import params as P
 from emulator.plants.crane import SpeedDrive
 from emulator.run import Setup, emulate
-from emulator.targets.psoc5lp import PsocTarget, RenderedSchedule, RenderedShaper
 
 pytestmark = pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")
 REPO = Path(__file__).resolve().parents[1]
@@ -33,24 +31,8 @@ def schedule_doc(hoist_schedule):
 
 @pytest.fixture(scope="module")
 def controllers(schedule_doc):
-    sched = RenderedSchedule(schedule_doc, 1000)
-    imps = schedule_doc["fallback"]["impulses"]
-    fixed = RenderedShaper([i["time_s"] for i in imps], [i["amplitude"] for i in imps],
-                           {"bands_hz": schedule_doc["fallback"]["bands_hz"]}, "psoc5lp", 1000)
-    try:
-        yield PsocTarget(sched.directory), PsocTarget(fixed.directory)
-    finally:
-        sched.cleanup()
-        fixed.cleanup()
-
-
-def _setup(length_m: float) -> Setup:
-    """What `shapegen emulate --plant crane --length L` runs: the emulator's default parameters
-    (R 1.5 m, 2 m/s, its speed drive)."""
-    prm = P.load_params(None)
-    return Setup(plant="crane", drive=P.speed_drive(prm, float(prm["crane"]["speed_m_s"])),
-                 crane=replace(CraneParameters(), hoisting_length_m=length_m,
-                               offset_m=float(prm["crane"]["offset_m"])))
+    with scheduled_and_fixed(schedule_doc, "psoc5lp") as pair:
+        yield pair
 
 
 @pytest.mark.parametrize("length_m, segment", [(12.0, 1), (28.0, 3)])
@@ -62,7 +44,7 @@ def test_scheduled_residual_is_no_worse_than_the_fixed_command(controllers, leng
     hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
     # On the actuator the commands are designed for (velocity steps): the emulator's default
     # drive (10 m/s², 5 Hz) cannot finish a 0.2 s pulse and adds its own residual to both.
-    setup = replace(_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
+    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
     em_s = emulate(scheduled, setup, seed=0, keep_response=False)
     em_f = emulate(fixed, setup, seed=0, keep_response=False)
     assert em_s.schedule["segment"] == segment
@@ -79,7 +61,7 @@ def test_scheduled_residual_is_no_worse_than_the_fixed_command(controllers, leng
 def test_a_faulty_hoist_reading_runs_the_fixed_command(controllers, fault):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(12.0, fault) == 0
-    setup = _setup(12.0)
+    setup = crane_setup(12.0)
     em_s = emulate(scheduled, setup, seed=0, keep_response=False)
     em_f = emulate(fixed, setup, seed=0, keep_response=False)
     assert em_s.schedule["segment"] == 0

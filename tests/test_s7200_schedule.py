@@ -19,21 +19,17 @@ import numpy as np
 import pytest
 
 from _s7200_shared import ideal_edges, run_edges
+from schedule_support import crane_setup, scheduled_and_fixed
 from test_s7200_render import S7_200_STL
-from emulator import params as P
 from emulator.plants.crane import SpeedDrive
-from emulator.run import Setup, emulate
+from emulator.run import emulate
 from emulator.s7200 import run_listing
 from emulator.s7200.cpu import CPU
 from emulator.s7200.parser import parse
-from emulator.targets.psoc5lp import RenderedShaper
-from emulator.targets.s7200 import RenderedS7Schedule, S7Target
-from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
 from shapegen.firmware.render import render_schedule_tree
 from shapegen.firmware.s7200 import (SCHEDULE_MAX_TABLES, SCHEDULE_WORDS, STRATEGY_FILES,
                                      TABLE_CAPACITY, V_MEMORY_BYTES, HoistAnalog)
-from shapegen.shaping.schedule import design_schedule
 
 REPO = Path(__file__).resolve().parents[1]
 TICK_S = 1e-3
@@ -73,8 +69,8 @@ def doc_ticks(entry: dict) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def schedule_doc():
-    return design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=3)
+def schedule_doc(hoist_schedule):
+    return hoist_schedule(3)
 
 
 @pytest.fixture(scope="module")
@@ -242,22 +238,8 @@ def test_the_press_adds_only_the_latch_to_the_interrupt_routine(tree, tmp_path):
 
 @pytest.fixture(scope="module")
 def controllers(schedule_doc):
-    sched = RenderedS7Schedule(schedule_doc, 1000)
-    imps = schedule_doc["fallback"]["impulses"]
-    fixed = RenderedShaper([i["time_s"] for i in imps], [i["amplitude"] for i in imps],
-                           {"bands_hz": schedule_doc["fallback"]["bands_hz"]}, "s7-200", 1000)
-    try:
-        yield S7Target(sched.directory), S7Target(fixed.directory)
-    finally:
-        sched.cleanup()
-        fixed.cleanup()
-
-
-def _setup(length_m: float) -> Setup:
-    prm = P.load_params(None)
-    return Setup(plant="crane", drive=P.speed_drive(prm, float(prm["crane"]["speed_m_s"])),
-                 crane=replace(CraneParameters(), hoisting_length_m=length_m,
-                               offset_m=float(prm["crane"]["offset_m"])))
+    with scheduled_and_fixed(schedule_doc, "s7-200") as pair:
+        yield pair
 
 
 @pytest.mark.parametrize("length_m, segment", [(12.0, 1), (16.0, 2), (28.0, 3)])
@@ -267,7 +249,7 @@ def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_
     # as tests/test_emulator_schedule.py: a hold neither command stretches (the fixed one's
     # minimum safe hold is 9.4 s), on the velocity-step actuator the commands are designed for
     hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
-    setup = replace(_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
+    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
     em_s = emulate(scheduled, setup, seed=0, keep_response=False)
     em_f = emulate(fixed, setup, seed=0, keep_response=False)
     assert em_s.schedule["segment"] == segment and em_s.schedule["hoist_raw"] == mm_to_raw(length_m * 1000)
@@ -282,8 +264,8 @@ def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_
 def test_a_faulty_hoist_input_runs_the_fixed_command(controllers, fault):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(12.0, fault) == 0
-    em_s = emulate(scheduled, _setup(12.0), seed=0, keep_response=False)
-    em_f = emulate(fixed, _setup(12.0), seed=0, keep_response=False)
+    em_s = emulate(scheduled, crane_setup(12.0), seed=0, keep_response=False)
+    em_f = emulate(fixed, crane_setup(12.0), seed=0, keep_response=False)
     assert em_s.schedule["segment"] == 0
     np.testing.assert_array_equal(em_s.controller_edges["run"][0], em_f.controller_edges["run"][0])
     assert em_s.residual_pp_m == pytest.approx(em_f.residual_pp_m, rel=1e-9)
