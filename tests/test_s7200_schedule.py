@@ -149,8 +149,10 @@ def test_the_listing_selects_the_segment_for_every_raw_reading(tree, schedule_do
 # ---- maneuvers: the latched table runs ----------------------------------------------------
 
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
-@pytest.mark.parametrize("length_m", [10.0, 12.0, 16.0, 25.0, 30.0])
+@pytest.mark.parametrize("length_m", [10.0, 12.0, 14.4225, 14.45, 16.0, 20.8, 20.82, 25.0, 30.0])
 def test_each_segment_runs_its_own_command(tree, schedule_doc, strategy, length_m):
+    """Inside every segment, at the envelope's ends and on both sides of the two inner
+    boundaries (14.422 and 20.801 m; the module resolves 12.5 mm)."""
     raw = mm_to_raw(length_m * 1000)
     seg, status = expected(schedule_doc, raw)
     assert status == 0 and seg >= 1
@@ -260,7 +262,8 @@ def _setup(length_m: float) -> Setup:
                                offset_m=float(prm["crane"]["offset_m"])))
 
 
-@pytest.mark.parametrize("length_m, segment", [(12.0, 1), (16.0, 2), (28.0, 3)])
+@pytest.mark.parametrize("length_m, segment", [(10.0, 1), (12.0, 1), (16.0, 2), (20.0, 2), (25.0, 3),
+                                               (28.0, 3), (30.0, 3)])
 def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment

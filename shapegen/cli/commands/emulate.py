@@ -435,7 +435,8 @@ def _print_human(r: dict, target: str, setup) -> None:
             out(f"  CPU PROBLEM: {cpu['problem']}\n")
     if "segment" in r:
         seg = r["segment"]
-        out(f"  hoist-length schedule: hoist encoder {r['hoist_mm']} mm (fault {r['hoist_fault']}), "
+        source = "analog hoist input" if target == "s7-200" else "hoist encoder"
+        out(f"  hoist-length schedule: {source} {r['hoist_mm']} mm (fault {r['hoist_fault']}), "
             f"the press latched {'the fallback' if seg == 0 else f'segment {seg}'}\n")
     if r["residual_pp_m"] is not None:
         out(f"  residual sway ({setup.plant}): {r['residual_pp_m']:.4g} m pp emulated, "
