@@ -172,9 +172,8 @@ class S7Target:
             for prefix in (f"{path}: ", "listing: "):
                 msg = msg[len(prefix):] if msg.startswith(prefix) else msg
             raise UserError(f"--firmware: {path}: {msg}") from None
-        if self.schedule is None:        # a schedule's hoist input runs on the interpreter
-            from emulator.s7200.run import prepare
-            prepare(text)
+        from emulator.s7200.run import prepare
+        prepare(text)
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
