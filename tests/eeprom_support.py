@@ -1,4 +1,4 @@
-"""The bench link's EEPROM image (bench_link.c, "persistence") written and judged in Python,
+"""The bench link's EEPROM image (bench_store.c) written and judged in Python,
 independently of the C: what a test plants in the EEPROM file and what start-up must then
 activate."""
 

@@ -33,6 +33,8 @@ cystatus EEPROM_UpdateTemperature(void);
 #endif
 """
 FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+# The bench link's C files in an unscheduled tree (a scheduled one adds bench_schedule.c).
+BENCH_SOURCES = {"bench_link.c", "bench_tick.c", "bench_table.c", "bench_store.c"}
 
 
 @pytest.fixture(scope="module")
@@ -46,16 +48,19 @@ def tree(tmp_path_factory, reference_dir):
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="arm-none-eabi-gcc not installed")
 def test_bench_link_builds_for_cortex_m3(tree, tmp_path):
     fw, tgt = tree
-    proc = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-Os", *FLAGS, f"-I{tgt}",
-                           f"-I{fw}", "-c", str(fw / "bench_link.c"), "-o", str(tmp_path / "b.o")],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
+    sources = sorted(fw.glob("bench_*.c"))
+    assert {p.name for p in sources} == BENCH_SOURCES
+    for src in sources:
+        proc = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-Os", *FLAGS, f"-I{tgt}",
+                               f"-I{fw}", "-c", str(src), "-o", str(tmp_path / "b.o")],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stderr == ""
 
 
 def test_host_stubs_build_strict(tree, tmp_path):
     fw, _ = tree
-    for src in ("host/host_uart.c", "host/host_eeprom.c", "bench_link.c"):
+    for src in ("host/host_uart.c", "host/host_eeprom.c", *sorted(BENCH_SOURCES)):
         proc = subprocess.run(["gcc", *FLAGS, f"-I{fw}", f"-I{fw / 'host'}", "-c", str(fw / src), "-o",
                                str(tmp_path / "x.o")], capture_output=True, text=True)
         assert proc.returncode == 0 and proc.stderr == "", proc.stderr
@@ -66,20 +71,21 @@ def test_cppcheck_is_clean(tree):
     fw, tgt = tree
     proc = subprocess.run(["cppcheck", "--quiet", "--error-exitcode=1", "--std=c99",
                            "--enable=warning,style,performance,portability", "--inline-suppr",
-                           f"-I{tgt}", f"-I{fw}", str(fw / "bench_link.c"), str(fw / "host" / "host_uart.c"),
+                           f"-I{tgt}", f"-I{fw}", *(str(fw / n) for n in sorted(BENCH_SOURCES)),
+                           str(fw / "host" / "host_uart.c"),
                            str(fw / "host" / "host_eeprom.c")], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
 
 
 def test_c_and_python_agree_on_opcodes_results_and_flags():
-    """One protocol, two implementations: the numbers in bench_link.c/.h are the ones
+    """One protocol, two implementations: the numbers in bench_internal.h/bench_link.h are the ones
     shapegen.bench.protocol uses (a drift would be a silent protocol break)."""
     import re
     from pathlib import Path
 
     from shapegen.bench import protocol as P
     from shapegen.firmware.psoc5lp import template_dir
-    c = (Path(template_dir()) / "bench_link.c").read_text()
+    c = (Path(template_dir()) / "bench_internal.h").read_text()
     h = (Path(template_dir()) / "bench_link.h").read_text()
     ops = {m[0]: int(m[1], 0) for m in re.findall(r"OP_([A-Z_]+) = (0x[0-9A-Fa-f]+)", c)}
     assert ops == {op.name: op.value for op in P.Op}

@@ -565,7 +565,9 @@ def test_hostile_schedule_frames_never_change_the_schedule_and_the_link_recovers
 def test_the_scheduled_bench_link_builds_strictly_for_cortex_m3(tree, tmp_path):
     from test_bench_build import FLAGS, TARGET_PROJECT_H
     (tmp_path / "project.h").write_text(TARGET_PROJECT_H)
-    for src in ("bench_link.c", "shaper_schedule.c"):
+    from test_bench_build import BENCH_SOURCES
+    assert {p.name for p in tree.glob("bench_*.c")} == BENCH_SOURCES | {"bench_schedule.c"}
+    for src in (*sorted(BENCH_SOURCES), "bench_schedule.c", "shaper_schedule.c"):
         proc = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-Os", *FLAGS,
                                f"-I{tmp_path}", f"-I{tree}", "-c", str(tree / src), "-o",
                                str(tmp_path / "x.o")], capture_output=True, text=True)
@@ -576,14 +578,14 @@ def test_the_scheduled_bench_link_builds_strictly_for_cortex_m3(tree, tmp_path):
 def test_the_scheduled_bench_link_is_cppcheck_clean(tree):
     proc = subprocess.run(["cppcheck", "--quiet", "--error-exitcode=1", "--std=c99",
                            "--enable=warning,style,performance,portability", "--inline-suppr",
-                           f"-I{tree}", f"-I{tree / 'host'}", str(tree / "bench_link.c"),
+                           f"-I{tree}", f"-I{tree / 'host'}", *(str(p) for p in sorted(tree.glob("bench_*.c"))),
                            str(tree / "shaper_schedule.c")], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
 
 
 def test_c_and_python_agree_on_the_schedule_layouts(tree):
     import re
-    c = (tree / "bench_link.c").read_text()
+    c = (tree / "bench_internal.h").read_text()
     h = (tree / "bench_link.h").read_text()
     assert int(re.search(r"#define SCHED_READ_CHUNK (\d+)u", c)[1]) == P.SCHED_READ_CHUNK
     assert int(re.search(r"#define SCHED_NO_TABLE (0x[0-9A-F]+)u", c)[1], 16) == P.SCHED_NO_TABLE

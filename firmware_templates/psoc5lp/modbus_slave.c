@@ -6,6 +6,11 @@
  * 0xFFFF, low byte first), delimited by >= 3.5 characters of silence. Requests to another
  * address and broadcasts (address 0) are never answered and never executed: a panel on a
  * multi-drop line must not change every controller at once. A bad CRC drops the frame.
+ *
+ * One file, a little over the ~500-line guideline on purpose: it is one request/response path
+ * (frame -> function -> register map or guarded write -> reply) over one reply buffer and one
+ * snapshot of the core, and the register map (register_value) is the larger half of it;
+ * splitting it off would make the reply state and the snapshot external for no second user.
  */
 #include "modbus_slave.h"
 

@@ -8,7 +8,7 @@ A block, in the style of Klipper's MCU protocol::
 CRC-16/CCITT-FALSE over ``LEN``, ``SEQ`` and ``PAYLOAD``, ``SYNC`` is ``0x7E``. The host
 sends a ``SYNC`` before every block, so a receiver left mid-frame by garbage resynchronises
 at the latest on the next (re)transmission. This module is the Python twin of the C parser
-in ``firmware_templates/psoc5lp/bench_link.c``; both are tested against the same vectors.
+in ``firmware_templates/psoc5lp/bench_link.c`` (dispatch in bench_link.c, numbers in bench_internal.h); both are tested against the same vectors.
 """
 
 from __future__ import annotations

@@ -3,7 +3,13 @@
  * tree runs in unicorn from its reset vector, with the tick interrupt raised by the timer
  * model and taken the way a Cortex-M3 takes it.
  *
- * Compiled at run time by emulator/cm3_target.py against the unicorn library the Python
+ * One file, over the ~500-line guideline on purpose: the kernel is one hot path - unicorn's
+ * per-block hook, the device models it calls, the exception entry/exit and the idle skip -
+ * over one pil_t, and it is compiled as one translation unit so that the static functions on
+ * that path inline into the hook (the per-block cost is what makes PIL affordable, issue 11).
+ * The sections below (records, devices, exceptions, events, API) are its parts.
+ *
+ * Compiled at run time by emulator/targets/cortexm3.py against the unicorn library the Python
  * binding loaded, and driven through ctypes. Everything that happens per basic block or per
  * interrupt is here, in C: a Python callback per block costs ~0.8 us (issue 11), which is
  * more than the whole tick ISR takes to emulate.
@@ -997,7 +1003,7 @@ int pil_run(void *h, uint64_t end_rel, uint64_t boot_limit)
     }
 }
 
-/* Counters, in this order (docs: emulator/cm3_target.py STATS). */
+/* Counters, in this order (docs: emulator/targets/cortexm3.py STATS). */
 void pil_stats(void *h, uint64_t *out)
 {
     pil_t *p = (pil_t *)h;
