@@ -82,10 +82,22 @@ def render_pair(doc: dict, tick_us: int = 1000, psoc_options=None) -> Controller
         raise
 
 
-def _residual(controller, setup: Setup, rng_seed: int = 0):
-    em = emulate_controller(controller, setup, np.random.default_rng(rng_seed))
-    attach_plant(setup, [em], with_ideal=False)
-    return em
+_PLANT_FIELDS = ("plant", "crane", "drive", "window_s", "max_step_s", "model", "hoist", "lab")
+
+
+def _residuals(runs, rng_seed: int = 0) -> list:
+    """Emulate each (controller, setup) — in order, as it is set up at the call — then integrate
+    their plants in one batch (:func:`emulator.run.attach_plant`; the runs must share the plant:
+    crane, drive, window, rope model and hoist). On the multibody plant each run's residual is
+    the one it gets alone (every run has its own steps; tested); a rope model shares one step
+    grid over the batch, so there a run's residual depends on its batch."""
+    ems = [emulate_controller(c, s, np.random.default_rng(rng_seed)) for c, s in runs]
+    first = runs[0][1]
+    for _, s in runs[1:]:
+        if any(getattr(s, f, None) is not getattr(first, f, None) for f in _PLANT_FIELDS):
+            raise ValueError("runs of one plant batch need the same plant (the same objects)")
+    attach_plant(first, ems, with_ideal=False)
+    return ems
 
 
 def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = None,
@@ -119,9 +131,12 @@ def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = Non
     for c in configs:
         seg = pair.scheduled.set_hoist(c.hoisting_length_m)
         row = {"length_m": float(c.hoisting_length_m), "offset_m": float(c.offset_m), "segment": int(seg)}
-        for key, hold in (("", common), ("pressed_", setup.hold_s))[:2 if as_pressed else 1]:
-            s = replace(setup, crane=c, hold_s=hold)
-            em_s, em_f = _residual(pair.scheduled, s), _residual(pair.fixed, s)
+        holds = (("", common), ("pressed_", setup.hold_s))[:2 if as_pressed else 1]
+        # every emulation of this configuration, then their plants in one batch
+        ems = _residuals([(ctl, replace(setup, crane=c, hold_s=hold)) for _, hold in holds
+                          for ctl in (pair.scheduled, pair.fixed)])
+        for j, (key, hold) in enumerate(holds):
+            em_s, em_f = ems[2 * j], ems[2 * j + 1]
             row[f"{key}scheduled_pp_m"] = float(em_s.residual_pp_m)
             row[f"{key}fixed_pp_m"] = float(em_f.residual_pp_m)
             row[f"{key}scheduled_release_s"] = _release_s(pair.scheduled, hold)
@@ -221,11 +236,14 @@ def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | Non
     latched = pair.scheduled.set_hoist(l0)
     out = {"press_length_m": l0, "final_length_m": l1, "hold_s": common, "model": setup.model,
            "latched_segment": int(latched)}
-    out["latched_pp_m"] = float(_residual(pair.scheduled, moving).residual_pp_m)
-    out["static_latched_pp_m"] = float(_residual(pair.scheduled, static).residual_pp_m)
+
+    # One run per plant batch: the rope model steps a batch on one grid holding every run's
+    # piece boundaries, so batching these would move their residuals (by ~1e-5).
+    out["latched_pp_m"] = float(_residuals([(pair.scheduled, moving)])[0].residual_pp_m)
+    out["static_latched_pp_m"] = float(_residuals([(pair.scheduled, static)])[0].residual_pp_m)
     out["final_segment"] = int(pair.scheduled.set_hoist(l1))
-    out["final_segment_pp_m"] = float(_residual(pair.scheduled, moving).residual_pp_m)
-    out["fixed_pp_m"] = float(_residual(pair.fixed, moving).residual_pp_m)
+    out["final_segment_pp_m"] = float(_residuals([(pair.scheduled, moving)])[0].residual_pp_m)
+    out["fixed_pp_m"] = float(_residuals([(pair.fixed, moving)])[0].residual_pp_m)
     pair.scheduled.set_hoist(l0)
     return out
 

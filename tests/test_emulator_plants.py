@@ -151,3 +151,18 @@ def test_a_very_fast_drive_tends_to_the_ideal_actuator(table4, accel, bw):
     pp = b.residual_pp_m([t[-1] + 1e-3, t[-1]])
     assert np.all(np.isfinite(pp))
     assert pp[0] == pytest.approx(pp[1], rel=1e-3)
+
+
+def test_a_run_in_a_batch_gets_the_residual_it_gets_alone(table4):
+    # The schedule study integrates every emulation of one configuration in one batch: each
+    # run has its own steps, padded runs stand still, so batching must not move a residual.
+    t, a = table4
+    drive = SpeedDrive(2.0, 10.0, 5.0)
+    runs = []
+    for hold, shift in ((8.0, 0.0), (9.7, 0.013), (12.0, 0.002)):
+        times, impulses = maneuver_toggles(np.asarray(t) + shift, np.asarray(a), hold)
+        runs.append(drive.profile(times, np.cumsum(impulses), float(times[-1]) + 20.0))
+    starts = np.array([float(p.t_end_s) - 20.0 for p in runs])
+    together = integrate_payload(CRANE, runs).residual_pp_m(starts)
+    alone = [integrate_payload(CRANE, [p]).residual_pp_m(starts[i:i + 1])[0] for i, p in enumerate(runs)]
+    assert together.tolist() == alone
