@@ -192,7 +192,14 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
         g["runs"] += 1
         g["scheduled"].append(s["residual_pp_m"])
         g["fixed"].append(f["residual_pp_m"])
+    fixed = ControllerSpec("psoc5lp", str(fixed_dir)).load()
+    sched = ControllerSpec("psoc5lp", str(scheduled_dir)).load()
+    common_s = max([int(fixed.min_safe_hold_ticks)]
+                   + [int(g["min_safe_hold_ticks"]) for g in sched.schedule["segments"]]) * fixed.tick_s
     return {"runs": runs, "seed": seed,
+            # a press shorter than a command's minimum safe hold is stretched by the firmware:
+            # below common_hold_s the two controllers make different moves
+            "fixed_release_s": _release_s(fixed, setup.hold_s), "common_hold_s": common_s,
             "envelope": {"hoisting_length_m": list(envelope.hoisting_length_m),
                          "offset_m": list(envelope.offset_m), "distribution": "uniform"},
             "hold_s": float(setup.hold_s),
@@ -256,3 +263,24 @@ def constant_speed_hoist(length_m: float, speed_m_s: float, duration_s: float):
         return RopeLength.constant(length_m)
     return RopeLength(np.array([0.0, float(duration_s)]),
                       np.array([float(length_m), float(length_m) + float(speed_m_s) * float(duration_s)]))
+
+
+def drive_residual_vibration(times_s, amplitudes, freqs_hz, drive, tail_s: float = 3.0) -> np.ndarray:
+    """V of a command as the payload receives it through a speed drive: |∫ v̇ e^{−jωt} dt| / v_max
+    of the drive's velocity response (:meth:`~emulator.plants.crane.SpeedDrive.profile`: pieces
+    a = A + B e^{−(t − tᵢ)/τ} and velocity jumps, integrated in closed form) to the command's
+    levels, for every frequency (undamped). An ideal drive gives the command's own V; a drive
+    that cannot finish a pulse before the next toggle gives more."""
+    t = np.asarray(times_s, float)
+    levels = np.cumsum(np.asarray(amplitudes, float))
+    prof = drive.profile(t, levels, float(t[-1]) + tail_s + drive.settle_s())
+    t0 = prof.t0_s
+    t1 = np.append(t0[1:], prof.t_end_s)
+    w = 2 * np.pi * np.atleast_1d(np.asarray(freqs_hz, float))[:, None]
+    e0, e1 = np.exp(-1j * w * t0), np.exp(-1j * w * t1)
+    z = (prof.dv * e0).sum(axis=1)
+    z += (prof.A * (e1 - e0) / (-1j * w)).sum(axis=1)
+    if prof.inv_tau > 0:
+        decay = np.exp(-(t1 - t0) * prof.inv_tau)
+        z += (prof.B * (decay * e1 - e0) / (-(prof.inv_tau + 1j * w))).sum(axis=1)
+    return np.abs(z) / drive.speed_m_s
