@@ -7,7 +7,8 @@ from contextlib import contextmanager
 from dataclasses import replace
 
 from emulator import params as P
-from emulator.run import Setup
+from emulator.plants.crane import SpeedDrive
+from emulator.run import Setup, emulate
 from emulator.targets.psoc5lp import PsocTarget, RenderedSchedule, RenderedShaper
 from emulator.targets.s7200 import RenderedS7Schedule, S7Target
 from shapegen.dynamics.crane import CraneParameters
@@ -20,6 +21,20 @@ def crane_setup(length_m: float) -> Setup:
     return Setup(plant="crane", drive=P.speed_drive(prm, float(prm["crane"]["speed_m_s"])),
                  crane=replace(CraneParameters(), hoisting_length_m=length_m,
                                offset_m=float(prm["crane"]["offset_m"])))
+
+
+def scheduled_vs_fixed(controllers, length_m: float):
+    """(the scheduled run, the fixed run) of the pair of :func:`scheduled_and_fixed` on the
+    crane at ``length_m``. At a hold neither controller stretches (the fixed 9.4 s command
+    cannot release before its end, its minimum safe hold), both release at the same instant and
+    travel as far; on the actuator the commands are designed for (velocity steps): the
+    emulator's default drive (10 m/s², 5 Hz) cannot finish a 0.2 s pulse and adds its own
+    residual to both."""
+    scheduled, fixed = controllers
+    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
+    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
+    return (emulate(scheduled, setup, seed=0, keep_response=False),
+            emulate(fixed, setup, seed=0, keep_response=False))
 
 
 @contextmanager

@@ -8,16 +8,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from schedule_support import crane_setup, scheduled_and_fixed
+from schedule_support import crane_setup, scheduled_and_fixed, scheduled_vs_fixed
 
 from shapegen.firmware.build import host as hb
 
-from emulator.plants.crane import SpeedDrive
 from emulator.run import Setup, emulate
 
 pytestmark = pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")
@@ -39,14 +37,7 @@ def controllers(schedule_doc):
 def test_scheduled_residual_is_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment
-    # The fixed 9.4 s command cannot release before its end (its minimum safe hold): judged at
-    # a hold neither controller stretches, both release at the same instant and travel as far.
-    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
-    # On the actuator the commands are designed for (velocity steps): the emulator's default
-    # drive (10 m/s², 5 Hz) cannot finish a 0.2 s pulse and adds its own residual to both.
-    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
-    em_s = emulate(scheduled, setup, seed=0, keep_response=False)
-    em_f = emulate(fixed, setup, seed=0, keep_response=False)
+    em_s, em_f = scheduled_vs_fixed(controllers, length_m)
     assert em_s.schedule["segment"] == segment
     # the run output is the latched segment's quantised command, edge for edge
     assert not em_s.edge_count_mismatch and np.max(np.abs(em_s.timing_errors_s)) < 1e-9

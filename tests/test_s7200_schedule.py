@@ -12,16 +12,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from _s7200_shared import ideal_edges, run_edges
-from schedule_support import crane_setup, scheduled_and_fixed
+from schedule_support import crane_setup, scheduled_and_fixed, scheduled_vs_fixed
 from test_s7200_render import S7_200_STL
-from emulator.plants.crane import SpeedDrive
 from emulator.run import emulate
 from emulator.s7200 import run_listing
 from emulator.s7200.cpu import CPU
@@ -249,12 +247,7 @@ def controllers(schedule_doc):
 def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment
-    # as tests/test_emulator_schedule.py: a hold neither command stretches (the fixed one's
-    # minimum safe hold is 9.4 s), on the velocity-step actuator the commands are designed for
-    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
-    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
-    em_s = emulate(scheduled, setup, seed=0, keep_response=False)
-    em_f = emulate(fixed, setup, seed=0, keep_response=False)
+    em_s, em_f = scheduled_vs_fixed(controllers, length_m)
     assert em_s.schedule["segment"] == segment and em_s.schedule["hoist_raw"] == mm_to_raw(length_m * 1000)
     assert not em_s.edge_count_mismatch and np.max(np.abs(em_s.timing_errors_s)) < 1e-9
     assert em_s.residual_pp_m <= 1.10 * em_f.residual_pp_m
