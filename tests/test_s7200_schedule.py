@@ -188,6 +188,19 @@ def test_segment_latched_at_the_press_never_switched_mid_command(tree, schedule_
     assert len(t) == len(it) and np.array_equal(lv, ia > 0)
     assert np.max(np.abs(t - it)) < (1e-9 if strategy == "interrupt" else TICK_S + 1e-9)
     assert _word(res.memory["V"], "latched_segment") == 3
+    # mid-command, after the hoist moved: the reading says segment 3, the latch and the Modbus
+    # registers (segment, table_count, table_crc: docs/modbus.md) still segment 1
+    from shapegen.firmware.modbus_map import BY_NAME
+    from shapegen.firmware.s7200 import MODBUS_BASE_VB
+    mid = run_listing(_listing(tree, strategy), ops[:1], PRESS_S + 3.0, analog_events=analog[:2])
+    v = mid.memory["V"]
+
+    def reg(name):
+        a = MODBUS_BASE_VB + 2 * BY_NAME[name].address
+        return int.from_bytes(v[a:a + 2], "big")
+    assert _word(v, "reading_segment") == 3 and _word(v, "latched_segment") == 1
+    assert (reg("segment"), reg("table_count")) == (1, len(s1))
+    assert reg("table_crc") == tree[1]["schedule"]["segments"][0]["crc"]
 
 
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
@@ -400,3 +413,26 @@ def test_hoist_scaling_mirror_matches_the_transmitter():
         assert h.raw_of_mm(mm) == mm_to_raw(mm)
     falling = HoistAnalog(mm_at_raw_min=40000, mm_at_raw_max=0)
     assert falling.mm_of_raw(RAW_MIN + 1) == 40000 - 1       # truncated toward zero: 39998.4 -> 39999
+
+
+@pytest.mark.parametrize("strategy", ["interrupt", "scan"])
+def test_a_v_word_hoist_input_written_by_a_drive_link(schedule_doc, tmp_path, strategy):
+    """The hoist length in mm in a V word (a drive link's data block): same rules, identity
+    scaling; -1 (outside the live range 0..30000) is stale."""
+    out = tmp_path / "fw"
+    render_schedule_tree(schedule_doc, "s7-200", 1000, out,
+                         hoist_input=HoistAnalog(source="VW2700", raw_min=0, raw_max=30000,
+                                                 mm_at_raw_min=0, mm_at_raw_max=30000, raw_step=1))
+    text = (out / STRATEGY_FILES[strategy]).read_text()
+    assert "MOVW   VW2700, VW2600" in text and "AIW" not in text.split("BEGIN", 1)[1]
+    hold = 10.0
+    for word, entry, seg in ((16000, schedule_doc["segments"][1], 2), (-1, schedule_doc["fallback"], 0)):
+        ticks = doc_ticks(entry)
+        res = run_listing(text, [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
+                          PRESS_S + hold + ticks[-1] * TICK_S + 1.0, analog_events=[(0, "VW2700", word)])
+        t, lv = run_edges(res)
+        it, ia = ideal_edges(ticks, PRESS_S, hold)
+        assert len(t) == len(it) and np.array_equal(lv, ia > 0)
+        assert np.max(np.abs(t - it)) < (1e-9 if strategy == "interrupt" else TICK_S + 1e-9)
+        assert _word(res.memory["V"], "latched_segment") == seg
+        assert _word(res.memory["V"], "status") == (0 if seg else 2)
