@@ -12,16 +12,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from _s7200_shared import ideal_edges, run_edges
-from schedule_support import crane_setup, scheduled_and_fixed
+from schedule_support import crane_setup, scheduled_and_fixed, scheduled_vs_fixed
 from test_s7200_render import S7_200_STL
-from emulator.plants.crane import SpeedDrive
 from emulator.run import emulate
 from emulator.s7200 import run_listing
 from emulator.s7200.cpu import CPU
@@ -184,6 +182,19 @@ def test_segment_latched_at_the_press_never_switched_mid_command(tree, schedule_
     assert len(t) == len(it) and np.array_equal(lv, ia > 0)
     assert np.max(np.abs(t - it)) < (1e-9 if strategy == "interrupt" else TICK_S + 1e-9)
     assert _word(res.memory["V"], "latched_segment") == 3
+    # mid-command, after the hoist moved: the reading says segment 3, the latch and the Modbus
+    # registers (segment, table_count, table_crc: docs/modbus.md) still segment 1
+    from shapegen.firmware.modbus_map import BY_NAME
+    from shapegen.firmware.s7200 import MODBUS_BASE_VB
+    mid = run_listing(_listing(tree, strategy), ops[:1], PRESS_S + 3.0, analog_events=analog[:2])
+    v = mid.memory["V"]
+
+    def reg(name):
+        a = MODBUS_BASE_VB + 2 * BY_NAME[name].address
+        return int.from_bytes(v[a:a + 2], "big")
+    assert _word(v, "reading_segment") == 3 and _word(v, "latched_segment") == 1
+    assert (reg("segment"), reg("table_count")) == (1, len(s1))
+    assert reg("table_crc") == tree[1]["schedule"]["segments"][0]["crc"]
 
 
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
@@ -249,12 +260,7 @@ def controllers(schedule_doc):
 def test_scheduled_residual_no_worse_than_the_fixed_command(controllers, length_m, segment):
     scheduled, fixed = controllers
     assert scheduled.set_hoist(length_m) == segment
-    # as tests/test_emulator_schedule.py: a hold neither command stretches (the fixed one's
-    # minimum safe hold is 9.4 s), on the velocity-step actuator the commands are designed for
-    hold = max(fixed.min_safe_hold_ticks, scheduled.min_safe_hold_ticks) * fixed.tick_s
-    setup = replace(crane_setup(length_m), hold_s=max(8.0, hold), drive=SpeedDrive(2.0))
-    em_s = emulate(scheduled, setup, seed=0, keep_response=False)
-    em_f = emulate(fixed, setup, seed=0, keep_response=False)
+    em_s, em_f = scheduled_vs_fixed(controllers, length_m)
     assert em_s.schedule["segment"] == segment and em_s.schedule["hoist_raw"] == mm_to_raw(length_m * 1000)
     assert not em_s.edge_count_mismatch and np.max(np.abs(em_s.timing_errors_s)) < 1e-9
     assert em_s.residual_pp_m <= 1.10 * em_f.residual_pp_m
@@ -382,3 +388,26 @@ def test_hoist_scaling_mirror_matches_the_transmitter():
         assert h.raw_of_mm(mm) == mm_to_raw(mm)
     falling = HoistAnalog(mm_at_raw_min=40000, mm_at_raw_max=0)
     assert falling.mm_of_raw(RAW_MIN + 1) == 40000 - 1       # truncated toward zero: 39998.4 -> 39999
+
+
+@pytest.mark.parametrize("strategy", ["interrupt", "scan"])
+def test_a_v_word_hoist_input_written_by_a_drive_link(schedule_doc, tmp_path, strategy):
+    """The hoist length in mm in a V word (a drive link's data block): same rules, identity
+    scaling; -1 (outside the live range 0..30000) is stale."""
+    out = tmp_path / "fw"
+    render_schedule_tree(schedule_doc, "s7-200", 1000, out,
+                         hoist_input=HoistAnalog(source="VW2700", raw_min=0, raw_max=30000,
+                                                 mm_at_raw_min=0, mm_at_raw_max=30000, raw_step=1))
+    text = (out / STRATEGY_FILES[strategy]).read_text()
+    assert "MOVW   VW2700, VW2600" in text and "AIW" not in text.split("BEGIN", 1)[1]
+    hold = 10.0
+    for word, entry, seg in ((16000, schedule_doc["segments"][1], 2), (-1, schedule_doc["fallback"], 0)):
+        ticks = doc_ticks(entry)
+        res = run_listing(text, [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
+                          PRESS_S + hold + ticks[-1] * TICK_S + 1.0, analog_events=[(0, "VW2700", word)])
+        t, lv = run_edges(res)
+        it, ia = ideal_edges(ticks, PRESS_S, hold)
+        assert len(t) == len(it) and np.array_equal(lv, ia > 0)
+        assert np.max(np.abs(t - it)) < (1e-9 if strategy == "interrupt" else TICK_S + 1e-9)
+        assert _word(res.memory["V"], "latched_segment") == seg
+        assert _word(res.memory["V"], "status") == (0 if seg else 2)
