@@ -263,3 +263,15 @@ def test_energy_balance_with_hoisting_and_trolley_motion():
     lift = sy.mass[0].sum() * p.g * 15.0       # hoisting 15 m dominates the energy change
     assert d_energy == pytest.approx(lift, rel=0.2)
     assert abs(d_energy - work) <= 1e-5 * abs(d_energy)
+
+
+def test_the_stage_sum_is_tensordots_product_bit_for_bit():
+    # The constrained core's Runge-Kutta stage sums skip tensordot's axis bookkeeping; the
+    # product itself must stay the same (every rope-model figure depends on it).
+    from shapegen.dynamics.constrained import _stage_sum
+    rng = np.random.default_rng(3)
+    for stages in range(1, 13):
+        for batch in (1, 4, 25):
+            w = rng.normal(size=(13, 13))[stages, :stages]
+            k = rng.normal(size=(13, batch, 6))[:stages]
+            assert _stage_sum(w, k).tobytes() == np.tensordot(w, k, 1).tobytes()

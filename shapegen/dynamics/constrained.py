@@ -335,6 +335,13 @@ def _tableau(method: str):
     raise ValueError(f"method: rk4 or rk8, got {method!r}")
 
 
+
+def _stage_sum(weights, stages):
+    """Σ_j weights[j]·stages[j] over the leading axis: ``np.tensordot(weights, stages, 1)``'s own
+    product (the same reshape and the same ``np.dot``, so the same bits) without its generic
+    axis bookkeeping, which cost more than the product on these small arrays."""
+    return np.dot(weights.reshape(1, -1), stages.reshape(stages.shape[0], -1)).reshape(stages.shape[1:])
+
 def integrate(system: PlanarSystem, q0, v0, trolley: list[TrolleyMotion], rope: list[RopeLength],
               t_end_s: float, max_step_s: float = 0.02, extra_events_s=(),
               method: str = "rk4") -> Trajectory:
@@ -387,15 +394,15 @@ def integrate(system: PlanarSystem, q0, v0, trolley: list[TrolleyMotion], rope: 
         hk = h[k]
         for i in range(S):
             if i:
-                qi = q + hk * np.tensordot(A[i, :i], kq[:i], 1)
-                vi = v + hk * np.tensordot(A[i, :i], kv[:i], 1)
+                qi = q + hk * _stage_sum(A[i, :i], kq[:i])
+                vi = v + hk * _stage_sum(A[i, :i], kv[:i])
             else:
                 qi, vi = q, v
             kq[i] = vi
             kv[i], _ = acc(qi, vi, U[0, k, i], U[1, k, i], U[2, k, i], Lm[0, k, i], Lm[1, k, i],
                            Lm[2, k, i])
-        q = q + hk * np.tensordot(bw, kq, 1)
-        v = v + hk * np.tensordot(bw, kv, 1)
+        q = q + hk * _stage_sum(bw, kq)
+        v = v + hk * _stage_sum(bw, kv)
         # Drift control at the step's end: one Newton step onto Φ = 0 and the velocities onto
         # Φ̇ = 0, both from ONE factorisation (u and L are continuous here: no side to choose).
         q, v = system.project_step(q, v, U[0, k, S], U[1, k, S], Lm[0, k, S], Lm[1, k, S])
