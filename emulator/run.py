@@ -67,12 +67,12 @@ class Setup:
 
     def __post_init__(self) -> None:
         if self.plant not in PLANTS:
-            raise UserError(f"--plant: must be one of {', '.join(PLANTS)}, got {self.plant!r}")
+            raise UserError(f"plant: must be one of {', '.join(PLANTS)}, got {self.plant!r}", param="plant")
         if not (math.isfinite(self.window_s) and self.window_s > 0):
             raise UserError(f"residual.window_s: must be positive, got {self.window_s!r}")
         if self.min_interval_s is not None and not (math.isfinite(self.min_interval_s)
                                                     and self.min_interval_s >= 0):
-            raise UserError(f"--min-interval-ms: must be a non-negative number, got {self.min_interval_s!r}")
+            raise UserError(f"min_interval_ms: must be a non-negative number, got {self.min_interval_s!r}", param="min_interval_ms")
 
     def script(self) -> OperatorScript:
         return press_hold_release(self.hold_s, "fwd", self.shaped)

@@ -61,7 +61,7 @@ class TimerModel:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period_s) and self.period_s > 0):
-            raise UserError(f"--tick-us: the tick period must be positive, got {self.period_s!r} s")
+            raise UserError(f"tick_us: the tick period must be positive, got {self.period_s!r} s", param="tick_us")
         if not (math.isfinite(self.crystal_ppm) and abs(self.crystal_ppm) < 1e5):
             raise UserError(f"timer.crystal_ppm: must be a finite number below 1e5 in magnitude, "
                             f"got {self.crystal_ppm!r}")
@@ -69,8 +69,8 @@ class TimerModel:
                      "mask_duration_min_s", "mask_duration_max_s", "phase_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                option = "--jitter-us" if name == "jitter_s" else f"timer.{name}"
-                raise UserError(f"{option}: must be a non-negative finite number, got {v!r}")
+                param = "jitter_us" if name == "jitter_s" else f"timer.{name}"
+                raise UserError(f"{param}: must be a non-negative finite number, got {v!r}", param=param)
         if self.jitter_kind not in JITTER_KINDS:
             raise UserError(f"timer.jitter_kind: must be one of {', '.join(JITTER_KINDS)}, "
                             f"got {self.jitter_kind!r}")

@@ -27,7 +27,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 
 # Bytes a user-named input may have, per kind. Generous for what each holds (a 1000-impulse
 # shaper is ~60 kB, a crane configuration ~5 kB), small enough to be read and parsed in well
@@ -83,16 +83,16 @@ def _kind(mode: int) -> str:
 
 def _nonempty(path, option: str) -> Path:
     if path is None or str(path) == "":
-        raise UserError(f"{option}: empty file name")
+        raise UserError(f"{option}: empty file name", param=option)
     return Path(path)
 
 
 def _check_parent(path: Path, option: str) -> Path:
     parent = Path(os.path.abspath(path)).parent
     if not parent.is_dir():
-        raise UserError(f"{option}: directory {parent} does not exist")
+        raise UserError(f"{option}: directory {parent} does not exist", param=option)
     if not os.access(parent, os.W_OK):
-        raise UserError(f"{option}: directory {parent} is not writable")
+        raise UserError(f"{option}: directory {parent} is not writable", param=option)
     return parent
 
 
@@ -103,14 +103,14 @@ def _check_output_entry(path: Path, option: str) -> os.stat_result | None:
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise UserError(f"{option}: cannot use {path} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot use {path} ({exc.strerror})", param=option) from None
     if stat.S_ISLNK(st.st_mode):
         raise UserError(f"{option}: {path} is a symbolic link; shapegen replaces only regular "
-                        f"files (name the file it points to)")
+                        f"files (name the file it points to)", param=option)
     if stat.S_ISDIR(st.st_mode):
-        raise UserError(f"{option}: {path} is a directory; give a file name")
+        raise UserError(f"{option}: {path} is a directory; give a file name", param=option)
     if not stat.S_ISREG(st.st_mode):
-        raise UserError(f"{option}: {path} is {_kind(st.st_mode)}; shapegen writes only regular files")
+        raise UserError(f"{option}: {path} is {_kind(st.st_mode)}; shapegen writes only regular files", param=option)
     return st
 
 
@@ -124,16 +124,16 @@ def check_writable(path: str | os.PathLike, option: str) -> None:
     _check_output_entry(path, option)
     parent = Path(os.path.abspath(path)).parent
     if not parent.is_dir():
-        raise UserError(f"{option}: directory {parent} does not exist")
+        raise UserError(f"{option}: directory {parent} does not exist", param=option)
     try:
         fd, probe = tempfile.mkstemp(prefix=".sg", dir=parent)
     except OSError as exc:
-        raise UserError(f"{option}: cannot write in {parent} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot write in {parent} ({exc.strerror})", param=option) from None
     os.close(fd)
     os.unlink(probe)
 
 
-def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
+def write_text_atomic(path: str | os.PathLike, text: str, option: str = "out",
                       newline: str | None = None) -> Path:
     """Write ``text`` as UTF-8 atomically. ``newline`` as in :func:`open`: None or "" writes the
     text as it is, "\\r\\n" translates every "\\n" (CRLF listings)."""
@@ -142,7 +142,7 @@ def write_text_atomic(path: str | os.PathLike, text: str, option: str = "--out",
     return write_bytes_atomic(path, text.encode("utf-8"), option)
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--out") -> Path:
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "out") -> Path:
     """Write ``data`` to ``path``: temporary file (short name) in the same directory, fsync, rename."""
     path = _nonempty(path, option)
     old = _check_output_entry(path, option)
@@ -150,7 +150,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--ou
     try:
         fd, tmp = tempfile.mkstemp(prefix=".sg", dir=parent)
     except OSError as exc:
-        raise UserError(f"{option}: cannot write {path} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot write {path} ({exc.strerror})", param=option) from None
     try:
         # A file that is replaced keeps its permissions; a new one gets the umask's.
         _publish_mode(fd, mode=stat.S_IMODE(old.st_mode) if old else None)
@@ -165,7 +165,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--ou
     except OSError as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
-        raise UserError(f"{option}: cannot write {path} ({exc.strerror or exc})") from None
+        raise UserError(f"{option}: cannot write {path} ({exc.strerror or exc})", param=option) from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -173,12 +173,12 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, option: str = "--ou
     return path
 
 
-def write_json_atomic(path: str | os.PathLike, obj: Any, option: str = "--out") -> Path:
+def write_json_atomic(path: str | os.PathLike, obj: Any, option: str = "out") -> Path:
     try:
         text = json.dumps(obj, indent=2, allow_nan=False)
     except ValueError:  # NaN/inf that passed every check: refused, never written as invalid JSON
         raise UserError(f"{option}: the result holds a non-finite number for these inputs "
-                        f"(outside what the model computes; check the units)") from None
+                        f"(outside what the model computes; check the units)", param=option) from None
     return write_text_atomic(path, text + "\n", option)
 
 
@@ -197,21 +197,21 @@ def read_user_bytes(path: str | os.PathLike, option: str, kind: str = "text") ->
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise UserError(f"{option}: file {path} not found") from None
+        raise UserError(f"{option}: file {path} not found", param=option) from None
     except OSError as exc:
-        raise UserError(f"{option}: cannot read {path} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot read {path} ({exc.strerror})", param=option) from None
     if not stat.S_ISREG(st.st_mode):
-        raise UserError(f"{option}: {path} is {_kind(st.st_mode)}; shapegen reads only regular files")
+        raise UserError(f"{option}: {path} is {_kind(st.st_mode)}; shapegen reads only regular files", param=option)
     if st.st_size > cap:
         raise UserError(f"{option}: {path} is {_mb(st.st_size)}, more than the {_mb(cap)} a {kind} "
-                        f"file may have")
+                        f"file may have", param=option)
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError as exc:
-        raise UserError(f"{option}: cannot read {path} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot read {path} ({exc.strerror})", param=option) from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UserError(f"{option}: {path} is not a regular file; shapegen reads only regular files")
+            raise UserError(f"{option}: {path} is not a regular file; shapegen reads only regular files", param=option)
         chunks, size = [], 0
         while True:
             chunk = os.read(fd, min(1 << 20, cap + 1 - size))
@@ -220,10 +220,10 @@ def read_user_bytes(path: str | os.PathLike, option: str, kind: str = "text") ->
             chunks.append(chunk)
             size += len(chunk)
             if size > cap:
-                raise UserError(f"{option}: {path} is more than the {_mb(cap)} a {kind} file may have")
+                raise UserError(f"{option}: {path} is more than the {_mb(cap)} a {kind} file may have", param=option)
         return b"".join(chunks)
     except OSError as exc:
-        raise UserError(f"{option}: cannot read {path} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot read {path} ({exc.strerror})", param=option) from None
     finally:
         os.close(fd)
 
@@ -237,7 +237,7 @@ def read_user_text(path: str | os.PathLike, option: str, encoding: str = "utf-8-
         return data.decode(encoding)
     except UnicodeDecodeError as exc:
         raise UserError(f"{option}: {path} is not {encoding.replace('-sig', '')} text "
-                        f"(byte {exc.start})") from None
+                        f"(byte {exc.start})", param=option) from None
 
 
 # Containers nested deeper than this are refused: every document shapegen reads is at most
@@ -283,18 +283,18 @@ def parse_json(text: str, where: str, top: type = dict) -> Any:
     try:
         doc = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except _NotFinite as exc:
-        raise UserError(f"{where}: {exc} is not a finite number") from None
+        raise UserError(f"{where}: {exc} is not a finite number", param=lead(where)) from None
     except RecursionError:
-        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels") from None
+        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels", param=lead(where)) from None
     except json.JSONDecodeError as exc:
-        raise UserError(f"{where}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        raise UserError(f"{where}: not valid JSON ({exc.msg} at line {exc.lineno})", param=lead(where)) from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
-        raise UserError(f"{where}: not valid JSON ({' '.join(str(exc).split())[:80]})") from None
+        raise UserError(f"{where}: not valid JSON ({' '.join(str(exc).split())[:80]})", param=lead(where)) from None
     if not isinstance(doc, top):
         raise UserError(f"{where}: the top level must be {_TOP_NAMES[top]}, not "
-                        f"{_TOP_NAMES.get(type(doc), type(doc).__name__)}")
+                        f"{_TOP_NAMES.get(type(doc), type(doc).__name__)}", param=lead(where))
     if nesting_depth(doc) > MAX_NESTING:
-        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels")
+        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels", param=lead(where))
     return doc
 
 
@@ -307,13 +307,13 @@ def parse_toml(text: str, where: str) -> dict:
     try:
         doc = tomllib.loads(text)
     except RecursionError:
-        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels") from None
+        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels", param=lead(where)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{where}: not valid TOML ({exc})") from None
+        raise UserError(f"{where}: not valid TOML ({exc})", param=lead(where)) from None
     except ValueError as exc:
-        raise UserError(f"{where}: not valid TOML ({' '.join(str(exc).split())[:80]})") from None
+        raise UserError(f"{where}: not valid TOML ({' '.join(str(exc).split())[:80]})", param=lead(where)) from None
     if nesting_depth(doc) > MAX_NESTING:
-        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels")
+        raise UserError(f"{where}: nested deeper than {MAX_NESTING} levels", param=lead(where))
     return doc
 
 
@@ -427,20 +427,20 @@ def _refusal(path: Path, option: str, marker: str | None, listing_key: str) -> s
     return None
 
 
-def check_output_dir(path: str | os.PathLike, option: str = "--out", marker: str | None = None,
+def check_output_dir(path: str | os.PathLike, option: str = "out", marker: str | None = None,
                      listing_key: str = "files") -> Path:
     """Refuse a directory output before any work (see :func:`atomic_directory`)."""
     path = _nonempty(path, option)
     if os.path.islink(path):
-        raise UserError(f"{option}: {path} is a symbolic link; name the directory itself")
+        raise UserError(f"{option}: {path} is a symbolic link; name the directory itself", param=option)
     path = Path(os.path.abspath(path))
     if path == Path(path.anchor) or Path.cwd().resolve().is_relative_to(path.resolve()):
         raise UserError(f"{option}: {path} is the current directory or one of its parents; "
-                        f"choose a new directory (it would be replaced as a whole)")
+                        f"choose a new directory (it would be replaced as a whole)", param=option)
     _check_parent(path, option)
     if path.exists():
         if not path.is_dir():
-            raise UserError(f"{option}: {path} exists and is not a directory")
+            raise UserError(f"{option}: {path} exists and is not a directory", param=option)
         reason = _refusal(path, option, marker, listing_key)
         if reason:
             raise UserError(reason)
@@ -448,7 +448,7 @@ def check_output_dir(path: str | os.PathLike, option: str = "--out", marker: str
 
 
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike, option: str = "--out",
+def atomic_directory(path: str | os.PathLike, option: str = "out",
                      marker: str | None = None, listing_key: str = "files") -> Iterator[Path]:
     """Yield a temporary sibling directory; on success it replaces ``path`` as a whole.
 
@@ -463,7 +463,7 @@ def atomic_directory(path: str | os.PathLike, option: str = "--out",
     try:
         tmp = Path(tempfile.mkdtemp(prefix=".sg", dir=path.parent))
     except OSError as exc:
-        raise UserError(f"{option}: cannot write in {path.parent} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot write in {path.parent} ({exc.strerror})", param=option) from None
     try:
         _publish_mode(tmp, directory=True)
         yield tmp

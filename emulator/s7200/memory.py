@@ -32,8 +32,21 @@ _AC_RE = re.compile(r"^AC([0-3])$", re.I)
 _TC_RE = re.compile(r"^([TC])(\d+)$", re.I)
 
 
+class ListingError(UserError):
+    """An error at one line of an STL listing: ``detail`` (``line N: reason``) and the listing's
+    name ``source`` (None: unnamed), kept apart so a caller can name the listing its own way."""
+
+    def __init__(self, source: str | None, detail: str):
+        super().__init__(f"{source}: {detail}" if source else detail)
+        self.source, self.detail = source, detail
+
+    def located(self, where: str, param: str | None = None) -> UserError:
+        """The same error with the listing named ``where`` (e.g. the firmware file)."""
+        return UserError(f"{where}: {self.detail}", param=param)
+
+
 def err(lineno: int, msg: str) -> UserError:
-    return UserError(f"listing: line {lineno}: {msg}")
+    return ListingError("listing", f"line {lineno}: {msg}")
 
 
 def to_signed(v: int, size: str) -> int:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from shapegen.errors import UserError
+from emulator.s7200.memory import ListingError
 
 _BLOCK_KINDS = {"ORGANIZATION_BLOCK": "OB", "SUBROUTINE_BLOCK": "SBR", "INTERRUPT_BLOCK": "INT"}
 _HEADER_RE = re.compile(r"^(ORGANIZATION_BLOCK|SUBROUTINE_BLOCK|INTERRUPT_BLOCK)\s+(\w+)\s*:\s*"
@@ -66,7 +66,7 @@ def _split_operands(text: str, lineno: int) -> list:
         return []
     ops = [o.strip() for o in text.split(",")]
     if any(not o for o in ops):
-        raise UserError(f"line {lineno}: syntax error: empty operand in {text!r}")
+        raise ListingError(None, f"line {lineno}: syntax error: empty operand in {text!r}")
     return ops
 
 
@@ -91,15 +91,15 @@ def parse(text: str, source: str = "listing") -> Listing:
         if cur is None:
             m = _HEADER_RE.match(code)
             if not m:
-                raise UserError(f"{source}: line {lineno}: syntax error: expected ORGANIZATION_BLOCK, "
+                raise ListingError(source, f"line {lineno}: syntax error: expected ORGANIZATION_BLOCK, "
                                 f"SUBROUTINE_BLOCK or INTERRUPT_BLOCK, got {code!r}")
             kind = _BLOCK_KINDS[m.group(1).upper()]
             if m.group(3).upper() != kind:
-                raise UserError(f"{source}: line {lineno}: syntax error: {m.group(1)} cannot be "
+                raise ListingError(source, f"line {lineno}: syntax error: {m.group(1)} cannot be "
                                 f"{m.group(3)}{m.group(4)}")
             cur = Block(kind=kind, name=m.group(2).upper(), number=int(m.group(4)), line=lineno)
             if any(b.kind == cur.kind and b.number == cur.number for b in blocks):
-                raise UserError(f"{source}: line {lineno}: {kind}{cur.number} defined twice")
+                raise ListingError(source, f"line {lineno}: {kind}{cur.number} defined twice")
             in_body, network = False, 0
             continue
         if not in_body and upper.startswith("VAR"):
@@ -113,7 +113,7 @@ def parse(text: str, source: str = "listing") -> Listing:
             want = {"OB": "END_ORGANIZATION_BLOCK", "SBR": "END_SUBROUTINE_BLOCK",
                     "INT": "END_INTERRUPT_BLOCK"}[cur.kind]
             if upper != want:
-                raise UserError(f"{source}: line {lineno}: syntax error: {code!r} closes a "
+                raise ListingError(source, f"line {lineno}: syntax error: {code!r} closes a "
                                 f"{cur.kind} block (expected {want})")
             blocks.append(cur)
             cur = None
@@ -127,21 +127,21 @@ def parse(text: str, source: str = "listing") -> Listing:
         m = _NETWORK_RE.match(line)
         if m:
             if not in_body:
-                raise UserError(f"{source}: line {lineno}: syntax error: Network before BEGIN")
+                raise ListingError(source, f"line {lineno}: syntax error: Network before BEGIN")
             network = int(m.group(1))
             continue
         if not in_body or network == 0:
-            raise UserError(f"{source}: line {lineno}: syntax error: instruction {code!r} outside "
+            raise ListingError(source, f"line {lineno}: syntax error: instruction {code!r} outside "
                             f"a network")
         parts = code.split(None, 1)
         mnemonic = parts[0].upper()
         if not _MNEMONIC_RE.match(mnemonic):
-            raise UserError(f"{source}: line {lineno}: syntax error: {parts[0]!r} is not a mnemonic")
+            raise ListingError(source, f"line {lineno}: syntax error: {parts[0]!r} is not a mnemonic")
         operands = _split_operands(parts[1].strip() if len(parts) > 1 else "", lineno)
         cur.statements.append(Statement(line=lineno, mnemonic=mnemonic, operands=operands,
                                         network=network))
     if cur is not None:
-        raise UserError(f"{source}: line {cur.line}: syntax error: block {cur.name} is never closed")
+        raise ListingError(source, f"line {cur.line}: syntax error: block {cur.name} is never closed")
     if not any(b.kind == "OB" and b.number == 1 for b in blocks):
-        raise UserError(f"{source}: line 1: syntax error: no ORGANIZATION_BLOCK ...:OB1 (main program)")
+        raise ListingError(source, f"line 1: syntax error: no ORGANIZATION_BLOCK ...:OB1 (main program)")
     return Listing(blocks=blocks, symbols=symbols)

@@ -42,13 +42,13 @@ class RunResult:
         return [(t, lvl) for t, n, lvl in self.edges if n == name]
 
 
-def _bit(addr: str, want: str, option: str):
+def _bit(addr: str, want: str, param: str):
     a = addr.strip().upper()
     if len(a) < 4 or a[0] != want or "." not in a:
-        raise UserError(f"{option}: {addr!r} must be a {want} bit such as {want}0.0")
+        raise UserError(f"{param}: {addr!r} must be a {want} bit such as {want}0.0", param=param)
     byte, bit = a[1:].split(".")
     if not (byte.isdigit() and bit.isdigit() and int(byte) < 16 and int(bit) < 8):
-        raise UserError(f"{option}: {addr!r} is not a valid {want} bit")
+        raise UserError(f"{param}: {addr!r} is not a valid {want} bit", param=param)
     return int(byte), 1 << int(bit)
 
 
@@ -97,11 +97,11 @@ def run_listing(listing_text: str, input_events, t_end_s: float, scan_ms=(1.0, 1
     try:
         smin, smax = (float(scan_ms[0]), float(scan_ms[1]))
     except (TypeError, ValueError, IndexError):
-        raise UserError(f"--scan-ms: expected MIN:MAX in ms, got {scan_ms!r}") from None
+        raise UserError(f"scan_ms: expected MIN:MAX in ms, got {scan_ms!r}", param="scan_ms") from None
     if not (math.isfinite(smin) and math.isfinite(smax)) or smin <= 0:
-        raise UserError(f"--scan-ms: MIN must be a positive number of ms, got {smin:g}")
+        raise UserError(f"scan_ms: MIN must be a positive number of ms, got {smin:g}", param="scan_ms")
     if smin > smax:
-        raise UserError(f"--scan-ms: MIN {smin:g} > MAX {smax:g}")
+        raise UserError(f"scan_ms: MIN {smin:g} > MAX {smax:g}", param="scan_ms")
     if not math.isfinite(float(instruction_us)) or instruction_us < 0:
         raise UserError(f"instruction_us: must be >= 0, got {instruction_us}")
     if engine not in ("compiled", "reference"):

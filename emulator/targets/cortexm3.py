@@ -83,7 +83,7 @@ def kernel() -> ctypes.CDLL:
     if _KERNEL is not None:
         return _KERNEL
     from shapegen.firmware.build.native import unicorn_library
-    k = unicorn_library(KERNEL_C, "cm3-pil-kernel", "--cpu cortex-m3")
+    k = unicorn_library(KERNEL_C, "cm3-pil-kernel", "cpu_cortex_m3")
     vp, u32, u64, u8p = ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint64, ctypes.POINTER(ctypes.c_uint8)
     k.pil_new.restype = vp
     k.pil_new.argtypes = [vp, u32, u32, u32, u32, u32, u32, u8p, u8p]
@@ -143,8 +143,8 @@ def linked_image(tree: Path, manifest: dict) -> LinkedImage:
     from shapegen.firmware.build import cortexm3 as c
     tree = Path(tree)
     if not c.have_toolchain():
-        raise UserError(f"--cpu cortex-m3: the cross compiler {c.ARM_CC} is not installed "
-                        f"(install gcc-arm-none-eabi)")
+        raise UserError(f"cpu_cortex_m3: the cross compiler {c.ARM_CC} is not installed "
+                        f"(install gcc-arm-none-eabi)", param="cpu_cortex_m3")
     inputs = c.support_files(tree, manifest)
     for p in sorted(tree.glob("*.[ch]")):
         inputs[f"tree/{p.name}"] = p.read_bytes()
@@ -156,7 +156,7 @@ def linked_image(tree: Path, manifest: dict) -> LinkedImage:
         try:
             img = c.build_image(work / "tree", manifest, work / "image")
         except c.BuildError as exc:
-            raise UserError(f"--firmware: {tree}: the Cortex-M3 image does not build: {exc}") from None
+            raise UserError(f"firmware: {tree}: the Cortex-M3 image does not build: {exc}", param="firmware") from None
         sizes = {}
         nm = subprocess.run([c.ARM_NM, "-S", str(img.elf)], capture_output=True, text=True).stdout
         for line in nm.splitlines():
@@ -194,18 +194,18 @@ class Cm3Machine:
         sym, size = image.symbols, image.sizes
         for name in ("main", "_sdata", "_ebss"):
             if name not in sym:
-                raise UserError(f"--firmware: the linked image has no symbol {name!r}")
+                raise UserError(f"firmware: the linked image has no symbol {name!r}", param="firmware")
         pins = list((manifest.get("psoc5lp") or {}).get("pins", {}).keys())
         try:
             in_pin = (ctypes.c_uint8 * 4)(*(pins.index(r) for r in INPUT_ROLE_OF_BIT))
             out_pin = (ctypes.c_uint8 * 3)(*(pins.index(r) for r in OUTPUT_ROLES))
         except ValueError:
-            raise UserError("--firmware: shapegen_project.json: psoc5lp.pins lacks a role") from None
+            raise UserError("firmware: shapegen_project.json: psoc5lp.pins lacks a role", param="firmware") from None
         main = sym["main"]
         self.h = k.pil_new(uc._uch, main, main + max(int(size.get("main", 0)), 2), sym["_sdata"],
                            sym["_ebss"], 0, len(pins), in_pin, out_pin)
         if not self.h:
-            raise UserError("--cpu cortex-m3: the PIL kernel could not attach to unicorn")
+            raise UserError("cpu_cortex_m3: the PIL kernel could not attach to unicorn", param="cpu_cortex_m3")
         # Freed before unicorn closes the engine (finalizers run newest first at exit).
         self._free = weakref.finalize(self, k.pil_free, self.h)
         uc.mem_write(0, image.flash)
@@ -306,17 +306,17 @@ class Cm3Target:
     target = "psoc5lp"
     cpu = "cortex-m3"
 
-    def __init__(self, directory: Path | str, option: str = "--firmware",
+    def __init__(self, directory: Path | str, param: str = "firmware",
                  cpu_clock_hz: float = DEFAULT_CPU_CLOCK_HZ):
         d = Path(directory)
-        manifest = load_manifest(d, option, target="psoc5lp")
+        manifest = load_manifest(d, param, target="psoc5lp")
         for name in ("main.c", "shaper_core.c", "shaper_core.h", "shaper_table.h", "bench_link.c"):
             if not (d / name).is_file():
-                raise UserError(f"{option}: {d} is not a rendered psoc5lp tree (no {name})")
+                raise UserError(f"{param}: {d} is not a rendered psoc5lp tree (no {name})", param=param)
         if not (math.isfinite(cpu_clock_hz) and 1e6 <= cpu_clock_hz <= 1e9):
             raise UserError(f"[psoc5lp] cpu_clock_hz: must be between 1e6 and 1e9, got {cpu_clock_hz!r}")
         self.directory = d
-        self.option = option
+        self.param = param
         self.manifest = manifest
         self.clock_hz = float(cpu_clock_hz)
         try:
@@ -327,7 +327,7 @@ class Cm3Target:
             psoc = manifest["psoc5lp"]
             self.timer_clock_hz = float(psoc["timer_clock_hz"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise UserError(f"{option}: {d / 'shapegen_project.json'} lacks {exc}") from None
+            raise UserError(f"{param}: {d / 'shapegen_project.json'} lacks {exc}", param=param) from None
         self.tick_s = self.tick_us * 1e-6
         self.image = linked_image(d, manifest)
 
@@ -343,20 +343,20 @@ class Cm3Target:
         st = m.stats()
         programmed = (st["timer_period"] + 1) / self.timer_clock_hz
         if abs(programmed - period_s) > 1e-9:
-            raise UserError(f"{self.option}: {self.directory / 'main.c'} programs the timer for "
-                            f"{programmed * 1e6:g} us, the tick is {period_s * 1e6:g} us")
+            raise UserError(f"{self.param}: {self.directory / 'main.c'} programs the timer for "
+                            f"{programmed * 1e6:g} us, the tick is {period_s * 1e6:g} us", param=self.param)
 
     def boot(self, m: Cm3Machine) -> None:
         """Reset to the instant the timer starts (sg_app_init done, main loop entered)."""
         stop = m.run(0, int(BOOT_LIMIT_S * self.clock_hz))
         st = m.stats()
         if stop == "timer not started":
-            raise UserError(f"{self.option}: {self.directory}: the image did not start the tick timer "
+            raise UserError(f"{self.param}: {self.directory}: the image did not start the tick timer "
                             f"within {BOOT_LIMIT_S:g} s of reset (main.c refuses a table that fails "
-                            f"its shape or CRC check, or Timer_Start is missing)")
+                            f"its shape or CRC check, or Timer_Start is missing)", param=self.param)
         if stop is not None:
-            raise UserError(f"{self.option}: {self.directory}: the image stopped during start-up: "
-                            f"{stop} {m.fault_text(st)}")
+            raise UserError(f"{self.param}: {self.directory}: the image stopped during start-up: "
+                            f"{stop} {m.fault_text(st)}", param=self.param)
 
     def run(self, script: OperatorScript, t_end_s: float, timer: TimerModel,
             rng: np.random.Generator | None = None, aborts_s=(), start_now: int = 0) -> ControllerRun:
@@ -367,8 +367,8 @@ class Cm3Target:
         tick runs). ``start_now``: the core's tick counter at the first tick (the 2^32 wrap).
         """
         if abs(timer.period_s - self.tick_s) > 1e-12:
-            raise UserError(f"--tick-us: the firmware was rendered for {self.tick_us} us ticks, "
-                            f"not {timer.period_s * 1e6:g} us")
+            raise UserError(f"tick_us: the firmware was rendered for {self.tick_us} us ticks, "
+                            f"not {timer.period_s * 1e6:g} us", param="tick_us")
         f = self.clock_hz
         n_ticks = PRE_ROLL_TICKS + int(np.ceil(t_end_s / timer.true_period_s)) + 2
         sched = timer.schedule(-PRE_ROLL_TICKS, n_ticks, rng)
@@ -471,7 +471,7 @@ def cpu_figures(st: dict, isr_instr: np.ndarray, isr_cycles: np.ndarray, clock_h
 
 # ---------------------------------------------------------------------------- the bench
 
-def _read_eeprom_file(path: Path | None, option: str = "--eeprom") -> bytes | None:
+def _read_eeprom_file(path: Path | None, param: str = "eeprom") -> bytes | None:
     """The EEPROM image a previous run left (never through a symbolic link)."""
     if path is None:
         return None
@@ -480,11 +480,11 @@ def _read_eeprom_file(path: Path | None, option: str = "--eeprom") -> bytes | No
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise UserError(f"{option}: cannot read {path} ({exc.strerror})") from None
+        raise UserError(f"{param}: cannot read {path} ({exc.strerror})", param=param) from None
     try:
         import stat
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UserError(f"{option}: {path} is not a regular file")
+            raise UserError(f"{param}: {path} is not a regular file", param=param)
         return os.read(fd, 2048)
     finally:
         os.close(fd)
@@ -510,16 +510,16 @@ class Cm3BenchController:
     table is in the EEPROM file, so a restart ("power cycle") boots the stored table.
     """
 
-    def __init__(self, src_dir, eeprom_path=None, eeprom_option: str = "--eeprom", baud: int = 115200,
+    def __init__(self, src_dir, eeprom_path=None, eeprom_param: str = "eeprom", baud: int = 115200,
                  cpu_clock_hz: float = DEFAULT_CPU_CLOCK_HZ):
         from emulator.virtual_bench.controller import check_controller_file, check_tree
         check_tree(Path(src_dir))
-        self.target = Cm3Target(src_dir, "--firmware", cpu_clock_hz)
+        self.target = Cm3Target(src_dir, "firmware", cpu_clock_hz)
         self.tick_us = self.target.tick_us
         self.eeprom_path = None if eeprom_path is None else Path(eeprom_path)
-        self.eeprom_option = eeprom_option
+        self.eeprom_param = eeprom_param
         if self.eeprom_path is not None:
-            check_controller_file(self.eeprom_path, eeprom_option, "EEPROM file")
+            check_controller_file(self.eeprom_path, eeprom_param, "EEPROM file")
         f = self.target.clock_hz
         self.period_cycles = int(round(self.tick_us * 1e-6 * f))
         self.byte_cycles = max(1, int(round(10.0 / baud * f)))
@@ -537,7 +537,7 @@ class Cm3BenchController:
         """Power-on: a fresh core from the reset vector, the EEPROM as the file has it."""
         if self.m is not None:
             self.m.close()
-        self.m = self.target.machine(self._bits(), _read_eeprom_file(self.eeprom_path, self.eeprom_option))
+        self.m = self.target.machine(self._bits(), _read_eeprom_file(self.eeprom_path, self.eeprom_param))
         self.m.set_schedule(np.zeros(0, np.uint64), np.zeros(0, np.uint8), self.period_cycles,
                             HUNG_ISR_PERIODS * self.period_cycles)
         self.target.boot(self.m)

@@ -92,18 +92,18 @@ class PsocTarget:
 
     target = "psoc5lp"
 
-    def __init__(self, directory: Path | str, option: str = "--firmware"):
+    def __init__(self, directory: Path | str, param: str = "firmware"):
         d = Path(directory)
-        manifest = load_manifest(d, option, target="psoc5lp")
+        manifest = load_manifest(d, param, target="psoc5lp")
         for name in ("shaper_core.c", "shaper_core.h", "shaper_table.h"):
             if not (d / name).is_file():
-                raise UserError(f"{option}: {d} is not a rendered psoc5lp tree (no {name})")
+                raise UserError(f"{param}: {d} is not a rendered psoc5lp tree (no {name})", param=param)
         self.directory = d
         self.manifest = manifest
         self.schedule = manifest.get("schedule") if isinstance(manifest.get("schedule"), dict) else None
         if self.schedule is not None and not (d / "shaper_schedule.h").is_file():
-            raise UserError(f"{option}: {d}: the manifest has a schedule but the tree has no "
-                            f"shaper_schedule.h; re-render it")
+            raise UserError(f"{param}: {d}: the manifest has a schedule but the tree has no "
+                            f"shaper_schedule.h; re-render it", param=param)
         self.hoist = None            # (millimetres, fault) for a scheduled tree: set_hoist()
         self.segment = None          # the segment the last run's press latched
         extra = [HARNESS_C] + ([SCHEDULE_HARNESS_C] if self.schedule is not None else [])
@@ -120,22 +120,22 @@ class PsocTarget:
         self.toggle_ticks = buf[:count].astype(np.int64)
         check = lib.sgh_table_check()
         if check != 0:
-            raise UserError(f"{option}: {d / 'shaper_table.h'}: {_ERRORS.get(check, check)} "
-                            f"(stored CRC 0x{crc_stored:04X}, computed 0x{crc_computed:04X})")
+            raise UserError(f"{param}: {d / 'shaper_table.h'}: {_ERRORS.get(check, check)} "
+                            f"(stored CRC 0x{crc_stored:04X}, computed 0x{crc_computed:04X})", param=param)
 
-    def set_hoist(self, length_m: float, fault: str = "none", option: str = "--length") -> int:
+    def set_hoist(self, length_m: float, fault: str = "none", param: str = "hoisting_length_m") -> int:
         """Feed a scheduled tree's hoist-encoder input: the plant's hoisting length at the
         encoder's 1 mm resolution, with an optional fault. Returns the segment the firmware's
         rule should select (:func:`shapegen.firmware.schedule.segment_for_mm`), whose table
         then becomes the ideal the run is judged by."""
         from shapegen.firmware.schedule import HOIST_MM_MAX, segment_for_mm
         if self.schedule is None:
-            raise UserError(f"{option}: {self.directory} has no hoist-length schedule")
+            raise UserError(f"{param}: {self.directory} has no hoist-length schedule", param=param)
         if fault not in HOIST_FAULTS:
-            raise UserError(f"--hoist-fault: must be one of {', '.join(HOIST_FAULTS)}, got {fault!r}")
+            raise UserError(f"hoist_fault: must be one of {', '.join(HOIST_FAULTS)}, got {fault!r}", param="hoist_fault")
         mm = int(round(float(length_m) * 1000.0))
         if not 0 <= mm <= HOIST_MM_MAX:
-            raise UserError(f"{option}: {length_m} m is beyond the hoist encoder's range")
+            raise UserError(f"{param}: {length_m} m is beyond the hoist encoder's range", param=param)
         self.hoist = (mm, fault)
         return segment_for_mm(self.schedule["bounds_mm"], mm, fault == "none")
 
@@ -174,8 +174,8 @@ class PsocTarget:
         time; ``start_now``: the core's tick counter at the first tick (the 2^32 wrap).
         """
         if abs(timer.period_s - self.tick_s) > 1e-12:
-            raise UserError(f"--tick-us: the firmware was rendered for {self.tick_us} us ticks, "
-                            f"not {timer.period_s * 1e6:g} us")
+            raise UserError(f"tick_us: the firmware was rendered for {self.tick_us} us ticks, "
+                            f"not {timer.period_s * 1e6:g} us", param="tick_us")
         n_ticks = PRE_ROLL_TICKS + int(np.ceil(t_end_s / timer.true_period_s)) + 2
         sched = timer.schedule(-PRE_ROLL_TICKS, n_ticks, rng)
         level = script.initial_levels
@@ -200,8 +200,8 @@ class PsocTarget:
         out_bits = np.zeros(max_out, dtype=np.uint8)
         if self.hoist is not None:
             if ab_idx.size or start_now:
-                raise UserError("--firmware: aborts and a shifted tick counter are not emulated "
-                                "with the hoist-length schedule")
+                raise UserError("firmware: aborts and a shifted tick counter are not emulated "
+                                "with the hoist-length schedule", param="firmware")
             seg = ctypes.c_uint8()
             rc = lib.sgh_sched_run(n_inv, bits0, ev_idx.size, _ptr(ev_idx, ctypes.c_uint32),
                                    _ptr(ev_bits_a, ctypes.c_uint8), self.hoist[0],
@@ -216,7 +216,7 @@ class PsocTarget:
                                 _ptr(out_idx, ctypes.c_uint32), _ptr(out_bits, ctypes.c_uint8),
                                 ctypes.byref(n_out))
         if rc != 0:
-            raise UserError(f"--firmware: {self.directory}: {_ERRORS.get(rc, rc)}")
+            raise UserError(f"firmware: {self.directory}: {_ERRORS.get(rc, rc)}", param="firmware")
         k = n_out.value
         times = sched.entry_s[out_idx[:k]]
         bits = out_bits[:k]

@@ -25,6 +25,7 @@ from shapegen.firmware.s7200 import STRATEGY_FILES
 from shapegen.shaping.grid import min_safe_hold_ticks
 
 from emulator.operator import OperatorScript
+from emulator.s7200.memory import ListingError
 from emulator.targets.psoc5lp import ControllerRun
 
 OUTPUTS = ("run", "dir_fwd", "dir_rev")
@@ -37,16 +38,16 @@ class S7Target:
 
     target = "s7-200"
 
-    def __init__(self, directory: Path | str, option: str = "--firmware"):
+    def __init__(self, directory: Path | str, param: str = "firmware"):
         d = Path(directory)
-        manifest = load_manifest(d, option, target="s7-200")
+        manifest = load_manifest(d, param, target="s7-200")
         self.directory = d
         self.manifest = manifest
         self.tick_us = int(manifest.get("tick_us", 1000))
         self.tick_s = self.tick_us * 1e-6
         ticks = np.asarray(manifest.get("toggle_ticks", []), dtype=np.int64)
         if ticks.size == 0:
-            raise UserError(f"{option}: {d / 'shapegen_project.json'} lists no toggle_ticks")
+            raise UserError(f"{param}: {d / 'shapegen_project.json'} lists no toggle_ticks", param=param)
         self.reference_ticks = ticks
         msh = manifest.get("min_safe_hold_ticks")
         self.min_safe_hold_ticks = min_safe_hold_ticks(ticks) if msh is None else int(msh)
@@ -55,14 +56,14 @@ class S7Target:
 
     def listing(self, strategy: str) -> str:
         if strategy not in STRATEGY_FILES:
-            raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
+            raise UserError(f"s7_timing: unknown strategy {strategy!r} (scan or interrupt)", param="s7_timing")
         text = self._listings.get(strategy)
         if text is None:
             path = self.directory / STRATEGY_FILES[strategy]
             if not path.exists():
-                raise UserError(f"--firmware: {self.directory} is not a rendered s7-200 directory "
-                                f"(no {path.name})")
-            text = read_user_text(path, "--firmware", encoding="utf-8", kind="listing")
+                raise UserError(f"firmware: {self.directory} is not a rendered s7-200 directory "
+                                f"(no {path.name})", param="firmware")
+            text = read_user_text(path, "firmware", encoding="utf-8", kind="listing")
             self._listings[strategy] = text
         return text
 
@@ -72,16 +73,14 @@ class S7Target:
         from emulator.s7200.cpu import CPU
         from emulator.s7200.parser import parse
         path = self.directory / STRATEGY_FILES[strategy]
-        text = self.listing(strategy)        # its own errors already name --firmware
+        text = self.listing(strategy)        # its own errors already name the firmware
         try:
             CPU(parse(text, str(path)))
+        except ListingError as exc:
+            # name the parameter and the file once, then the line and the reason
+            raise exc.located(f"firmware: {path}", param="firmware") from None
         except UserError as exc:
-            # The parser names its source (the path), the compiler says "listing": name the
-            # option and the file once, then the line and the reason.
-            msg = str(exc)
-            for prefix in (f"{path}: ", "listing: "):
-                msg = msg[len(prefix):] if msg.startswith(prefix) else msg
-            raise UserError(f"--firmware: {path}: {msg}") from None
+            raise UserError(f"firmware: {path}: {exc}", param="firmware") from None
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:

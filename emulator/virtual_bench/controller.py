@@ -38,28 +38,28 @@ def check_controller_file(path, option: str, what: str) -> None:
     except FileNotFoundError:
         return
     except OSError as exc:
-        raise UserError(f"{option}: cannot use {path} as the {what} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot use {path} as the {what} ({exc.strerror})", param=option) from None
     if stat.S_ISLNK(st.st_mode):
         raise UserError(f"{option}: {path} is a symbolic link; the {what} is never written "
-                        f"through a link")
+                        f"through a link", param=option)
     if not stat.S_ISREG(st.st_mode):
         raise UserError(f"{option}: {path} is not a regular file; the {what} is written only "
-                        f"to a regular file")
+                        f"to a regular file", param=option)
 
 
-def check_tree(src_dir: Path, option: str = "--firmware") -> dict:
+def check_tree(src_dir: Path, option: str = "firmware") -> dict:
     """The manifest of a rendered psoc5lp tree; anything else is a UserError."""
     src_dir = Path(src_dir)
     if not (src_dir / MANIFEST).exists():
         raise UserError(f"{option}: {src_dir} is not a rendered firmware directory "
-                        f"(no {MANIFEST})")
+                        f"(no {MANIFEST})", param=option)
     manifest = read_user_json(src_dir / MANIFEST, option, kind="manifest")
     if manifest.get("target") != "psoc5lp":
         raise UserError(f"{option}: {src_dir} is a {manifest.get('target')!r} tree; the virtual "
-                        f"bench controller runs psoc5lp firmware")
+                        f"bench controller runs psoc5lp firmware", param=option)
     for name in ("main.c", "bench_link.c", "shaper_core.c"):
         if not (src_dir / name).is_file():
-            raise UserError(f"{option}: {src_dir} has no {name}")
+            raise UserError(f"{option}: {src_dir} has no {name}", param=option)
     return manifest
 
 
@@ -74,7 +74,7 @@ class VirtualController:
         File backing the EEPROM (created on the first write); None keeps it in RAM.
     """
 
-    def __init__(self, src_dir, eeprom_path=None, eeprom_option: str = "--eeprom"):
+    def __init__(self, src_dir, eeprom_path=None, eeprom_option: str = "eeprom"):
         self.src_dir = Path(src_dir)
         self.manifest = check_tree(self.src_dir)
         if eeprom_path is not None:

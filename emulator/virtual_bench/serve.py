@@ -256,7 +256,7 @@ def serve(args, plant_models: dict | None = None) -> int:
             clock_hz = 64e6 if clock is None else as_number("--cpu-clock-hz", clock)
             if not 1e6 <= clock_hz <= 1e9:
                 raise UserError(f"--cpu-clock-hz: must be between 1e6 and 1e9 Hz, got {clock}")
-            vc = Cm3BenchController(fw_dir, eeprom_path=eeprom, eeprom_option=eeprom_option, baud=baud,
+            vc = Cm3BenchController(fw_dir, eeprom_path=eeprom, eeprom_param=eeprom_option, baud=baud,
                                     cpu_clock_hz=clock_hz)
         elif cpu == "host":
             vc = VirtualController(fw_dir, eeprom_path=eeprom, eeprom_option=eeprom_option)

@@ -190,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         progress.finish(success=False)
         cmd = getattr(args, "command", None) if "args" in locals() else None
-        msg = " ".join(str(exc).split())  # always one line
+        from shapegen.cli.parameters import describe
+        text = describe(exc, cmd, getattr(args, "config_where", None) if "args" in locals() else None)
+        msg = " ".join(text.split())  # always one line
         sys.stderr.write(f"shapegen{' ' + cmd if cmd else ''}: error: {msg}\n")
         return 2
     except OSError as exc:  # e.g. an output path that cannot be written

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from shapegen.cli.parameters import describe
 from shapegen.errors import UserError
 from shapegen.settings.config import CLI_MAP, Config, load_config
 
@@ -59,7 +60,7 @@ def _convert(action: argparse.Action, text: Any, where: str) -> Any:
         try:
             value = action.type(text)
         except UserError as exc:
-            raise UserError(f"{where}: {exc}") from None
+            raise UserError(f"{where}: {describe(exc)}") from None
         except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
             raise UserError(f"{where}: {text!r} is not valid for {action.option_strings[0]} ({exc})") from None
     if action.choices is not None and value not in action.choices:
@@ -114,7 +115,11 @@ def apply_config(parser: argparse.ArgumentParser, argv: list[str], args: argpars
     if sub is None:
         return args
     explicit = _explicit_dests(parser, sub, argv)
-    for dest, (value, _where) in config_defaults(cfg, sub, command, explicit).items():
+    option_of_dest = {a.dest: a.option_strings[0] for a in sub._actions if a.option_strings}
+    #: option -> where its value came from (shapegen.cli.parameters.describe names it)
+    args.config_where = {}
+    for dest, (value, where) in config_defaults(cfg, sub, command, explicit).items():
         if dest not in explicit:
             setattr(args, dest, value)
+            args.config_where[option_of_dest[dest]] = where
     return args

@@ -110,21 +110,23 @@ def silence_ticks(baud: int, tick_us: int) -> int:
     return -(-silence_us(baud) // int(tick_us)) + 1
 
 
-def check_options(slave_address, baud, option_prefix: str = "--modbus") -> tuple[int, int]:
-    """Validate the slave address (1..247) and baud; returns them as ints."""
+def check_options(slave_address, baud) -> tuple[int, int]:
+    """Validate the slave address (1..247) and baud; returns them as ints (errors name the
+    parameters ``modbus_address`` and ``modbus_baud``)."""
     from shapegen.errors import UserError
     try:
         addr = int(slave_address)
     except (TypeError, ValueError):
-        raise UserError(f"{option_prefix}-address: {slave_address!r} is not a whole number") from None
+        raise UserError(f"modbus_address: {slave_address!r} is not a whole number",
+                        param="modbus_address") from None
     if not 1 <= addr <= 247:
-        raise UserError(f"{option_prefix}-address: a Modbus slave address is 1..247, got {addr}")
+        raise UserError(f"modbus_address: a Modbus slave address is 1..247, got {addr}", param="modbus_address")
     try:
         b = int(baud)
     except (TypeError, ValueError):
-        raise UserError(f"{option_prefix}-baud: {baud!r} is not a whole number") from None
+        raise UserError(f"modbus_baud: {baud!r} is not a whole number", param="modbus_baud") from None
     if b not in BAUDS:
-        raise UserError(f"{option_prefix}-baud: {b} is not one of {', '.join(map(str, BAUDS))}")
+        raise UserError(f"modbus_baud: {b} is not one of {', '.join(map(str, BAUDS))}", param="modbus_baud")
     return addr, b
 
 

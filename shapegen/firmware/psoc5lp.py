@@ -90,28 +90,28 @@ class PsocOptions:
 
     def validate(self) -> None:
         if not _C_IDENT.match(str(self.modbus_uart)):
-            raise UserError(f"--modbus-uart: {self.modbus_uart!r} is not a valid PSoC Creator instance name")
+            raise UserError(f"modbus_uart: {self.modbus_uart!r} is not a valid PSoC Creator instance name", param="modbus_uart")
         if self.modbus_uart in ("UART", "EEPROM", *self.pins.values()):
-            raise UserError(f"--modbus-uart: {self.modbus_uart!r} is already another component's "
-                            f"instance (the bench link's UART is 'UART')")
+            raise UserError(f"modbus_uart: {self.modbus_uart!r} is already another component's "
+                            f"instance (the bench link's UART is 'UART')", param="modbus_uart")
         modbus_map.check_options(self.modbus_address, self.modbus_baud)
-        for option, name in (("--isr-name", self.isr_name), ("--timer-name", self.timer_name)):
+        for param, name in (("isr_name", self.isr_name), ("timer_name", self.timer_name)):
             if not _C_IDENT.match(name):
-                raise UserError(f"{option}: {name!r} is not a valid PSoC Creator instance name")
+                raise UserError(f"{param}: {name!r} is not a valid PSoC Creator instance name", param=param)
         for role, name in self.pins.items():
             if role not in DEFAULT_PINS:
-                raise UserError(f"--pin: unknown role {role!r} (roles: {', '.join(DEFAULT_PINS)})")
+                raise UserError(f"pins: unknown role {role!r} (roles: {', '.join(DEFAULT_PINS)})", param="pins")
             if not _C_IDENT.match(name):
-                raise UserError(f"--pin: {name!r} is not a valid PSoC Creator instance name")
+                raise UserError(f"pins: {name!r} is not a valid PSoC Creator instance name", param="pins")
         if len(set(self.pins.values())) != len(self.pins):
-            raise UserError("--pin: two roles share one pin instance")
+            raise UserError("pins: two roles share one pin instance", param="pins")
         if self.timer_width not in TIMER_WIDTHS:
-            raise UserError(f"--timer-width: must be one of {TIMER_WIDTHS}, got {self.timer_width}")
+            raise UserError(f"timer_width: must be one of {TIMER_WIDTHS}, got {self.timer_width}", param="timer_width")
         if not (isinstance(self.timer_clock_hz, int) and 0 < self.timer_clock_hz <= 80_000_000):
-            raise UserError(f"--timer-clock-hz: must be a whole number of Hz in 1..80000000 "
-                            f"(PSoC 5LP BUS_CLK max), got {self.timer_clock_hz!r}")
+            raise UserError(f"timer_clock_hz: must be a whole number of Hz in 1..80000000 "
+                            f"(PSoC 5LP BUS_CLK max), got {self.timer_clock_hz!r}", param="timer_clock_hz")
         if not (math.isfinite(self.dead_time_ms) and self.dead_time_ms >= 0):
-            raise UserError(f"--dead-time-ms: must be a non-negative number, got {self.dead_time_ms!r}")
+            raise UserError(f"dead_time_ms: must be a non-negative number, got {self.dead_time_ms!r}", param="dead_time_ms")
 
 
 def options_from_config(cfg) -> PsocOptions:
@@ -129,15 +129,15 @@ def timer_period(tick_us: int, opts: PsocOptions) -> int:
     counts_exact = tick_us * opts.timer_clock_hz / 1e6
     counts = int(round(counts_exact))
     if abs(counts - counts_exact) > 1e-9:
-        raise UserError(f"--tick-us: {tick_us} us is not a whole number of periods of the "
-                        f"{opts.timer_clock_hz} Hz timer clock")
+        raise UserError(f"tick_us: {tick_us} us is not a whole number of periods of the "
+                        f"{opts.timer_clock_hz} Hz timer clock", param="tick_us")
     if counts < 2:
-        raise UserError(f"--tick-us: {tick_us} us is below two counts of the {opts.timer_clock_hz} Hz "
-                        f"timer clock")
+        raise UserError(f"tick_us: {tick_us} us is below two counts of the {opts.timer_clock_hz} Hz "
+                        f"timer clock", param="tick_us")
     if counts - 1 > 2 ** opts.timer_width - 1:
-        raise UserError(f"--tick-us: {tick_us} us needs {counts} counts at {opts.timer_clock_hz} Hz, "
+        raise UserError(f"tick_us: {tick_us} us needs {counts} counts at {opts.timer_clock_hz} Hz, "
                         f"beyond the {opts.timer_width}-bit timer's {2 ** opts.timer_width}; use a "
-                        f"wider timer (--timer-width) or a slower clock (--timer-clock-hz)")
+                        f"wider timer (--timer-width) or a slower clock (--timer-clock-hz)", param="tick_us")
     return counts - 1
 
 
@@ -145,7 +145,7 @@ def dead_time_ticks(dead_time_ms: float, tick_us: int) -> int:
     """The direction-change dead time in whole ticks, rounded up (never shorter than asked).
     The same for every target of a render (``render_tree`` passes it to the S7-200 too)."""
     if not (math.isfinite(dead_time_ms) and dead_time_ms >= 0):
-        raise UserError(f"--dead-time-ms: must be a non-negative number, got {dead_time_ms!r}")
+        raise UserError(f"dead_time_ms: must be a non-negative number, got {dead_time_ms!r}", param="dead_time_ms")
     return int(math.ceil(dead_time_ms * 1e3 / tick_us - 1e-9))
 
 

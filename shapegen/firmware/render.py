@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import atomic_directory, read_user_json
 from shapegen.firmware import modbus_map, psoc5lp
 from shapegen.firmware.table import ToggleTable, build_table
@@ -25,9 +25,9 @@ REPORT = "quantization_report.json"
 MANIFEST_FORMAT = "shapegen.project/1"
 
 
-def check_target(target: str, option: str = "--target") -> str:
+def check_target(target: str, param: str = "target") -> str:
     if target not in TARGETS:
-        raise UserError(f"{option}: unknown target {target!r} (choose from {', '.join(TARGETS)})")
+        raise UserError(f"{param}: unknown target {target!r} (choose from {', '.join(TARGETS)})", param=param)
     return target
 
 
@@ -114,8 +114,8 @@ def render_schedule_tree(doc: dict, target: str, tick_us: int, out: Path | str,
 
     check_target(target)
     if target != "psoc5lp":
-        raise UserError(f"--target: {target} does not render hoist-length schedules yet "
-                        f"(psoc5lp does); render the schedule's fallback as a shaper instead")
+        raise UserError(f"target: {target} does not render hoist-length schedules yet "
+                        f"(psoc5lp does); render the schedule's fallback as a shaper instead", param="target")
     hoist = hoist or sched.HoistEncoder()
     hoist.validate()
     fallback, tables, bounds = sched.schedule_tables(
@@ -129,7 +129,7 @@ def _write_tree(table: ToggleTable, meta: dict, target: str, out, psoc_options,
                 schedule_ctx: dict | None = None, more: dict | None = None) -> dict:
     out = Path(out)
     try:
-        with atomic_directory(out, "--out", marker=MANIFEST) as tmp:
+        with atomic_directory(out, "out", marker=MANIFEST) as tmp:
             opts = psoc_options or psoc5lp.PsocOptions()
             if target == "psoc5lp":
                 ctx = psoc5lp.render_psoc5lp(tmp, table, opts, schedule=schedule_ctx)
@@ -159,7 +159,7 @@ def _write_tree(table: ToggleTable, meta: dict, target: str, out, psoc_options,
             (tmp / REPORT).write_text(_dump(table.report), encoding="utf-8")
             (tmp / MANIFEST).write_text(_dump(manifest), encoding="utf-8")
     except OSError as exc:
-        raise UserError(f"--out: cannot write {out} ({exc.strerror or exc.__class__.__name__})") from None
+        raise UserError(f"out: cannot write {out} ({exc.strerror or exc.__class__.__name__})", param="out") from None
     return manifest
 
 
@@ -175,21 +175,21 @@ def check_manifest_numbers(doc: dict, where: str) -> None:
     def integer(key, lo, hi):
         v = doc.get(key)
         if isinstance(v, bool) or not isinstance(v, int):
-            raise UserError(f"{where}: {key} must be an integer, got {v!r}")
+            raise UserError(f"{where}: {key} must be an integer, got {v!r}", param=lead(where))
         if not lo <= v <= hi:
-            raise UserError(f"{where}: {key} = {v} is outside {lo} to {hi}")
+            raise UserError(f"{where}: {key} = {v} is outside {lo} to {hi}", param=lead(where))
         return v
 
     tick_us = doc.get("tick_us")
     if isinstance(tick_us, bool) or not isinstance(tick_us, int):
-        raise UserError(f"{where}: tick_us must be an integer, got {tick_us!r}")
+        raise UserError(f"{where}: tick_us must be an integer, got {tick_us!r}", param=lead(where))
     check_range("tick_us", tick_us, f"{where}: tick_us")
     ticks = doc.get("toggle_ticks")
     if (not isinstance(ticks, list) or not ticks
             or not all(isinstance(t, int) and not isinstance(t, bool) for t in ticks)):
-        raise UserError(f"{where}: toggle_ticks must be a non-empty list of integers")
+        raise UserError(f"{where}: toggle_ticks must be a non-empty list of integers", param=lead(where))
     if ticks[0] != 0 or any(b <= a for a, b in zip(ticks, ticks[1:])) or ticks[-1] > _TICKS_MAX:
-        raise UserError(f"{where}: toggle_ticks must start at 0 and increase, below 2^31")
+        raise UserError(f"{where}: toggle_ticks must start at 0 and increase, below 2^31", param=lead(where))
     integer("min_safe_hold_ticks", 0, _TICKS_MAX) if "min_safe_hold_ticks" in doc else None
     if "dead_time_ticks" in doc:
         integer("dead_time_ticks", 0, int(RANGES["dead_time_ms"][1] * 1000 // tick_us) + 1)
@@ -202,15 +202,15 @@ def load_manifest(directory: Path | str, option: str = "DIR", target: str | None
     d = Path(directory)
     path = d / MANIFEST
     if not d.is_dir():
-        raise UserError(f"{option}: {d} is not a directory")
+        raise UserError(f"{option}: {d} is not a directory", param=option)
     if not path.exists() and not path.is_symlink():
-        raise UserError(f"{option}: {d} is not a rendered firmware directory (no {MANIFEST})")
+        raise UserError(f"{option}: {d} is not a rendered firmware directory (no {MANIFEST})", param=option)
     doc = read_user_json(path, option, kind="manifest")
     if doc.get("format") != MANIFEST_FORMAT:
-        raise UserError(f"{option}: {path} is not a {MANIFEST_FORMAT} manifest")
+        raise UserError(f"{option}: {path} is not a {MANIFEST_FORMAT} manifest", param=option)
     if target is not None and doc.get("target") != target:
         raise UserError(f"{option}: {d} was rendered for {doc.get('target')!r}, not {target} "
-                        f"(use --target {doc.get('target')})")
+                        f"(use --target {doc.get('target')})", param=option)
     if check_numbers:
         check_manifest_numbers(doc, f"{option} {path}")
     return doc

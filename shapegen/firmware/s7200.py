@@ -86,22 +86,22 @@ def resolve_io_map(io_map: dict | None, option: str = "io_map") -> dict:
     io = {k: v[0] for k, v in IO_DEFAULTS.items()}
     for key, addr in (io_map or {}).items():
         if key not in IO_DEFAULTS:
-            raise UserError(f"{option}: unknown signal {key!r} (known: {', '.join(IO_DEFAULTS)})")
+            raise UserError(f"{option}: unknown signal {key!r} (known: {', '.join(IO_DEFAULTS)})", param=option)
         m = _BIT_RE.match(str(addr).strip().upper())
         want = "I" if IO_DEFAULTS[key][1] == "in" else "Q"
         if not m or m.group(1) != want or int(m.group(2)) > 15:
-            raise UserError(f"{option}: {key} = {addr!r} must be a {want} bit such as {want}0.3")
+            raise UserError(f"{option}: {key} = {addr!r} must be a {want} bit such as {want}0.3", param=option)
         io[key] = str(addr).strip().upper()
     if len(set(io.values())) != len(io):
-        raise UserError(f"{option}: two signals share an address: {io}")
+        raise UserError(f"{option}: two signals share an address: {io}", param=option)
     return io
 
 
 def check_representable(toggle_ticks, tick_us: int) -> tuple[np.ndarray, int]:
     """The S7-200's limits on a table; returns (ticks, tick_ms) or raises UserError."""
     if tick_us % 1000 or tick_us // 1000 not in TON_TIMERS:
-        raise UserError(f"--tick-us: the S7-200 has 1, 10 and 100 ms timers (and timed interrupts "
-                        f"in whole ms); {tick_us} us is none of 1000, 10000, 100000")
+        raise UserError(f"tick_us: the S7-200 has 1, 10 and 100 ms timers (and timed interrupts "
+                        f"in whole ms); {tick_us} us is none of 1000, 10000, 100000", param="tick_us")
     tick_ms = tick_us // 1000
     assert TIMED_INTERRUPT_MS[0] <= tick_ms <= TIMED_INTERRUPT_MS[1]
     ticks = np.asarray(list(toggle_ticks), dtype=np.int64)
@@ -110,14 +110,14 @@ def check_representable(toggle_ticks, tick_us: int) -> tuple[np.ndarray, int]:
     merged = np.nonzero(np.diff(ticks) <= 0)[0]
     if merged.size:
         i = int(merged[0])
-        raise UserError(f"--tick-us: at {tick_ms} ms toggles {i} and {i + 1} fall on the same or "
-                        f"decreasing ticks ({ticks[i]}, {ticks[i + 1]}); use a finer tick")
+        raise UserError(f"tick_us: at {tick_ms} ms toggles {i} and {i + 1} fall on the same or "
+                        f"decreasing ticks ({ticks[i]}, {ticks[i + 1]}); use a finer tick", param="tick_us")
     if ticks.size > TABLE_CAPACITY:
         raise UserError(f"SHAPER: {ticks.size} toggles exceed the S7-200 listing's capacity of "
                         f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)")
     if ticks[-1] > TIMER_MAX_COUNT:
-        raise UserError(f"--tick-us: the last toggle at tick {int(ticks[-1])} exceeds the S7-200 "
-                        f"timer range (TON counts stop at {TIMER_MAX_COUNT}); use a coarser tick")
+        raise UserError(f"tick_us: the last toggle at tick {int(ticks[-1])} exceeds the S7-200 "
+                        f"timer range (TON counts stop at {TIMER_MAX_COUNT}); use a coarser tick", param="tick_us")
     return ticks, tick_ms
 
 
@@ -152,14 +152,14 @@ def modbus_layout(tick_us: int, prov: dict) -> dict:
 def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy: str) -> str:
     """One strategy's listing as text with CRLF line ends (what Micro/WIN imports)."""
     if strategy not in STRATEGY_FILES:
-        raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
+        raise UserError(f"s7_timing: unknown strategy {strategy!r} (scan or interrupt)", param="s7_timing")
     prov = dict(provenance or {})
     ticks, tick_ms = check_representable(toggle_ticks, tick_us)
     io = resolve_io_map(prov.get("io_map"))
     msh = prov.get("min_safe_hold_ticks")
     msh = min_safe_hold_ticks(ticks) if msh is None else int(msh)
     if not 0 <= msh <= TIMER_MAX_COUNT:
-        raise UserError(f"--tick-us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}")
+        raise UserError(f"tick_us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}", param="tick_us")
     if "dead_time_ticks" in prov:
         dead = int(prov["dead_time_ticks"])
     else:
@@ -212,7 +212,7 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
     listings = {s: render_listing(toggle_ticks, tick_us, prov, s) for s in STRATEGY_FILES}
     ticks, _ = check_representable(toggle_ticks, tick_us)
     for strategy, text in listings.items():
-        write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "--out", newline="")
+        write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "out", newline="")
     manifest = {
         "format": "shapegen.project/1",
         "target": TARGET,
@@ -229,4 +229,4 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
             library_memory_vb=MODBUS_LIBRARY_VB),
         "provenance": {k: v for k, v in prov.items() if k != "io_map"},
     }
-    write_json_atomic(out_dir / MANIFEST, manifest, "--out")
+    write_json_atomic(out_dir / MANIFEST, manifest, "out")

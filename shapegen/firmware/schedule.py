@@ -15,7 +15,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.firmware.table import ToggleTable, build_table
 
 SCHEDULE_FORMAT = "shapegen.schedule/1"
@@ -50,12 +50,12 @@ class HoistEncoder:
 
     def validate(self) -> None:
         if not _C_IDENT.match(self.instance):
-            raise UserError(f"--hoist-encoder: {self.instance!r} is not a valid PSoC Creator instance name")
+            raise UserError(f"hoist_encoder: {self.instance!r} is not a valid PSoC Creator instance name", param="hoist_encoder")
         if not _C_IDENT.match(self.read_call):
-            raise UserError(f"--hoist-read: {self.read_call!r} is not a C function name")
+            raise UserError(f"hoist_read: {self.read_call!r} is not a C function name", param="hoist_read")
         if not (isinstance(self.max_age_ms, (int, float)) and math.isfinite(self.max_age_ms)
                 and self.max_age_ms > 0):
-            raise UserError(f"--hoist-max-age-ms: must be a positive number, got {self.max_age_ms!r}")
+            raise UserError(f"hoist_max_age_ms: must be a positive number, got {self.max_age_ms!r}", param="hoist_max_age_ms")
 
 
 def is_schedule(doc) -> bool:
@@ -97,10 +97,10 @@ def bounds_mm(doc: dict, where: str) -> list[int]:
     mm = [int(round(float(e) * 1000.0)) for e in edges]
     for i in range(1, len(mm)):
         if mm[i] <= mm[i - 1]:
-            raise UserError(f"{where}: segment {i}: narrower than the encoder's 1 mm resolution")
+            raise UserError(f"{where}: segment {i}: narrower than the encoder's 1 mm resolution", param=lead(where))
     if mm[-1] > HOIST_MM_MAX or mm[0] < 0:
         raise UserError(f"{where}: segment {len(segs)}: beyond the encoder frame's "
-                        f"{HOIST_MM_MAX} mm")
+                        f"{HOIST_MM_MAX} mm", param=lead(where))
     return mm
 
 
@@ -128,7 +128,7 @@ def schedule_tables(doc: dict, tick_us: int, capacity: int, max_tables: int | No
     segs = doc["segments"]
     if max_tables is not None and len(segs) + 1 > max_tables:
         raise UserError(f"{where}: segment {max_tables}: the schedule needs {len(segs) + 1} tables "
-                        f"(fallback included), the target holds {max_tables}")
+                        f"(fallback included), the target holds {max_tables}", param=lead(where))
     t, a = _impulses(doc["fallback"])
     fallback = build_table(t, a, _meta(doc["fallback"], doc), tick_us, capacity=capacity,
                            where=f"{where}: fallback", source=source)

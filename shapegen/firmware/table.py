@@ -18,7 +18,7 @@ import numpy as np
 
 from shapegen._version import __version__
 from shapegen.crc import table_crc
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.shaping.grid import min_safe_hold_ticks, quantise_to_ticks, table_quantisation_report
 
 from shapegen.settings.config import PAPER_BANDS_HZ  # the paper's eqs. (21)-(22), defined once
@@ -105,7 +105,7 @@ def _check_unity_magnitude(amplitudes: np.ndarray, where: str) -> None:
     expected = np.where(np.arange(amplitudes.size) % 2 == 0, 1.0, -1.0)
     if amplitudes.size % 2 == 0 or not np.allclose(amplitudes, expected, atol=1e-9):
         raise UserError(f"{where}: not a unity-magnitude shaper (the amplitudes must alternate "
-                        f"+1, -1, ..., +1; a toggle table cannot execute other amplitudes)")
+                        f"+1, -1, ..., +1; a toggle table cannot execute other amplitudes)", param=lead(where))
 
 
 def design_basis(meta: dict) -> dict:
@@ -178,17 +178,17 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
     _check_unity_magnitude(a, where)
     if capacity is not None and t.size > capacity:
         raise UserError(f"{where}: {t.size} toggles exceed the target's table capacity of "
-                        f"{capacity}")
+                        f"{capacity}", param=lead(where))
     tick_s = tick_us * 1e-6
     ticks = quantise_to_ticks(t, tick_s, option)
     hold = min_safe_hold_ticks(ticks)
     if ticks[-1] + hold > MAX_SPAN_TICKS:
         raise UserError(f"{option}: at {tick_us} us the table spans {int(ticks[-1])} ticks "
                         f"(plus a {hold}-tick safe hold), beyond the 2^31-tick range of wrap-safe "
-                        f"tick arithmetic; use a coarser tick")
+                        f"tick arithmetic; use a coarser tick", param=option)
     refusal = table_refusal(ticks, capacity)
     if refusal is not None:    # the checks above name the option; this is the whole rule
-        raise UserError(f"{where}: {refusal}")
+        raise UserError(f"{where}: {refusal}", param=lead(where))
     basis = design_basis(meta)
     design = meta.get("design") if isinstance(meta.get("design"), dict) else {}
     damping = design.get("damping", meta.get("damping", 0.0))

@@ -184,27 +184,27 @@ def _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s):
     try:
         bands = [(float(lo), float(hi)) for lo, hi in bands_hz]
     except (TypeError, ValueError):
-        raise UserError("--band: each band must be a pair LO:HI of numbers") from None
+        raise UserError("bands_hz: each band must be a pair LO:HI of numbers", param="bands_hz") from None
     if not bands:
-        raise UserError("--band: at least one band is needed")
+        raise UserError("bands_hz: at least one band is needed", param="bands_hz")
     for lo, hi in bands:
         if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0:
-            raise UserError(f"--band: {lo:g}:{hi:g}: frequencies must be positive finite numbers")
+            raise UserError(f"bands_hz: {lo:g}:{hi:g}: frequencies must be positive finite numbers", param="bands_hz")
         if hi <= lo:
-            raise UserError(f"--band: {lo:g}:{hi:g} is {'empty' if hi == lo else 'inverted'} (need LO < HI)")
-    vtol = shapers._check_vtol(vtol)
-    zeta = shapers._check_damping(damping)
-    d_min = as_number("--min-interval", min_interval_s)
+            raise UserError(f"bands_hz: {lo:g}:{hi:g} is {'empty' if hi == lo else 'inverted'} (need LO < HI)", param="bands_hz")
+    vtol = shapers.check_vtol(vtol)
+    zeta = shapers.check_damping(damping)
+    d_min = as_number("min_interval_s", min_interval_s)
     if not math.isfinite(d_min) or d_min < 0:
-        raise UserError(f"--min-interval: must be a non-negative number of seconds, got {min_interval_s!r}")
+        raise UserError(f"min_interval_s: must be a non-negative number of seconds, got {min_interval_s!r}", param="min_interval_s")
     if max_impulses is not None:
         if int(max_impulses) == max_impulses and max_impulses > 0 and max_impulses % 2 == 0:
             # The level alternates 0, 1, 0, ... and must end at 1: the count is odd.
-            raise UserError(f"--max-impulses: a unity-magnitude command has an odd number of "
-                            f"impulses, got {int(max_impulses)}")
+            raise UserError(f"max_impulses: a unity-magnitude command has an odd number of "
+                            f"impulses, got {int(max_impulses)}", param="max_impulses")
         if int(max_impulses) != max_impulses or max_impulses < 3:
-            raise UserError(f"--max-impulses: need a whole number ≥ 3 (a UM command has an odd "
-                            f"count ≥ 3), got {max_impulses!r}")
+            raise UserError(f"max_impulses: need a whole number ≥ 3 (a UM command has an odd "
+                            f"count ≥ 3), got {max_impulses!r}", param="max_impulses")
         max_impulses = int(max_impulses)
     if tick_s is not None:
         check_tick_s(tick_s)
@@ -237,9 +237,9 @@ class _Clock:
         elapsed = time.monotonic() - self.start
         if self.limit is not None and elapsed > self.limit:
             raise DesignSafetyStop(
-                f"--band: the design stopped at its safety limit of {self.limit:g} s of wall clock "
+                f"bands_hz: the design stopped at its safety limit of {self.limit:g} s of wall clock "
                 f"(no result: a partial search would depend on the machine's load); retry on a "
-                f"less loaded machine or with fewer bands")
+                f"less loaded machine or with fewer bands", param="bands_hz")
 
 
 def _ranked_seeds(bands, vtol, zeta, cap):
@@ -309,10 +309,10 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
             break
     if not results:
         raise UserError(
-            f"--min-interval/--vtol/--max-impulses: no unity-magnitude command with at most "
+            f"min_interval_s/vtol/max_impulses: no unity-magnitude command with at most "
             f"{caps[-1]} impulses, no interval below {d_min:g} s and V ≤ {vtol:g} in "
             + ", ".join(f"{lo:g}-{hi:g} Hz" for lo, hi in bands)
-            + " was found; relax the minimum interval or the tolerance, or allow more impulses")
+            + " was found; relax the minimum interval or the tolerance, or allow more impulses", param=("min_interval_s", "vtol", "max_impulses"))
     best = min(results, key=lambda r: (round(float(r["times"][-1]), 6), r["times"].size))
     times, amps = best["times"], best["amps"]
     report = {

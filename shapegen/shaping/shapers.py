@@ -50,25 +50,29 @@ TWO_PI = 2.0 * math.pi
 
 # --------------------------------------------------------------------------- validation
 
-def _check_freq(freq_hz, option: str = "--freq") -> float:
-    f = as_number(option, freq_hz)
+def check_frequency(freq_hz, param: str = "frequency_hz") -> float:
+    """A mode frequency in Hz: positive and finite (else a UserError naming ``param``)."""
+    f = as_number(param, freq_hz)
     if not math.isfinite(f) or f <= 0.0:
-        raise UserError(f"{option}: the frequency must be a positive finite number of Hz, got {freq_hz!r}")
+        raise UserError(f"{param}: the frequency must be a positive finite number of Hz, got {freq_hz!r}",
+                        param=param)
     return f
 
 
-def _check_damping(damping, option: str = "--damping") -> float:
-    z = as_number(option, damping)
+def check_damping(damping, param: str = "damping") -> float:
+    """A damping ratio ζ in [0, 1) (else a UserError naming ``param``)."""
+    z = as_number(param, damping)
     if not (math.isfinite(z) and 0.0 <= z < 1.0):
-        raise UserError(f"{option}: the damping ratio must be in [0, 1), got {damping!r}")
+        raise UserError(f"{param}: the damping ratio must be in [0, 1), got {damping!r}", param=param)
     return z
 
 
-def _check_vtol(vtol, option: str = "--vtol") -> float:
-    v = as_number(option, vtol)
+def check_vtol(vtol, param: str = "vtol") -> float:
+    """A tolerable residual vibration, a fraction in (0, 1) (else a UserError naming ``param``)."""
+    v = as_number(param, vtol)
     if not (math.isfinite(v) and 0.0 < v < 1.0):
-        raise UserError(f"{option}: the tolerable vibration must be in (0, 1) (a fraction, 0.05 = 5 %), "
-                        f"got {vtol!r}")
+        raise UserError(f"{param}: the tolerable vibration must be in (0, 1) (a fraction, 0.05 = 5 %), "
+                        f"got {vtol!r}", param=param)
     return v
 
 
@@ -353,9 +357,10 @@ def _normalised_design(kind: str, zeta: float, vtol: float) -> tuple[tuple, tupl
         if xs is None:
             step /= 2.0
             if step < 1.0 / 512:
-                raise UserError(f"--damping/--vtol: no exact {kind} design converged for damping {zeta:g}"
+                raise UserError(f"damping/vtol: no exact {kind} design converged for damping {zeta:g}"
                                 + (f", Vtol {vtol:g}" if _needs_vtol(kind) else "")
-                                + "; try a smaller damping ratio or a tolerance nearer 0.05")
+                                + "; try a smaller damping ratio or a tolerance nearer 0.05",
+                                param=("damping", "vtol"))
             continue
         x, done = xs, trial
         step = min(1.0, step * 2.0)
@@ -372,9 +377,9 @@ def _normalised_design(kind: str, zeta: float, vtol: float) -> tuple[tuple, tupl
         dips = r[i[(vr[i] <= vr[i - 1]) & (vr[i] < vr[i + 1])]]
         dips = dips[np.abs(dips - 1.0) > 2e-3]
         if np.max(vr) > vtol * (1.0 + 1e-6) or dips.size or not (0.25 < r[0] and r[-1] < 3.0):
-            raise UserError(f"--damping/--vtol: no exact {kind} design with Vtol {vtol:g} and damping {zeta:g} "
+            raise UserError(f"damping/vtol: no exact {kind} design with Vtol {vtol:g} and damping {zeta:g} "
                             "(the zero-hump-zero shape does not exist there); "
-                            "try a smaller damping ratio or tolerance")
+                            "try a smaller damping ratio or tolerance", param=("damping", "vtol"))
     return tuple(t), tuple(a)
 
 
@@ -389,7 +394,7 @@ def zv(freq_hz: float, damping: float = 0.0):
 
     Closed form, exact for any 0 ≤ ζ < 1.
     """
-    f, z = _check_freq(freq_hz), _check_damping(damping)
+    f, z = check_frequency(freq_hz), check_damping(damping)
     k = math.exp(-z * math.pi / _damped_period_factor(z))
     td = 1.0 / (f * _damped_period_factor(z))
     return np.array([0.0, td / 2]), np.array([1.0, k]) / (1.0 + k)
@@ -397,15 +402,15 @@ def zv(freq_hz: float, damping: float = 0.0):
 
 def zvd(freq_hz: float, damping: float = 0.0):
     """Zero Vibration and Derivative: A = [1, 2K, K²]/(1+K)² at 0, T_d/2, T_d (closed form)."""
-    f, z = _check_freq(freq_hz), _check_damping(damping)
+    f, z = check_frequency(freq_hz), check_damping(damping)
     k = math.exp(-z * math.pi / _damped_period_factor(z))
     td = 1.0 / (f * _damped_period_factor(z))
     return np.array([0.0, td / 2, td]), np.array([1.0, 2 * k, k * k]) / (1.0 + k) ** 2
 
 
 def _scaled(kind, freq_hz, damping, vtol):
-    f, z = _check_freq(freq_hz), _check_damping(damping)
-    v = _check_vtol(vtol) if _needs_vtol(kind) else 1.0
+    f, z = check_frequency(freq_hz), check_damping(damping)
+    v = check_vtol(vtol) if _needs_vtol(kind) else 1.0
     t, a = _normalised_design(kind, z, v)
     return np.asarray(t) / f, np.asarray(a)
 
@@ -469,7 +474,8 @@ def design_shaper(kind: str, freq_hz: float, damping: float = 0.0, vtol: float =
         The impulses, sorted by time, the first at 0.
     """
     if kind not in SHAPERS:
-        raise UserError(f"--shaper: unknown kind {kind!r} (choose from {', '.join(SHAPERS)})")
+        raise UserError(f"shaper_kind: unknown kind {kind!r} (choose from {', '.join(SHAPERS)})",
+                        param="shaper_kind")
     fn = SHAPERS[kind]
     return fn(freq_hz, damping, vtol) if kind in VTOL_KINDS else fn(freq_hz, damping)
 

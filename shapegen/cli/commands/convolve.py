@@ -36,7 +36,7 @@ def run(args) -> int:
         # A convolution of one factor is that factor: most likely an argument was forgotten.
         raise UserError(f"FILE: convolve needs at least two shaper files, got one "
                         f"({args.files[0]}); for one shaper use it directly")
-    damping = shapers._check_damping(args.damping)
+    damping = shapers.check_damping(args.damping)
     factors = [load_shaper(path, option=f"FILE {k + 1}") for k, path in enumerate(args.files)]
     check_budget(args, "convolution_impulse_products", math.prod(ft.size for ft, _, _ in factors),
                  f"FILE: convolving {len(factors)} shapers")

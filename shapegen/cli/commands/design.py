@@ -98,7 +98,7 @@ def _shaper_mode(args, damping, vtol):
         raise UserError(f"--shaper: unknown kind {kind!r} (choose from {', '.join(shapers.SHAPERS)})")
     if not args.freq:
         raise UserError("--freq: at least one design frequency is needed with --shaper")
-    freqs = [shapers._check_freq(_number("--freq", f)) for f in args.freq]
+    freqs = [shapers.check_frequency(_number("--freq", f)) for f in args.freq]
     factors = [shapers.design_shaper(kind, f, damping, vtol) for f in freqs]
     check_budget(args, "convolution_impulse_products", math.prod(len(ft) for ft, _ in factors),
                  f"--freq: convolving {len(factors)} {kind} shapers")
@@ -225,8 +225,8 @@ def _schedule_mode(args, damping, vtol) -> int:
 
 def run(args) -> int:
     check_output_files(args, ("out", "plot"))   # before the design: never leave --out when --plot fails
-    damping = shapers._check_damping(_number("--damping", args.damping))
-    vtol = shapers._check_vtol(_number("--vtol", args.vtol))
+    damping = shapers.check_damping(_number("--damping", args.damping))
+    vtol = shapers.check_vtol(_number("--vtol", args.vtol))
     if args.schedule is not None:
         return _schedule_mode(args, damping, vtol)
     hold = _positive("--hold", args.hold) if args.hold is not None else None

@@ -18,7 +18,7 @@ from shapegen.errors import UserError, as_number
 from shapegen.cli.commands._common import (add_force_option, check_budget,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       crane_from_args, positive_float)
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import default, from_config
 
 TARGETS = ("psoc5lp", "s7-200")
 CPUS = ("host", "cortex-m3")
@@ -143,17 +143,6 @@ TARGET_OPTIONS = (("--jitter-us", "jitter_us", "psoc5lp", None),
                   ("--s7-timing", "s7_timing", "s7-200", "interrupt"))
 
 
-def _from_config(args, option: str, value) -> bool:
-    """Did ``value`` come from the --config file (its [disturbances]/[controller] defaults
-    describe both targets, so they never conflict), rather than from the command line?"""
-    cfg = getattr(args, "config_data", None)
-    if cfg is None:
-        return False
-    from shapegen.settings.config import CLI_MAP
-    return any(m.option == option and (m.commands is None or "emulate" in m.commands)
-               and m.value(cfg) == value for m in CLI_MAP)
-
-
 def check_target_options(args, target: str) -> None:
     """A disturbance of the other target would be silently ignored: the user would believe
     they had tested, e.g., scan-time effects on the PSoC. Refuse it, naming the option."""
@@ -163,7 +152,7 @@ def check_target_options(args, target: str) -> None:
     for option, dest, applies_to, noop in TARGET_OPTIONS:
         value = getattr(args, dest, None)
         if target != applies_to and value is not None and value != noop \
-                and not _from_config(args, option, value):
+                and not from_config(args, option):
             raise UserError(f"{option}: applies to --target {applies_to} only")
 
 

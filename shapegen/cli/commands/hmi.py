@@ -37,7 +37,7 @@ def run(args) -> int:
     if args.protocol not in ("modbus", "bench"):
         raise UserError(f"--protocol: {args.protocol!r} is not modbus or bench")
     host, port = parse_listen(args.listen)
-    address, baud = modbus_map.check_options(args.address, args.baud, option_prefix="-")
+    address, baud = modbus_map.check_options(args.address, args.baud)
     rate = as_number("--rate-hz", args.rate_hz)
     if not 1 <= rate <= 100:
         raise UserError(f"--rate-hz: must be 1..100 reads per second, got {args.rate_hz}")

@@ -191,7 +191,7 @@ def build(directory, option: str = "DIR") -> tuple[dict, dict]:
     manifest = load_manifest(tree, option, check_numbers=False)
     if manifest.get("target") != "psoc5lp":
         raise UserError(f"{option}: {tree} was rendered for {manifest.get('target')!r}; "
-                        f"shapegen build compiles psoc5lp trees")
+                        f"shapegen build compiles psoc5lp trees", param=option)
     check_manifest_numbers(manifest, f"{option} {tree / MANIFEST}")
     listed = manifest.get("files") if isinstance(manifest.get("files"), list) else []
     sources = sorted({str(f) for f in listed if str(f).endswith((".c", ".h"))}
@@ -199,7 +199,7 @@ def build(directory, option: str = "DIR") -> tuple[dict, dict]:
     missing = [f for f in sources if not (tree / f).is_file()]
     if missing:
         raise UserError(f"{option}: {tree} lacks {len(missing)} of its sources ({', '.join(missing[:3])}"
-                        f"{' ...' if len(missing) > 3 else ''}); re-render it")
+                        f"{' ...' if len(missing) > 3 else ''}); re-render it", param=option)
     result = dict.fromkeys(RESULT_KEYS)
     details: dict = {}
     with tempfile.TemporaryDirectory(prefix="shapegen-build-") as tmp:

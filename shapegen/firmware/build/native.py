@@ -62,10 +62,10 @@ def unicorn_library(source: Path, kind: str, what: str) -> ctypes.CDLL:
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, cwd=work)
         except OSError:
-            raise UserError(f"{what}: host compiler {cc!r} not found (install gcc)") from None
+            raise UserError(f"{what}: host compiler {cc!r} not found (install gcc)", param=what) from None
         if proc.returncode != 0:
             first = proc.stderr.strip().splitlines()[0] if proc.stderr.strip() else " ".join(cmd)
-            raise UserError(f"{what}: {source.name} does not compile: {first}")
+            raise UserError(f"{what}: {source.name} does not compile: {first}", param=what)
 
     so = buildcache.get_or_build(kind, inputs, flags, build, tools=[cc], suffix=f".{kind}.so")
     dll = ctypes.CDLL(str(so))
