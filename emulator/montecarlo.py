@@ -145,7 +145,7 @@ def run_monte_carlo(spec: ControllerSpec, setup: Setup, runs: int, seed: int = 0
     is called as chunks complete.
     """
     if not (isinstance(runs, int) and runs >= 1):
-        raise UserError(f"--runs: must be a positive integer, got {runs!r}")
+        raise UserError(f"monte_carlo_runs: must be a positive integer, got {runs!r}", param="monte_carlo_runs")
     ideal = ideal_residual(spec, setup)
     if chunks is None:
         workers = getattr(executor, "_max_workers", None) or DEFAULT_WORKERS

@@ -75,7 +75,7 @@ def press_hold_release(hold_s: float, direction: str = "fwd", shaped: bool = Tru
     behaviour then decides what the output does.
     """
     if not (math.isfinite(hold_s) and hold_s > 0):
-        raise UserError(f"--hold: must be a positive finite number of seconds, got {hold_s!r}")
+        raise UserError(f"hold_s: must be a positive finite number of seconds, got {hold_s!r}", param="hold_s")
     if direction not in ("fwd", "rev"):
         raise UserError(f"operator: direction must be 'fwd' or 'rev', got {direction!r}")
     joy = f"joy_{direction}"

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import parse_toml, read_user_text
 from shapegen.settings.ranges import RANGES, check_range
 from shapegen.settings.schema import emulator_defaults
@@ -43,11 +43,11 @@ def _merge(base: dict, user: dict, where: str, path: str = "") -> None:
     for key, value in user.items():
         qual = f"{path}.{key}" if path else key
         if key not in base:
-            raise UserError(f"{where}: [{path or '-'}] {key}: unknown key")
+            raise UserError(f"{where}: [{path or '-'}] {key}: unknown key", param=lead(where))
         ref = base[key]
         if isinstance(ref, dict):
             if not isinstance(value, dict):
-                raise UserError(f"{where}: {qual}: must be a table")
+                raise UserError(f"{where}: {qual}: must be a table", param=lead(where))
             _merge(ref, value, where, qual)
             continue
         if isinstance(ref, bool):
@@ -64,7 +64,7 @@ def _merge(base: dict, user: dict, where: str, path: str = "") -> None:
         else:
             ok = isinstance(value, type(ref))
         if not ok:
-            raise UserError(f"{where}: {qual}: expected {type(ref).__name__} like {ref!r}, got {value!r}")
+            raise UserError(f"{where}: {qual}: expected {type(ref).__name__} like {ref!r}, got {value!r}", param=lead(where))
         if key in RANGES and not isinstance(value, (bool, str)):
             for v in (value if isinstance(value, list) else [value]):
                 if not (key in INF_OK and v == math.inf):
@@ -72,7 +72,7 @@ def _merge(base: dict, user: dict, where: str, path: str = "") -> None:
         base[key] = value
 
 
-def load_params(path: str | Path | None = None, option: str = "--params") -> dict:
+def load_params(path: str | Path | None = None, option: str = "params") -> dict:
     """Defaults, overlaid with the user's file if given."""
     params = default_params()
     if path is None:

@@ -47,11 +47,11 @@ def vcd_text(em: Emulation, comment: str = "") -> str:
     return buf.getvalue()
 
 
-def write_vcd(path, em: Emulation, option: str = "--vcd") -> None:
+def write_vcd(path, em: Emulation, option: str = "vcd") -> None:
     write_text_atomic(path, vcd_text(em), option)
 
 
-def write_plant_csv(path, em: Emulation, option: str = "--trace") -> None:
+def write_plant_csv(path, em: Emulation, option: str = "trace") -> None:
     """The emulated plant's response as a sway log (seconds from the press, SI units)."""
     r = em.plant_response
     rows = ["time_s,trolley_x_m,trolley_v_m_s,sway_m"]
@@ -67,7 +67,7 @@ def _step(times, levels, t_end):
     return t, lv[:t.size]
 
 
-def plot_png(path, em: Emulation, title: str = "", option: str = "--plot") -> None:
+def plot_png(path, em: Emulation, title: str = "", option: str = "plot") -> None:
     """Command (controller output and relay/drive level), trolley, and payload sway."""
     import matplotlib
     matplotlib.use("Agg")

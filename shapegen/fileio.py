@@ -443,7 +443,7 @@ def check_output_dir(path: str | os.PathLike, option: str = "out", marker: str |
             raise UserError(f"{option}: {path} exists and is not a directory", param=option)
         reason = _refusal(path, option, marker, listing_key)
         if reason:
-            raise UserError(reason)
+            raise UserError(reason, param=option)
     return path
 
 
@@ -473,7 +473,7 @@ def atomic_directory(path: str | os.PathLike, option: str = "out",
             reason = _refusal(old, option, marker, listing_key)
             if reason:
                 os.replace(old, path)
-                raise UserError(reason.replace(str(old), str(path)))
+                raise UserError(reason.replace(str(old), str(path)), param=option)
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)
         else:

@@ -4,6 +4,7 @@ inside functions), so a shortcut from the library back into the CLI cannot land 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -105,3 +106,82 @@ def test_the_rule_can_fail():
     # the CLI above the emulator, and an import back into the CLI must be found.
     assert _layer("shapegen.cli.commands.emulate") > _layer("emulator.run")
     assert _layer("emulator.virtual_bench.serve") < _layer("shapegen.cli")
+
+
+# ---------------------------------------------------------------------- the library names no option
+
+#: A command-line option as it appears in a message: ``--vtol``, ``--tick-us``.
+OPTION = re.compile(r"(?<![\w-])--[a-z][a-z-]+")
+#: Modules below the CLI allowed to name an option in an error, each with its reason. Keep it short:
+#: a library error names its parameter (``UserError(..., param="vtol")``) and the CLI names the
+#: option (shapegen.settings.climap.PARAM_OPTIONS, shapegen.cli.parameters.describe).
+OPTION_WHITELIST = {
+    # `shapegen identify`/`calibrate`: hints that name the option to use next ("give --length",
+    # "fewer --fit keys", "pick another column with --signal"); the parameter named first in those
+    # messages is a column of the user's log file, so the CLI cannot rename them.
+    "shapegen/dynamics/calibrate.py": ("--length", "--fit"),
+    "shapegen/dynamics/swaylog.py": ("--signal",),
+}
+
+
+def _docstrings(tree) -> set[int]:
+    out = set()
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and n.body:
+            b = n.body[0]
+            if isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str):
+                out.add(id(b.value))
+    return out
+
+
+def option_literals(source: str) -> list[tuple[int, str]]:
+    """Option names in error text: in ``raise`` statements, in calls of ``...Error``/``as_number``,
+    and in parameter defaults (``option="--tick-us"``, a label that ends up in a message)."""
+    tree = ast.parse(source)
+    docs = _docstrings(tree)
+    found = set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Raise) and n.exc is not None:
+            roots = [n.exc]
+        elif isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            roots = n.args.defaults + [d for d in n.args.kw_defaults if d is not None]
+        elif isinstance(n, ast.Call):
+            f = n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")
+            roots = [n] if f.endswith(("Error", "Mismatch", "Stop")) or f == "as_number" else []
+        else:
+            continue
+        for root in roots:
+            for c in ast.walk(root):
+                if isinstance(c, ast.Constant) and isinstance(c.value, str) and id(c) not in docs:
+                    found.update((c.lineno, m) for m in OPTION.findall(c.value))
+    return sorted(found)
+
+
+def test_the_library_names_parameters_not_options():
+    bad = []
+    for module, path in _modules():
+        if _layer(module) is None or _layer(module) >= LAYERS["shapegen.cli"]:
+            continue
+        rel = path.relative_to(ROOT).as_posix()
+        allowed = OPTION_WHITELIST.get(rel, ())
+        for line, option in option_literals(path.read_text(encoding="utf-8")):
+            if option not in allowed:
+                bad.append(f"{rel}:{line}: {option} in an error of {module} (raise "
+                           f"UserError(..., param=NAME) and map NAME in PARAM_OPTIONS)")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_option_check_can_fail():
+    assert option_literals('def f(x, option="--tick-us"):\n    raise UserError(f"--vtol: bad {x}")\n') \
+        == [(1, "--tick-us"), (2, "--vtol")]
+    assert option_literals('def f():\n    """Use --vtol."""\n    return "--x-y"\n') == []
+
+
+def test_every_parameter_the_cli_maps_names_a_real_option():
+    from shapegen.cli import build_parser
+    from shapegen.settings.climap import PARAM_OPTIONS
+    parser = build_parser()
+    options = {o for a in parser._actions if hasattr(a, "choices") and isinstance(a.choices, dict)
+               for sub in a.choices.values() for act in sub._actions for o in act.option_strings}
+    missing = {p: o for p, o in PARAM_OPTIONS.items() if o.split(" ")[0] not in options}
+    assert not missing, missing

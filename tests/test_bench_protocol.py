@@ -150,5 +150,5 @@ def test_spy_url_logs_the_bytes(tmp_path):
 
 
 def test_missing_port_is_a_one_line_user_error():
-    with pytest.raises(BenchError, match=r"--port: cannot open '/dev/does-not-exist'"):
+    with pytest.raises(BenchError, match=r"^port: cannot open '/dev/does-not-exist'"):
         BenchClient("/dev/does-not-exist")

@@ -65,9 +65,9 @@ def test_multibody_sweep_in_the_pool_agrees_with_linear():
 
 
 def test_empty_grid_and_bad_geometry_are_user_errors():
-    with pytest.raises(UserError, match="--length"):
+    with pytest.raises(UserError, match="hoisting_length_m"):
         env.linear_sweep(CraneParameters(), [], [1.5])
-    with pytest.raises(UserError, match="--offset"):
+    with pytest.raises(UserError, match="offset_m"):
         env.simulate_sweep(CraneParameters(), [10.0], [1.0])
 
 

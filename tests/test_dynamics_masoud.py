@@ -196,12 +196,12 @@ def test_hoisting_follows_the_rope_length_and_keeps_the_constraints():
 
 
 def test_geometry_and_model_errors_name_the_option():
-    with pytest.raises(UserError, match="--model"):
+    with pytest.raises(UserError, match="^model"):
         M.check_model("rigid")
     p = CraneParameters(1.0, 1.5, spreader_rope_spacing_m=1.0, trolley_rope_spacing_m=5.0)
-    with pytest.raises(UserError, match="--length"):
+    with pytest.raises(UserError, match="^hoisting_length_m"):
         M.maneuver_residuals("masoud", [p])
-    with pytest.raises(UserError, match="--spreader-rope-spacing"):
+    with pytest.raises(UserError, match="^spreader_rope_spacing_m"):
         CraneParameters(30.0, 1.5, spreader_rope_spacing_m=-1.0)
 
 

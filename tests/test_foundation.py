@@ -34,7 +34,7 @@ def test_default_crane_matches_table1(reference_dir):
 def test_crane_parameters_reject_impossible_values(field, value):
     with pytest.raises(UserError) as exc:
         CraneParameters(**{field: value})
-    assert CraneParameters.OPTION_NAMES[field] in str(exc.value)
+    assert exc.value.param == field and str(exc.value).startswith(field)   # the CLI names the option
 
 
 def test_offset_exactly_half_height_is_allowed():
@@ -42,8 +42,9 @@ def test_offset_exactly_half_height_is_allowed():
     assert p.gap_m == pytest.approx(0.0)
     # the paper's lower R (1.295 m, a rounded to 2.59 m) is within the 1 mm geometry tolerance
     assert CraneParameters(offset_m=1.295).offset_m == 1.295
-    with pytest.raises(UserError, match="--offset"):
+    with pytest.raises(UserError, match="^offset_m") as err:   # the parameter (the CLI: --offset)
         CraneParameters(offset_m=1.2940)
+    assert err.value.param == "offset_m"
 
 
 def test_crc_check_value():

@@ -654,6 +654,7 @@ def test_a_non_finite_result_is_one_line_never_printed(tmp_path):
     from shapegen.fileio import write_json_atomic
     with pytest.raises(UserError, match=r"rows\[1\]\.f2_hz"):
         emit_json({"rows": [{"f2_hz": 0.5}, {"f2_hz": float("nan")}]})
-    with pytest.raises(UserError, match="--out"):
+    with pytest.raises(UserError, match="^out: ") as err:   # the library names its parameter
         write_json_atomic(tmp_path / "r.json", {"v": float("inf")})
+    assert err.value.param == "out"
     assert list(tmp_path.iterdir()) == []

@@ -269,7 +269,7 @@ def test_syntax_error_names_its_line(text, line):
 
 def test_run_api_validation():
     text = prog("LD     SM0.0\n=      Q0.0")
-    with pytest.raises(UserError, match="--scan-ms: MIN 5 > MAX 2"):
+    with pytest.raises(UserError, match="^scan_ms: MIN 5 > MAX 2"):
         run_listing(text, [], 1.0, scan_ms=(5, 2))
     with pytest.raises(UserError, match="unknown input"):
         run_listing(text, [(0.1, "joy_up", 1)], 1.0)

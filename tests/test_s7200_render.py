@@ -112,7 +112,7 @@ def test_representability_errors(t4, tmp_path):
     # the same command fits at 10 ms
     render_s7200(tmp_path, [0, 100, 4000], 10000, {})
     # a tick no S7-200 timer has
-    with pytest.raises(UserError, match="--tick-us"):
+    with pytest.raises(UserError, match="^tick_us"):
         render_s7200(tmp_path, list(t4), 2000, {})
     # too long a table
     with pytest.raises(UserError, match="capacity"):

@@ -77,13 +77,13 @@ def test_max_impulses_is_respected():
 
 
 def test_impossible_min_interval_is_a_user_error():
-    with pytest.raises(UserError, match="--min-interval"):
+    with pytest.raises(UserError, match="^min_interval_s"):
         design_band_command([(0.4, 0.6)], 0.05, 5.0, max_impulses=9)
 
 
 @pytest.mark.parametrize("bands,kw,match", [
     ([(0.2, 0.1)], {}, "inverted"), ([(0.1, 0.1)], {}, "empty"), ([], {}, "at least one"),
-    ([(0.1, 0.2)], {"vtol": 1.5}, "--vtol"), ([(0.1, 0.2)], {"damping": 1.0}, "--damping"),
+    ([(0.1, 0.2)], {"vtol": 1.5}, "vtol"), ([(0.1, 0.2)], {"damping": 1.0}, "damping"),
     ([(-0.1, 0.2)], {}, "positive"), ([(0.1, float("nan"))], {}, "finite"),
 ])
 def test_bad_input(bands, kw, match):

@@ -162,21 +162,21 @@ def test_analytic_jacobian_matches_finite_differences():
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
 def test_bad_frequency(bad):
     from shapegen.errors import UserError
-    with pytest.raises(UserError, match="--freq"):
+    with pytest.raises(UserError, match="^frequency_hz"):
         shapers.um_ei(bad)
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.0, float("nan")])
 def test_bad_damping(bad):
     from shapegen.errors import UserError
-    with pytest.raises(UserError, match="--damping"):
+    with pytest.raises(UserError, match="^damping"):
         shapers.um_zv(1.0, bad)
 
 
 @pytest.mark.parametrize("bad", [0.0, 1.0, -0.2, float("nan")])
 def test_bad_vtol(bad):
     from shapegen.errors import UserError
-    with pytest.raises(UserError, match="--vtol"):
+    with pytest.raises(UserError, match="^vtol"):
         shapers.um_ei(1.0, 0.0, bad)
 
 
@@ -191,7 +191,7 @@ def test_heavy_damping_either_exact_or_refused(kind, z, vtol):
     try:
         t, a = shapers.design_shaper(kind, f0, z, vtol)
     except UserError as exc:
-        assert "--damping" in str(exc)
+        assert "damping" in exc.param and str(exc).startswith("damping")
         return
     common_checks(kind, t, a)
     if kind in ("ei", "um-ei"):

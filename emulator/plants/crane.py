@@ -53,7 +53,7 @@ class SpeedDrive:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_m_s) and self.speed_m_s > 0):
-            raise UserError(f"--speed: must be a positive finite number, got {self.speed_m_s!r}")
+            raise UserError(f"speed_m_s: must be a positive finite number, got {self.speed_m_s!r}", param="speed_m_s")
         for name in ("accel_limit_m_s2", "bandwidth_hz"):
             v = getattr(self, name)
             if not (v > 0):

@@ -135,8 +135,8 @@ class VirtualController:
         self.lib.sg_app_init()
         isr = self._isr_slot.value
         if not isr:
-            raise UserError(f"--firmware: {self.src_dir}: main.c did not start the tick interrupt "
-                            f"(the compiled-in table fails its shape or CRC check)")
+            raise UserError(f"firmware: {self.src_dir}: main.c did not start the tick interrupt "
+                            f"(the compiled-in table fails its shape or CRC check)", param="firmware")
         self._isr = ctypes.CFUNCTYPE(None)(isr)
         self.ticks = 0
         for role, value in self.inputs.items():

@@ -48,8 +48,8 @@ class S7Controller:
         self.cpu = CPU(listing)
         self.port = getattr(self.cpu, "port0", None)
         if self.port is None:
-            raise UserError("--firmware: the listing does not call MBUS_INIT / MBUS_SLAVE "
-                            "(render it with this shapegen)")
+            raise UserError("firmware: the listing does not call MBUS_INIT / MBUS_SLAVE "
+                            "(render it with this shapegen)", param="firmware")
         self.inputs = dict(DEFAULT_INITIAL)
         for name, level in self.inputs.items():
             self.set_input(name, level)
@@ -84,7 +84,7 @@ def _listing(args, stack: contextlib.ExitStack) -> tuple[str, dict]:
     else:
         shaper = getattr(args, "shaper", None)
         if not shaper:
-            raise UserError("--serve: give a SHAPER file or --firmware DIR")
+            raise UserError("serve: give a SHAPER file or firmware DIR", param=("serve", "firmware"))
         from shapegen.shaping.grid import parse_tick_us
         from shapegen.shaping.document import load_shaper
         times, amps, meta = load_shaper(shaper)
@@ -93,12 +93,12 @@ def _listing(args, stack: contextlib.ExitStack) -> tuple[str, dict]:
     strategy = getattr(args, "s7_timing", None) or manifest.get("default_strategy", "interrupt")
     files = manifest.get("strategies", {})
     if strategy not in files:
-        raise UserError(f"--s7-timing: {strategy!r} is not one of {', '.join(files)}")
+        raise UserError(f"s7_timing: {strategy!r} is not one of {', '.join(files)}", param="s7_timing")
     path = d / files[strategy]
     try:
         return path.read_text(encoding="utf-8"), manifest
     except OSError as exc:
-        raise UserError(f"--firmware: cannot read {path} ({exc.strerror})") from None
+        raise UserError(f"firmware: cannot read {path} ({exc.strerror})", param="firmware") from None
 
 
 def _scan_ms(text) -> tuple[float, float]:
@@ -108,9 +108,9 @@ def _scan_ms(text) -> tuple[float, float]:
     try:
         a, b = float(lo), float(hi if sep else lo)
     except ValueError:
-        raise UserError(f"--scan-ms: expected MIN:MAX in ms, got {text!r}") from None
+        raise UserError(f"scan_ms: expected MIN:MAX in ms, got {text!r}", param="scan_ms") from None
     if not (math.isfinite(a) and math.isfinite(b)) or a <= 0 or a > b:
-        raise UserError(f"--scan-ms: need 0 < MIN <= MAX (ms), got {text!r}")
+        raise UserError(f"scan_ms: need 0 < MIN <= MAX (ms), got {text!r}", param="scan_ms")
     return a, b
 
 

@@ -55,7 +55,7 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
         return Path(firmware)
     shaper = getattr(args, "shaper", None)
     if not shaper:
-        raise UserError("--serve: give a SHAPER file or --firmware DIR")
+        raise UserError("serve: give a SHAPER file or firmware DIR", param=("serve", "firmware"))
     from shapegen.firmware.render import render_tree
     from shapegen.shaping.document import load_shaper
     times, amps, meta = load_shaper(shaper)
@@ -76,7 +76,7 @@ def _eeprom_path(args, fw_dir: Path) -> tuple[Path, str]:
     if explicit:
         p = Path(explicit)
         if not p.resolve().parent.is_dir():
-            raise UserError(f"--eeprom: directory {p.resolve().parent} does not exist")
+            raise UserError(f"eeprom: directory {p.resolve().parent} does not exist", param="eeprom")
         return p, "--eeprom"
     if getattr(args, "firmware", None) and os.access(fw_dir, os.W_OK):
         return fw_dir / "bench_eeprom.bin", "--firmware"
@@ -114,7 +114,7 @@ def check_eeprom_file(path: Path, option: str, args, fw_dir: Path) -> None:
         if same:
             what = "SHAPER file" if input_option == "SHAPER" else f"{input_option} input"
             raise UserError(f"{option}: {path} is the {what} {p}; the virtual EEPROM must be "
-                            f"a file of its own")
+                            f"a file of its own", param=option)
 
 
 class _PlantMonitor:
@@ -238,13 +238,13 @@ def serve(args, plant_models: dict | None = None) -> int:
         from emulator.virtual_bench.s7200 import serve as serve_s7   # Modbus only: the S7-200 has no bench link
         return serve_s7(args)
     if target != "psoc5lp":
-        raise UserError(f"--target: the virtual bench controller runs psoc5lp firmware, not {target!r}")
+        raise UserError(f"target: the virtual bench controller runs psoc5lp firmware, not {target!r}", param="target")
     try:
         baud = int(getattr(args, "baud", None) or 115200)
     except ValueError:
-        raise UserError(f"--baud: {getattr(args, 'baud')!r} is not a whole number of bit/s") from None
+        raise UserError(f"baud: {getattr(args, 'baud')!r} is not a whole number of bit/s", param="baud") from None
     if baud <= 0:
-        raise UserError(f"--baud: must be a positive number of bit/s, got {baud}")
+        raise UserError(f"baud: must be a positive number of bit/s, got {baud}", param="baud")
     with contextlib.ExitStack() as stack:
         fw_dir = _firmware_dir(args, stack)
         eeprom, eeprom_option = _eeprom_path(args, fw_dir)
@@ -253,15 +253,15 @@ def serve(args, plant_models: dict | None = None) -> int:
         if cpu == "cortex-m3":
             from emulator.targets.cortexm3 import Cm3BenchController
             clock = getattr(args, "cpu_clock_hz", None)
-            clock_hz = 64e6 if clock is None else as_number("--cpu-clock-hz", clock)
+            clock_hz = 64e6 if clock is None else as_number("cpu_clock_hz", clock)
             if not 1e6 <= clock_hz <= 1e9:
-                raise UserError(f"--cpu-clock-hz: must be between 1e6 and 1e9 Hz, got {clock}")
+                raise UserError(f"cpu_clock_hz: must be between 1e6 and 1e9 Hz, got {clock}", param="cpu_clock_hz")
             vc = Cm3BenchController(fw_dir, eeprom_path=eeprom, eeprom_param=eeprom_option, baud=baud,
                                     cpu_clock_hz=clock_hz)
         elif cpu == "host":
             vc = VirtualController(fw_dir, eeprom_path=eeprom, eeprom_option=eeprom_option)
         else:
-            raise UserError(f"--cpu: must be one of host, cortex-m3, got {cpu!r}")
+            raise UserError(f"cpu: must be one of host, cortex-m3, got {cpu!r}", param="cpu")
         stack.callback(vc.close)
         # The physical inputs: joystick neutral, safety relay closed, mode switch as asked.
         vc.set_inputs(joy_fwd=0, joy_rev=0, safety=1, mode=0 if getattr(args, "unshaped", False) else 1)

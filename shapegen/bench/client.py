@@ -64,13 +64,13 @@ class LinkStats:
     bad_frames: int = 0
 
 
-def open_port(port: str, baud: int = 115200, option: str = "--port") -> serial.SerialBase:
+def open_port(port: str, baud: int = 115200, option: str = "port") -> serial.SerialBase:
     """Open a device path or pyserial URL; a port that cannot be opened is a UserError."""
     try:
         return serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=2.0)
     except (serial.SerialException, ValueError, OSError) as exc:
         reason = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
-        raise BenchError(f"{option}: cannot open {port!r} ({reason})") from None
+        raise BenchError(f"{option}: cannot open {port!r} ({reason})", param=option) from None
 
 
 class BenchClient:
@@ -121,7 +121,7 @@ class BenchClient:
             self.ser.write(data)
             self.ser.flush()
         except (serial.SerialException, OSError) as exc:
-            raise BenchError(f"--port: writing to {self.port_name!r} failed ({exc})") from None
+            raise BenchError(f"port: writing to {self.port_name!r} failed ({exc})", param="port") from None
         self.stats.bytes_sent += len(data)
         self.stats.frames_sent += 1
 
@@ -132,7 +132,7 @@ class BenchClient:
                 waiting = self.ser.in_waiting
                 data = self.ser.read(waiting) if waiting else b""
             except (serial.SerialException, OSError) as exc:
-                raise BenchError(f"--port: reading from {self.port_name!r} failed ({exc})") from None
+                raise BenchError(f"port: reading from {self.port_name!r} failed ({exc})", param="port") from None
             if data:
                 self.stats.bytes_received += len(data)
                 errors_before = self.decoder.errors
@@ -191,20 +191,20 @@ class BenchClient:
                         echoes += 1                          # our own block came back
                     # anything else: a stale reply to an earlier attempt; ignore it
         if echoes and not naks:
-            raise NoAnswer(f"--port: {self.port_name!r} echoes the host's own frames back "
-                           f"(a loopback such as loop://?); no bench controller answered {name}")
+            raise NoAnswer(f"port: {self.port_name!r} echoes the host's own frames back "
+                           f"(a loopback such as loop://?); no bench controller answered {name}", param="port")
         if naks:
             reason = "bad frame" if last_nak is not None and last_nak.payload[1:2] == bytes(
                 [P.NakReason.FRAME]) else "unexpected sequence number"
-            raise NakError(f"--port: the controller on {self.port_name!r} NAKed {name} "
-                           f"{naks} times ({reason}); the link is noisy or another host is talking")
+            raise NakError(f"port: the controller on {self.port_name!r} NAKed {name} "
+                           f"{naks} times ({reason}); the link is noisy or another host is talking", param="port")
         if self.stats.bad_frames > bad_before:
-            raise CrcError(f"--port: replies from {self.port_name!r} fail their CRC "
+            raise CrcError(f"port: replies from {self.port_name!r} fail their CRC "
                            f"({self.stats.bad_frames - bad_before} corrupt frames): check the baud "
-                           f"rate ({self.baud}) and the wiring")
-        raise NoAnswer(f"--port: no answer from {self.port_name!r} to {name} after "
+                           f"rate ({self.baud}) and the wiring", param="port")
+        raise NoAnswer(f"port: no answer from {self.port_name!r} to {name} after "
                        f"{self.retries + 1} attempts of {timeout_s:g} s (is the controller "
-                       f"powered and running the bench firmware, at {self.baud} baud?)")
+                       f"powered and running the bench firmware, at {self.baud} baud?)", param="port")
 
     def command(self, op: int, args: bytes = b"", timeout_s: float | None = None,
                 allow: tuple[int, ...] = (P.Result.OK,)) -> bytes:
@@ -218,8 +218,8 @@ class BenchClient:
     # -- what the controller says is data from outside: checked field by field ------------
 
     def _nonsense(self, what: str, detail: str) -> BenchError:
-        return BenchError(f"--port: the controller on {self.port_name!r} sent a {what} reply "
-                          f"that makes no sense ({detail}); a broken or foreign controller")
+        return BenchError(f"port: the controller on {self.port_name!r} sent a {what} reply "
+                          f"that makes no sense ({detail}); a broken or foreign controller", param="port")
 
     def _fields(self, what: str, layout: struct.Struct, data: bytes, extra: int = 0) -> tuple:
         """``layout`` unpacked from ``data``, which must hold it plus ``extra`` bytes."""
@@ -242,9 +242,9 @@ class BenchClient:
         ident = P.Identity.unpack(data)
         if ident.protocol[0] != P.PROTOCOL_MAJOR:
             raise VersionMismatch(
-                f"--port: the controller speaks bench protocol {ident.protocol[0]}.{ident.protocol[1]}, "
+                f"port: the controller speaks bench protocol {ident.protocol[0]}.{ident.protocol[1]}, "
                 f"this shapegen speaks {P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}: render and flash "
-                f"matching firmware")
+                f"matching firmware", param="port")
         # tick_us scales every time the host reports and quantises to; the capacities
         # bound every read loop (a controller claiming 65 535 trace edges is not believed)
         checks = ((1 <= ident.tick_us <= P.MAX_TICK_US, f"tick_us {ident.tick_us}, not 1..{P.MAX_TICK_US}"),

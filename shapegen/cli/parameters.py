@@ -1,7 +1,7 @@
 """Parameters ↔ command-line options: the one place the CLI names what the library calls a parameter.
 
 The library raises :class:`~shapegen.errors.UserError` with ``param=`` (``"vtol"``); :func:`describe`
-shows it as the option (``--vtol``, :data:`PARAM_OPTIONS`) or, when the option's value came from
+shows it as the option (``--vtol``, ``shapegen.settings.climap.PARAM_OPTIONS``) or, when the option's value came from
 the ``--config`` file, as ``file:line: [section] key``. :data:`OPTION_PARAMETERS` goes the other
 way: an option to the parameter whose physical range (:data:`shapegen.settings.ranges.RANGES`)
 checks its numbers. :func:`default` gives an option the schema's default.
@@ -9,48 +9,14 @@ checks its numbers. :func:`default` gives an option the schema's default.
 
 from __future__ import annotations
 
-import re
 from typing import Any
 
-#: Library parameter -> the option that sets it; ``(command, parameter)`` where a subcommand
-#: names it differently. A parameter not listed is shown as it is (a file label, a key).
-PARAM_OPTIONS: dict[Any, str] = {
-    # shaping
-    "frequency_hz": "--freq", "damping": "--damping", "vtol": "--vtol", "shaper_kind": "--shaper",
-    "bands_hz": "--band", "min_interval_s": "--min-interval", "max_impulses": "--max-impulses",
-    "tick_us": "--tick-us",
-    # emulator
-    "jitter_us": "--jitter-us", "scan_ms": "--scan-ms", "plant": "--plant",
-    "min_interval_ms": "--min-interval-ms", "s7_timing": "--s7-timing", "firmware": "--firmware",
-    "cpu": "--cpu", "cpu_cortex_m3": "--cpu cortex-m3", "eeprom": "--eeprom",
-    "hoist_fault": "--hoist-fault", "hoisting_length_m": "--length", "speed_m_s": "--speed",
-    # firmware
-    "target": "--target", "out": "--out", "modbus_uart": "--modbus-uart", "isr_name": "--isr-name",
-    "timer_name": "--timer-name", "pins": "--pin", "timer_width": "--timer-width",
-    "timer_clock_hz": "--timer-clock-hz", "dead_time_ms": "--dead-time-ms",
-    "modbus_address": "--modbus-address", "modbus_baud": "--modbus-baud",
-    "hoist_encoder": "--hoist-encoder", "hoist_read": "--hoist-read", "hoist_max_age_ms": "--hoist-max-age-ms",
-    ("hmi", "modbus_address"): "--address", ("hmi", "modbus_baud"): "--baud",
-}
-
-
-def option_of(param: str, command: str | None = None) -> str | None:
-    """The option of ``command`` that sets the library parameter ``param`` (None: not an option)."""
-    return PARAM_OPTIONS.get((command, param), PARAM_OPTIONS.get(param))
-
+from shapegen.settings.climap import PARAM_OPTIONS, option_of, options_named  # noqa: F401 (the table)
 
 def describe(exc, command: str | None = None, config_where: dict[str, str] | None = None) -> str:
     """The message of a :class:`~shapegen.errors.UserError` in the user's words: each parameter it
     names replaced by its option, or by the configuration line that set that option."""
-    msg = str(exc)
-    params = exc.param if isinstance(exc.param, tuple) else (exc.param,) if exc.param else ()
-    for p in params:
-        option = option_of(p, command)
-        if option is None:
-            continue
-        name = (config_where or {}).get(option, option)
-        msg = re.sub(rf"(?<![\w.-]){re.escape(p)}(?![\w-])", lambda _m: name, msg, count=1)
-    return msg
+    return options_named(exc, command, lambda option: (config_where or {}).get(option, option))
 
 
 def from_config(args, option: str) -> bool:

@@ -49,8 +49,8 @@ def fit_keys(names) -> list[str]:
     for name in names:
         key = name.split(".", 1)[1] if name.startswith("payload.") else name
         if key not in known:
-            raise UserError(f"--fit: {name!r} is not a parameter that can be fitted "
-                            f"(known: {', '.join(known)})")
+            raise UserError(f"fit: {name!r} is not a parameter that can be fitted "
+                            f"(known: {', '.join(known)})", param="fit")
         if key not in out:
             out.append(key)
     return out
@@ -172,8 +172,8 @@ def calibrate(cfg: Config, logs: list[LogModes], keys=DEFAULT_FIT) -> Calibratio
     try:
         cov = np.linalg.inv(sol.jac.T @ sol.jac)
     except np.linalg.LinAlgError:
-        raise UserError(f"--fit: {', '.join(keys)} cannot be told apart by these logs "
-                        f"(the fit is degenerate; fit fewer keys or add hoisting lengths)") from None
+        raise UserError(f"fit: {', '.join(keys)} cannot be told apart by these logs "
+                        f"(the fit is degenerate; fit fewer keys or add hoisting lengths)", param="fit") from None
     birge = chi2 / dof if dof > 0 else 1.0
     q = CI_Z
     if birge > 1.0:

@@ -40,7 +40,7 @@ R_ROUNDING_TOLERANCE_M = 1e-3
 def _positive_finite(name: str, value: float) -> float:
     v = as_number(name, value)
     if not math.isfinite(v) or v <= 0.0:
-        raise UserError(f"{name}: must be a positive finite number, got {value!r}")
+        raise UserError(f"{name}: must be a positive finite number, got {value!r}", param=name)
     return v
 
 
@@ -68,26 +68,18 @@ class CraneParameters:
     spreader_rope_spacing_m: float = DEFAULT_ROPE_SPACING_M
     trolley_rope_spacing_m: float = DEFAULT_ROPE_SPACING_M
 
-    # The CLI option that sets each field, so that errors name what the user typed.
-    OPTION_NAMES = {
-        "hoisting_length_m": "--length",
-        "offset_m": "--offset",
-        "container_mass_kg": "--container-mass",
-        "spreader_mass_kg": "--spreader-mass",
-        "container_height_m": "--height",
-        "container_width_m": "--width",
-        "g": "--g",
-        "spreader_rope_spacing_m": "--spreader-rope-spacing",
-        "trolley_rope_spacing_m": "--trolley-rope-spacing",
-    }
+    # The fields that must be positive; errors name the field (the CLI names its option).
+    POSITIVE_FIELDS = ("hoisting_length_m", "offset_m", "container_mass_kg", "spreader_mass_kg",
+                       "container_height_m", "container_width_m", "g", "spreader_rope_spacing_m",
+                       "trolley_rope_spacing_m")
 
     def __post_init__(self) -> None:
-        for field, option in self.OPTION_NAMES.items():
-            object.__setattr__(self, field, _positive_finite(option, getattr(self, field)))
+        for field in self.POSITIVE_FIELDS:
+            object.__setattr__(self, field, _positive_finite(field, getattr(self, field)))
         if self.offset_m < 0.5 * self.container_height_m - R_ROUNDING_TOLERANCE_M:
             raise UserError(
-                f"--offset: R = {self.offset_m:g} m is below half the container height "
-                f"({0.5 * self.container_height_m:g} m); the container's top would be above the spreader joint")
+                f"offset_m: R = {self.offset_m:g} m is below half the container height "
+                f"({0.5 * self.container_height_m:g} m); the container's top would be above the spreader joint", param="offset_m")
 
     # Derived quantities named as in the paper.
     @property

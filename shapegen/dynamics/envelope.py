@@ -43,9 +43,9 @@ def configurations(base: CraneParameters, lengths_m: Sequence[float],
     lengths = list(lengths_m)
     offsets = list(offsets_m)
     if not lengths:
-        raise UserError("--length: empty grid")
+        raise UserError("hoisting_length_m: empty grid", param="hoisting_length_m")
     if not offsets:
-        raise UserError("--offset: empty grid")
+        raise UserError("offset_m: empty grid", param="offset_m")
     return [base.with_geometry(ell, r) for ell in lengths for r in offsets]
 
 
@@ -64,7 +64,7 @@ def run_parallel(func: Callable, tasks: Sequence[tuple], workers: int | None = N
     """
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
-        raise UserError(f"--workers: must be ≥ 1, got {workers}")
+        raise UserError(f"workers: must be ≥ 1, got {workers}", param="workers")
     n = len(tasks)
     results: list = [None] * n
     sizes = [1] * n if sizes is None else list(sizes)
@@ -242,7 +242,7 @@ def frequency_sweep(base: CraneParameters, lengths_m, offsets_m, method: str = "
                     workers: int | None = None, progress: bool = True,
                     executor=None) -> FrequencySweep:
     if method not in METHODS:
-        raise UserError(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
+        raise UserError(f"method: must be one of {', '.join(METHODS)}, got {method!r}", param="method")
     if method == "linear":
         return linear_sweep(base, lengths_m, offsets_m)
     if method in ("masoud", "masoud-articulated"):
@@ -403,7 +403,7 @@ def rows_csv(rows: list[dict], columns: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def write_rows_csv(path, rows: list[dict], columns: Sequence[str], option: str = "--csv") -> None:
+def write_rows_csv(path, rows: list[dict], columns: Sequence[str], option: str = "csv") -> None:
     write_text_atomic(path, rows_csv(rows, columns), option)
 
 

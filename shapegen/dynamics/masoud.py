@@ -30,7 +30,7 @@ import numpy as np
 
 from shapegen.dynamics.constrained import PlanarSystem, RopeLength, TrolleyMotion, integrate
 from shapegen.dynamics.crane import CraneParameters
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 
 MODELS = ("multibody", "masoud", "masoud-articulated")
 ROPE_MODELS = ("masoud", "masoud-articulated")
@@ -43,9 +43,9 @@ MANEUVER_STEP_S = 0.05
 RESIDUAL_RATE_HZ = 400.0
 
 
-def check_model(model: str, option: str = "--model") -> str:
+def check_model(model: str, option: str = "model") -> str:
     if model not in MODELS:
-        raise UserError(f"{option}: must be one of {', '.join(MODELS)}, got {model!r}")
+        raise UserError(f"{option}: must be one of {', '.join(MODELS)}, got {model!r}", param=option)
     return model
 
 
@@ -54,8 +54,9 @@ def check_geometry(p: CraneParameters, lengths_m) -> None:
     splay = abs(p.rope_splay_m)
     lo = float(np.min(lengths_m))
     if lo <= splay * 1.0001:
-        raise UserError(f"--length: a rope of {lo:g} m cannot span the splay |d − w|/2 = {splay:g} m "
-                        f"(--trolley-rope-spacing / --spreader-rope-spacing)")
+        raise UserError(f"hoisting_length_m: a rope of {lo:g} m cannot span the splay |d − w|/2 = {splay:g} m "
+                        f"(trolley_rope_spacing_m / spreader_rope_spacing_m)",
+                        param=("hoisting_length_m", "trolley_rope_spacing_m", "spreader_rope_spacing_m"))
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ class RopeModel:
 def build(model: str, cranes) -> RopeModel:
     """The core system of ``model`` for a batch of cranes (any mix of geometries and masses)."""
     if model not in ROPE_MODELS:
-        raise UserError(f"--model: {model!r} is not a rope model ({', '.join(ROPE_MODELS)})")
+        raise UserError(f"model: {model!r} is not a rope model ({', '.join(ROPE_MODELS)})", param="model")
     cranes = tuple(cranes)
     m = np.array([c.container_mass_kg for c in cranes])
     ms = np.array([c.spreader_mass_kg for c in cranes])
@@ -367,28 +368,28 @@ def parse_hoist_profile(text: str, where: str) -> RopeLength:
     header = rows[0].keys() if rows else next(csv.reader(io.StringIO(text)), [])
     missing = [c for c in ("time_s", "hoisting_length_m") if c not in header]
     if missing:
-        raise UserError(f"{where}: needs the columns time_s,hoisting_length_m (missing {', '.join(missing)})")
+        raise UserError(f"{where}: needs the columns time_s,hoisting_length_m (missing {', '.join(missing)})", param=lead(where))
     if not rows:
-        raise UserError(f"{where}: no rows")
+        raise UserError(f"{where}: no rows", param=lead(where))
     t, L = [], []
     for i, r in enumerate(rows, start=2):
         try:
             t.append(float(r["time_s"]))
             L.append(float(r["hoisting_length_m"]))
         except (TypeError, ValueError):
-            raise UserError(f"{where}: line {i}: time_s and hoisting_length_m must be numbers") from None
+            raise UserError(f"{where}: line {i}: time_s and hoisting_length_m must be numbers", param=lead(where)) from None
         if not (math.isfinite(t[-1]) and math.isfinite(L[-1])):
-            raise UserError(f"{where}: line {i}: values must be finite")
+            raise UserError(f"{where}: line {i}: values must be finite", param=lead(where))
         if t[-1] < 0:
-            raise UserError(f"{where}: line {i}: time_s {t[-1]:g} is before the press (t < 0)")
+            raise UserError(f"{where}: line {i}: time_s {t[-1]:g} is before the press (t < 0)", param=lead(where))
         if L[-1] <= 0:
-            raise UserError(f"{where}: line {i}: hoisting_length_m must be positive, got {L[-1]:g}")
+            raise UserError(f"{where}: line {i}: hoisting_length_m must be positive, got {L[-1]:g}", param=lead(where))
         if len(t) > 1 and t[-1] <= t[-2]:
-            raise UserError(f"{where}: line {i}: time_s must increase strictly ({t[-1]:g} after {t[-2]:g})")
+            raise UserError(f"{where}: line {i}: time_s must increase strictly ({t[-1]:g} after {t[-2]:g})", param=lead(where))
     return RopeLength(np.array(t), np.array(L))
 
 
-def load_hoist_profile(path, option: str = "--hoist-profile", press_s: float | None = None) -> RopeLength:
+def load_hoist_profile(path, option: str = "hoist_profile", press_s: float | None = None) -> RopeLength:
     """A hoist profile: rope length over time from the joystick press.
 
     Parameters
@@ -413,9 +414,9 @@ def load_hoist_profile(path, option: str = "--hoist-profile", press_s: float | N
         try:
             a, b = float(m.group(1)), float(m.group(2))
         except ValueError:
-            raise UserError(f"{option}: {path!r} is neither a CSV file nor FROM:TO metres") from None
+            raise UserError(f"{option}: {path!r} is neither a CSV file nor FROM:TO metres", param=option) from None
         if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
-            raise UserError(f"{option}: FROM:TO must be positive lengths in metres, got {path!r}")
+            raise UserError(f"{option}: FROM:TO must be positive lengths in metres, got {path!r}", param=option)
         if a == b:
             return RopeLength.constant(a)
         return RopeLength(np.array([0.0, float(press_s)]), np.array([a, b]))

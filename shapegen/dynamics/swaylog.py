@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import read_user_text
 
 #: Time column: ``time_<unit>`` or ``t_<unit>``; its factor to seconds.
@@ -82,9 +82,9 @@ def _time_column(columns: list[str], where: str) -> tuple[int, float]:
     bare = [c for c in columns if c.lower() in TIME_NAMES]
     if bare:
         raise UserError(f"{where}: column {bare[0]}: the time column needs its unit in the name "
-                        f"(time_s, time_ms or time_us)")
+                        f"(time_s, time_ms or time_us)", param=lead(where))
     raise UserError(f"{where}: no time column (a column named time_s, time_ms or time_us; "
-                    f"columns: {', '.join(columns) or 'none'})")
+                    f"columns: {', '.join(columns) or 'none'})", param=lead(where))
 
 
 def _number(text: str, where: str, lineno: int, column: str) -> float:
@@ -94,7 +94,7 @@ def _number(text: str, where: str, lineno: int, column: str) -> float:
     try:
         return float(s)
     except ValueError:
-        raise UserError(f"{where}:{lineno}: column {column}: {s!r} is not a number") from None
+        raise UserError(f"{where}:{lineno}: column {column}: {s!r} is not a number", param=lead(where)) from None
 
 
 def _saturated(y: np.ndarray) -> np.ndarray:
@@ -128,10 +128,10 @@ def parse_log(text: str, file: str, signal: str | None = None,
     ti, t_factor = _time_column(columns, file)
     if signal is not None:
         if signal not in columns:
-            raise UserError(f"--signal: {file} has no column {signal!r} (columns: {', '.join(columns)})")
+            raise UserError(f"signal: {file} has no column {signal!r} (columns: {', '.join(columns)})", param="signal")
         si = columns.index(signal)
         if si == ti:
-            raise UserError(f"--signal: {signal} is the time column of {file}")
+            raise UserError(f"signal: {signal} is the time column of {file}", param="signal")
     else:
         rest = [i for i, c in enumerate(columns) if i != ti and c != LENGTH_COLUMN and c]
         if not rest:

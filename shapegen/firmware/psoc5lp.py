@@ -137,7 +137,8 @@ def timer_period(tick_us: int, opts: PsocOptions) -> int:
     if counts - 1 > 2 ** opts.timer_width - 1:
         raise UserError(f"tick_us: {tick_us} us needs {counts} counts at {opts.timer_clock_hz} Hz, "
                         f"beyond the {opts.timer_width}-bit timer's {2 ** opts.timer_width}; use a "
-                        f"wider timer (--timer-width) or a slower clock (--timer-clock-hz)", param="tick_us")
+                        f"wider timer (timer_width) or a slower clock (timer_clock_hz)",
+                        param=("tick_us", "timer_width", "timer_clock_hz"))
     return counts - 1
 
 

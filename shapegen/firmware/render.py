@@ -210,7 +210,7 @@ def load_manifest(directory: Path | str, option: str = "DIR", target: str | None
         raise UserError(f"{option}: {path} is not a {MANIFEST_FORMAT} manifest", param=option)
     if target is not None and doc.get("target") != target:
         raise UserError(f"{option}: {d} was rendered for {doc.get('target')!r}, not {target} "
-                        f"(use --target {doc.get('target')})", param=option)
+                        f"(use target {doc.get('target')})", param=(option, "target"))
     if check_numbers:
         check_manifest_numbers(doc, f"{option} {path}")
     return doc

@@ -145,7 +145,7 @@ def design_basis(meta: dict) -> dict:
 
 def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
                 capacity: int | None = None, where: str = "SHAPER",
-                option: str = "--tick-us", source: str | None = None) -> ToggleTable:
+                param: str = "tick_us", source: str | None = None) -> ToggleTable:
     """Quantise a unity-magnitude shaper to the tick grid and describe the result.
 
     Parameters
@@ -160,8 +160,8 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
         Largest number of toggles the target stores; a longer table is a UserError.
     where : str
         Names the shaper in errors, e.g. ``"SHAPER band.json"``.
-    option : str
-        Names the tick in errors.
+    param : str
+        Names the tick in errors (the parameter, or a label).
     source : str, optional
         The file the shaper was read from: ``provenance["source"]``. Without it, the
         document's own ``source`` field (if any).
@@ -180,14 +180,14 @@ def build_table(times_s, amplitudes, meta: dict | None, tick_us: int, *,
         raise UserError(f"{where}: {t.size} toggles exceed the target's table capacity of "
                         f"{capacity}", param=lead(where))
     tick_s = tick_us * 1e-6
-    ticks = quantise_to_ticks(t, tick_s, option)
+    ticks = quantise_to_ticks(t, tick_s, param)
     hold = min_safe_hold_ticks(ticks)
     if ticks[-1] + hold > MAX_SPAN_TICKS:
-        raise UserError(f"{option}: at {tick_us} us the table spans {int(ticks[-1])} ticks "
+        raise UserError(f"{param}: at {tick_us} us the table spans {int(ticks[-1])} ticks "
                         f"(plus a {hold}-tick safe hold), beyond the 2^31-tick range of wrap-safe "
-                        f"tick arithmetic; use a coarser tick", param=option)
+                        f"tick arithmetic; use a coarser tick", param=param)
     refusal = table_refusal(ticks, capacity)
-    if refusal is not None:    # the checks above name the option; this is the whole rule
+    if refusal is not None:    # the checks above name the tick; this is the whole rule
         raise UserError(f"{where}: {refusal}", param=lead(where))
     basis = design_basis(meta)
     design = meta.get("design") if isinstance(meta.get("design"), dict) else {}

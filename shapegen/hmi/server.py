@@ -25,13 +25,13 @@ from shapegen.errors import UserError
 def parse_listen(text: str) -> tuple[str, int]:
     host, sep, port = str(text).rpartition(":")
     if not sep or not host:
-        raise UserError(f"--listen: expected HOST:PORT such as 127.0.0.1:8080, got {text!r}")
+        raise UserError(f"listen: expected HOST:PORT such as 127.0.0.1:8080, got {text!r}", param="listen")
     try:
         p = int(port)
     except ValueError:
-        raise UserError(f"--listen: port {port!r} is not a whole number") from None
+        raise UserError(f"listen: port {port!r} is not a whole number", param="listen") from None
     if not 0 <= p <= 65535:
-        raise UserError(f"--listen: port {p} is outside 0..65535")
+        raise UserError(f"listen: port {p} is outside 0..65535", param="listen")
     return host.strip("[]"), p
 
 
@@ -122,7 +122,7 @@ async def serve_page(source, host: str, port: int, rate_hz: float = 20.0, ready=
         server_cm = serve(handler, host, port, process_request=process_request)
         server = await server_cm.__aenter__()
     except OSError as exc:
-        raise UserError(f"--listen: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
+        raise UserError(f"listen: cannot listen on {host}:{port} ({exc.strerror or exc})", param="listen") from None
     try:
         bound = server.sockets[0].getsockname()
         url = f"http://{host if ':' not in host else '[' + host + ']'}:{bound[1]}/"

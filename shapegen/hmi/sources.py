@@ -65,17 +65,17 @@ class ModbusSource:
         try:
             from pymodbus.client import ModbusSerialClient
         except ImportError:
-            raise UserError("--protocol modbus: needs pymodbus (pip install 'shapegen[hmi]')") from None
+            raise UserError("protocol modbus: needs pymodbus (pip install 'shapegen[hmi]')", param="protocol") from None
         # pymodbus logs every failed read; the page shows them, stderr stays one line or none
         logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
         try:
             serial.serial_for_url(port, baudrate=int(baud)).close()
         except (serial.SerialException, ValueError, OSError) as exc:
-            raise UserError(f"--port: cannot open {port} ({exc.__class__.__name__})") from None
+            raise UserError(f"port: cannot open {port} ({exc.__class__.__name__})", param="port") from None
         self.address = int(slave_address)
         self.client = ModbusSerialClient(port=port, baudrate=int(baud), timeout=timeout_s, retries=0)
         if not self.client.connect():
-            raise UserError(f"--port: cannot open {port}")
+            raise UserError(f"port: cannot open {port}", param="port")
         self.edges = _EdgeTracker()
 
     def read(self) -> dict:
@@ -141,4 +141,4 @@ def open_source(protocol: str, port: str, slave_address: int, baud: int):
         return ModbusSource(port, slave_address, baud)
     if protocol == "bench":
         return BenchSource(port, baud)
-    raise UserError(f"--protocol: {protocol!r} is not modbus or bench")
+    raise UserError(f"protocol: {protocol!r} is not modbus or bench", param="protocol")

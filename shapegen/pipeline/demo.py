@@ -42,6 +42,7 @@ from shapegen.pipeline.steps import (commands, emulation, firmware, machine, man
                                      write_report)
 from shapegen.pipeline.summary import summary_lines
 from shapegen.report.html import Report
+from shapegen.settings.climap import CLI_MAP, options_named
 from shapegen.settings.config import Config
 
 __all__ = ["RESULTS_FORMAT", "STEPS", "run_demo", "prepare_out_dir", "summary_lines"]
@@ -64,7 +65,6 @@ def _config_hint(cfg: Config, message: str) -> str:
     """Point a step's option-named error at the configuration keys that set those options."""
     if cfg.path is None:
         return ""
-    from shapegen.settings.config import CLI_MAP
     wheres = []
     for m in CLI_MAP:
         if re.search(re.escape(m.option) + r"(?![\w-])", message):
@@ -89,7 +89,8 @@ def _run_step(run: Run, i: int, key: str, title: str, step) -> None:
         status, data = "unavailable", {"reason": str(exc)}
     except UserError as exc:
         # Bad input is the user's to fix, not a step to skip: the whole run stops with one line.
-        raise UserError(f"step {i} ({key}): {exc}{_config_hint(run.cfg, str(exc))}") from None
+        text = options_named(exc)      # the library names parameters; the user typed options
+        raise UserError(f"step {i} ({key}): {text}{_config_hint(run.cfg, text)}") from None
     except Exception as exc:  # a bug in a step: report it, keep the other steps
         log = f"logs/step{i}_{key}.txt"
         write_text_atomic(run.path(*log.split("/")), traceback.format_exc())
@@ -145,7 +146,7 @@ def run_demo(cfg: Config, out: str | os.PathLike, quick: bool = False,
     if progress is None:
         from shapegen.progress import note as progress
     t0 = time.perf_counter()
-    with atomic_directory(out, option="--out", marker="results.json", listing_key="output_files") as tmp:
+    with atomic_directory(out, option="out", marker="results.json", listing_key="output_files") as tmp:
         results = run_steps(cfg, Path(tmp), quick, progress, out_name=out.name)
         # The complete list of what this run wrote: the next run replaces only these.
         results["output_files"] = sorted(set(output_files(Path(tmp))) | {"results.json"})

@@ -34,7 +34,7 @@ def _save(fig, path, option: str) -> None:
     write_bytes_atomic(path, buf.getvalue(), option)
 
 
-def plot_validity_map(vmap, path, option: str = "--plot") -> None:
+def plot_validity_map(vmap, path, option: str = "plot") -> None:
     """Figure 4: the small-angle validity region over (ρ, μ)."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -59,7 +59,7 @@ def plot_validity_map(vmap, path, option: str = "--plot") -> None:
 
 def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
                         f1_ref_hz=None, f2_ref_hz=None, title: str = "",
-                        option: str = "--plot") -> None:
+                        option: str = "plot") -> None:
     """Figure 7: f₁ and f₂ maps over a 2-D grid; with reference values, their relative errors.
 
     Arrays are [len(x), len(y)] (x-major, as the sweep rows).
@@ -87,7 +87,7 @@ def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
     _save(fig, path, option)
 
 
-def plot_residual_maps(rows, path, option: str = "--plot") -> None:
+def plot_residual_maps(rows, path, option: str = "plot") -> None:
     """Figure 11: (a) reduction [%] over (ℓ, R); (b) peak-to-peak residual vs ℓ, log scale,
     solid unshaped, dashed shaped, one colour per R."""
     plt = _pyplot()
@@ -124,7 +124,7 @@ def plot_residual_maps(rows, path, option: str = "--plot") -> None:
     _save(fig, path, option)
 
 
-def plot_identification(entries, path, option: str = "--plot") -> None:
+def plot_identification(entries, path, option: str = "plot") -> None:
     """One row per log: the record and the fitted modes (left), the Hann spectrum with each
     identified frequency and its interval (right). ``entries``: [(SwayLog, Identification)]."""
     from shapegen.dynamics.identify import hann_spectrum

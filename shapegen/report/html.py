@@ -170,4 +170,4 @@ class Report:
                 f"the numbers are those of results.json next to this file.</footer>{script}</body></html>\n")
 
     def write(self, path: str | Path) -> Path:
-        return write_text_atomic(path, self.render(), option="--out")
+        return write_text_atomic(path, self.render(), option="out")

@@ -12,7 +12,7 @@ from shapegen.shaping.sensitivity import residual_vibration
 
 
 def plot_design(path, curves, bands_hz=(), vtol=None, damping: float = 0.0, command=None,
-                f_max_hz: float | None = None, title: str = "", option: str = "--plot") -> None:
+                f_max_hz: float | None = None, title: str = "", option: str = "plot") -> None:
     """Write a two-panel PNG.
 
     curves: [(label, times_s, amplitudes), ...]; the first is the design, drawn bold.

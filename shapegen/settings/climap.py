@@ -1,4 +1,5 @@
-"""Configuration key → subcommand option: which option each key gives its default (data).
+"""Configuration key → subcommand option: which option each key gives its default (data), and
+library parameter → option (:data:`PARAM_OPTIONS`): the CLI's words for what the library names.
 
 The argparse side of it, :func:`shapegen.cli.config_options.apply_config`, is the hook the CLI
 calls when ``--config`` is given; the demo reads the same rows to list what it applies.
@@ -6,6 +7,7 @@ calls when ``--config`` is given; the demo reads the same rows to list what it a
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
@@ -118,3 +120,62 @@ CLI_MAP: tuple[CliMap, ...] = (
     CliMap("--io", tuple(f"io_s7200.{sig}" for sig in IO_SIGNALS),
            lambda c: [f"{S7_IO_ROLES[sig]}={c['io_s7200.' + sig]}" for sig in IO_SIGNALS]),
 )
+
+
+#: Library parameter -> the option that sets it; ``(command, parameter)`` where a subcommand
+#: names it differently. A parameter not listed is shown as it is (a file label, a key).
+PARAM_OPTIONS: dict[Any, str] = {
+    # shaping
+    "frequency_hz": "--freq", "damping": "--damping", "vtol": "--vtol", "shaper_kind": "--shaper",
+    "bands_hz": "--band", "min_interval_s": "--min-interval", "max_impulses": "--max-impulses",
+    "tick_us": "--tick-us",
+    # emulator
+    "jitter_us": "--jitter-us", "scan_ms": "--scan-ms", "plant": "--plant",
+    "min_interval_ms": "--min-interval-ms", "s7_timing": "--s7-timing", "firmware": "--firmware",
+    "cpu": "--cpu", "cpu_cortex_m3": "--cpu cortex-m3", "eeprom": "--eeprom",
+    "hoist_fault": "--hoist-fault", "hoisting_length_m": "--length", "speed_m_s": "--speed",
+    # firmware
+    "target": "--target", "out": "--out", "modbus_uart": "--modbus-uart", "isr_name": "--isr-name",
+    "timer_name": "--timer-name", "pins": "--pin", "timer_width": "--timer-width",
+    "timer_clock_hz": "--timer-clock-hz", "dead_time_ms": "--dead-time-ms",
+    "modbus_address": "--modbus-address", "modbus_baud": "--modbus-baud",
+    "hoist_encoder": "--hoist-encoder", "hoist_read": "--hoist-read", "hoist_max_age_ms": "--hoist-max-age-ms",
+    ("hmi", "modbus_address"): "--address", ("hmi", "modbus_baud"): "--baud",
+    # files and the rest of the commands
+    "config": "--config", "rig": "--rig", "params": "--params", "vcd": "--vcd", "trace": "--trace",
+    "plot": "--plot", "port": "--port", "serve": "--serve", "baud": "--baud", "cpu_clock_hz": "--cpu-clock-hz",
+    "monte_carlo_runs": "--runs", "hold_s": "--hold", "fit": "--fit", "offset_m": "--offset",
+    "workers": "--workers", "method": "--method", "csv": "--csv", "model": "--model",
+    "trolley_rope_spacing_m": "--trolley-rope-spacing", "hoist_profile": "--hoist-profile",
+    "signal": "--signal", "listen": "--listen", "protocol": "--protocol",
+    # the crane (shapegen.dynamics.crane.CraneParameters)
+    "container_mass_kg": "--container-mass", "spreader_mass_kg": "--spreader-mass",
+    "container_height_m": "--height", "container_width_m": "--width", "g": "--g",
+    "spreader_rope_spacing_m": "--spreader-rope-spacing",
+}
+
+
+def option_of(param: str, command: str | None = None) -> str | None:
+    """The option of ``command`` that sets the library parameter ``param`` (None: not an option)."""
+    return PARAM_OPTIONS.get((command, param), PARAM_OPTIONS.get(param))
+
+
+def options_named(exc, command: str | None = None, rename=None) -> str:
+    """The message of a :class:`~shapegen.errors.UserError` with each parameter it names replaced
+    by its option (``rename(option)`` may name it otherwise, e.g. by a configuration line).
+
+    An error about several parameters starts ``a/b: ...``; the others name them in the text."""
+    msg = str(exc)
+    params = exc.param if isinstance(exc.param, tuple) else (exc.param,) if exc.param else ()
+
+    def name(p: str) -> str:
+        option = option_of(p, command)
+        return p if option is None else rename(option) if rename else option
+    joint = "/".join(params)
+    if len(params) > 1 and msg.startswith(joint + ":"):
+        return "/".join(name(p) for p in params) + msg[len(joint):]
+    for p in params:
+        if option_of(p, command) is not None:
+            # a whole word, not part of a path or of another name
+            msg = re.sub(rf"(?<![\w./-]){re.escape(p)}(?![\w/-])", lambda _m, p=p: name(p), msg, count=1)
+    return msg

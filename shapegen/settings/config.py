@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from shapegen.dynamics.crane import R_ROUNDING_TOLERANCE_M  # the same geometry tolerance as CraneParameters
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import MAX_NESTING, nesting_depth, parse_toml, read_user_text
 from shapegen.settings.ranges import CHOICES, RANGES, WORK_BUDGETS, check_range  # noqa: F401 (re-exported)
 from shapegen.settings.schema import (  # noqa: F401 (re-exported)
@@ -172,21 +172,21 @@ def _check_number(key: Key, v: Any, where: str, integer: bool = False) -> float 
         unit_hint = f" (the unit, {m.group(1).replace('_', '/')}, is in the key's name)"
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         want = "an integer" if integer else "a number"
-        raise UserError(f"{where}: expected {want}{unit_hint}, got {_fmt_value(v)}")
+        raise UserError(f"{where}: expected {want}{unit_hint}, got {_fmt_value(v)}", param=lead(where))
     if integer and not isinstance(v, int):
         if isinstance(v, float) and v.is_integer():
             v = int(v)
         else:
-            raise UserError(f"{where}: expected an integer, got {v!r}")
+            raise UserError(f"{where}: expected an integer, got {v!r}", param=lead(where))
     if not math.isfinite(v):
-        raise UserError(f"{where}: must be finite, got {v!r}")
+        raise UserError(f"{where}: must be finite, got {v!r}", param=lead(where))
     if key.minimum is not None:
         if key.strict and not v > key.minimum:
-            raise UserError(f"{where}: must be > {key.minimum:g}, got {v!r}")
+            raise UserError(f"{where}: must be > {key.minimum:g}, got {v!r}", param=lead(where))
         if not key.strict and not v >= key.minimum:
-            raise UserError(f"{where}: must be ≥ {key.minimum:g}, got {v!r}")
+            raise UserError(f"{where}: must be ≥ {key.minimum:g}, got {v!r}", param=lead(where))
     if key.maximum is not None and not v < key.maximum:
-        raise UserError(f"{where}: must be < {key.maximum:g}, got {v!r}")
+        raise UserError(f"{where}: must be < {key.maximum:g}, got {v!r}", param=lead(where))
     if key.name in RANGES:
         check_range(key.name, v, where)
     return int(v) if integer else float(v)
@@ -204,35 +204,35 @@ def _coerce(key: Key, v: Any, where: str) -> Any:
         return _check_number(key, v, where, integer=True)
     if key.kind in ("str", "address", "ident"):
         if not isinstance(v, str):
-            raise UserError(f"{where}: expected a string, got {_fmt_value(v)}")
+            raise UserError(f"{where}: expected a string, got {_fmt_value(v)}", param=lead(where))
         if key.choices and v not in key.choices:
-            raise UserError(f"{where}: must be one of {', '.join(key.choices)}; got {v!r}")
+            raise UserError(f"{where}: must be one of {', '.join(key.choices)}; got {v!r}", param=lead(where))
         if key.kind == "address" and not _ADDRESS_RE.match(v):
-            raise UserError(f"{where}: {v!r} is not an S7-200 bit address (e.g. I0.0, Q0.1, M1.7)")
+            raise UserError(f"{where}: {v!r} is not an S7-200 bit address (e.g. I0.0, Q0.1, M1.7)", param=lead(where))
         if key.kind == "ident" and not _IDENT_RE.match(v):
-            raise UserError(f"{where}: {v!r} is not a C identifier (a PSoC Creator instance name)")
+            raise UserError(f"{where}: {v!r} is not a C identifier (a PSoC Creator instance name)", param=lead(where))
         return v
     if key.kind == "range":
         if not isinstance(v, list) or len(v) != 2:
-            raise UserError(f"{where}: expected [min, max], got {_fmt_value(v)}")
+            raise UserError(f"{where}: expected [min, max], got {_fmt_value(v)}", param=lead(where))
         lo, hi = (_check_number(key, x, where) for x in v)
         if not lo <= hi:
-            raise UserError(f"{where}: min {lo:g} is above max {hi:g}")
+            raise UserError(f"{where}: min {lo:g} is above max {hi:g}", param=lead(where))
         return [lo, hi]
     if key.kind == "floats":
         if not isinstance(v, list) or not v:
-            raise UserError(f"{where}: expected a non-empty list of numbers, got {_fmt_value(v)}")
+            raise UserError(f"{where}: expected a non-empty list of numbers, got {_fmt_value(v)}", param=lead(where))
         return [_check_number(key, x, where) for x in v]
     if key.kind == "bands":
         if not isinstance(v, list):
-            raise UserError(f"{where}: expected a list of [lo, hi] bands, got {_fmt_value(v)}")
+            raise UserError(f"{where}: expected a list of [lo, hi] bands, got {_fmt_value(v)}", param=lead(where))
         out = []
         for b in v:
             if not isinstance(b, list) or len(b) != 2:
-                raise UserError(f"{where}: each band must be [lo, hi], got {_fmt_value(b)}")
+                raise UserError(f"{where}: each band must be [lo, hi], got {_fmt_value(b)}", param=lead(where))
             lo, hi = (_check_number(key, x, where) for x in b)
             if not lo < hi:
-                raise UserError(f"{where}: band [{lo:g}, {hi:g}] is empty or inverted")
+                raise UserError(f"{where}: band [{lo:g}, {hi:g}] is empty or inverted", param=lead(where))
             out.append([lo, hi])
         return out
     raise AssertionError(key.kind)  # pragma: no cover - schema bug
@@ -254,11 +254,11 @@ def parse_config(text: str, path: str | Path) -> Config:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"--config {path}: not valid TOML: {exc}") from None
+        raise UserError(f"config {path}: not valid TOML: {exc}", param="config") from None
     except (RecursionError, ValueError):
-        data = parse_toml(text, f"--config {path}")  # says what is wrong in one line
+        data = parse_toml(text, f"config {path}")  # says what is wrong in one line
     if nesting_depth(data) > MAX_NESTING:
-        raise UserError(f"--config {path}: nested deeper than {MAX_NESTING} levels")
+        raise UserError(f"config {path}: nested deeper than {MAX_NESTING} levels", param="config")
     lines = key_lines(text)
 
     def at(*keypath: str) -> str:
@@ -314,14 +314,14 @@ def _check_consistency(cfg: Config) -> None:
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a configuration file (UserError naming the file on any problem)."""
-    text = read_user_text(path, "--config", encoding="utf-8-sig", kind="config")  # a BOM (Windows editors) is not TOML
+    text = read_user_text(path, "config", encoding="utf-8-sig", kind="config")  # a BOM (Windows editors) is not TOML
     return parse_config(text, Path(path))
 
 
 def template_text(rig: str = "crane") -> str:
     """The commented template ``shapegen init --rig RIG`` writes (package data)."""
     if rig not in TEMPLATES:
-        raise UserError(f"--rig: must be one of {', '.join(TEMPLATES)}; got {rig!r}")
+        raise UserError(f"rig: must be one of {', '.join(TEMPLATES)}; got {rig!r}", param="rig")
     return resources.files("shapegen").joinpath("data", TEMPLATES[rig]).read_text(encoding="utf-8")
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 
 
 # --------------------------------------------------------------------------------------------
@@ -138,11 +138,11 @@ def check_range(parameter: str, value: float, where: str) -> float:
     v = float(value)
     shown = value if isinstance(value, str) else f"{v:g}"
     if not math.isfinite(v):
-        raise UserError(f"{where}: must be a finite number, got {shown}")
+        raise UserError(f"{where}: must be a finite number, got {shown}", param=lead(where))
     if parameter in CHOICES and v not in CHOICES[parameter]:
-        raise UserError(f"{where}: must be one of {', '.join(map(str, CHOICES[parameter]))}, got {shown}")
+        raise UserError(f"{where}: must be one of {', '.join(map(str, CHOICES[parameter]))}, got {shown}", param=lead(where))
     lo, hi, unit, what = RANGES[parameter]
     if not lo <= v <= hi:
         raise UserError(f"{where}: {shown} is outside {lo:g} to {hi:g}{' ' + unit if unit else ''} "
-                        f"({what})")
+                        f"({what})", param=lead(where))
     return v

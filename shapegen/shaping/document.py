@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from shapegen._version import __version__
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import parse_json, read_user_text, write_json_atomic
 from shapegen.settings.config import check_range
 
@@ -71,13 +71,13 @@ def shaper_document(times_s, amplitudes, **extra: Any) -> dict:
 
 def _validate(times: np.ndarray, amps: np.ndarray, where: str) -> None:
     if times.size == 0:
-        raise UserError(f"{where}: no impulses")
+        raise UserError(f"{where}: no impulses", param=lead(where))
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(amps))):
-        raise UserError(f"{where}: times and amplitudes must be finite numbers")
+        raise UserError(f"{where}: times and amplitudes must be finite numbers", param=lead(where))
     if np.any(np.diff(times) < 0):
-        raise UserError(f"{where}: impulse times must be sorted in increasing order")
+        raise UserError(f"{where}: impulse times must be sorted in increasing order", param=lead(where))
     if abs(times[0]) > 1e-9:
-        raise UserError(f"{where}: the first impulse must be at time 0 (got {times[0]:g} s)")
+        raise UserError(f"{where}: the first impulse must be at time 0 (got {times[0]:g} s)", param=lead(where))
     check_range("impulse_time_s", float(times[-1]), f"{where}: time_s")
     check_range("impulse_amplitude", float(np.max(np.abs(amps))), f"{where}: amplitude")
 
@@ -112,15 +112,15 @@ def parse_shaper_text(text: str, where: str) -> tuple[np.ndarray, np.ndarray, di
     if stripped[:1] in ("{", "[") or where.lower().endswith(".json"):
         doc = parse_json(text, where, top=dict)
         if doc.get("format") != FORMAT:
-            raise UserError(f"{where}: not a {FORMAT} document (format = {doc.get('format')!r})")
+            raise UserError(f"{where}: not a {FORMAT} document (format = {doc.get('format')!r})", param=lead(where))
         try:
             imp = doc["impulses"]
             if len(imp) > MAX_IMPULSES:
-                raise UserError(f"{where}: more than {MAX_IMPULSES} impulses")
+                raise UserError(f"{where}: more than {MAX_IMPULSES} impulses", param=lead(where))
             times = np.array([float(i["time_s"]) for i in imp])
             amps = np.array([float(i["amplitude"]) for i in imp])
         except (KeyError, TypeError, ValueError):
-            raise UserError(f"{where}: 'impulses' must be a list of {{time_s, amplitude}}") from None
+            raise UserError(f"{where}: 'impulses' must be a list of {{time_s, amplitude}}", param=lead(where)) from None
         meta = {k: v for k, v in doc.items() if k not in ("impulses",)}
         _check_basis(meta, where)
     else:
@@ -130,19 +130,19 @@ def parse_shaper_text(text: str, where: str) -> tuple[np.ndarray, np.ndarray, di
         try:
             fields = [f.strip() for f in (reader.fieldnames or [])]
             if "amplitude" not in fields or "time_s" not in fields:
-                raise UserError(f"{where}: CSV needs columns 'amplitude' and 'time_s'")
+                raise UserError(f"{where}: CSV needs columns 'amplitude' and 'time_s'", param=lead(where))
             for lineno, row in enumerate(reader, start=2):
                 row = {k.strip(): v for k, v in row.items() if k is not None}
                 try:
                     amps_l.append(float(row["amplitude"]))
                     times_l.append(float(row["time_s"]))
                 except (TypeError, ValueError, AttributeError):
-                    raise UserError(f"{where}:{lineno}: amplitude and time_s must be numbers") from None
+                    raise UserError(f"{where}:{lineno}: amplitude and time_s must be numbers", param=lead(where)) from None
                 if len(times_l) > MAX_IMPULSES:
-                    raise UserError(f"{where}: more than {MAX_IMPULSES} impulses")
+                    raise UserError(f"{where}: more than {MAX_IMPULSES} impulses", param=lead(where))
         except csv.Error as exc:
             # csv's own limit (131 072 characters a field) is the field cap; no shaper needs it.
-            raise UserError(f"{where}:{lineno + 1}: not a readable CSV row ({exc})") from None
+            raise UserError(f"{where}:{lineno + 1}: not a readable CSV row ({exc})", param=lead(where)) from None
         times, amps, meta = np.array(times_l), np.array(amps_l), {"source": where}
     _validate(times, amps, where)
     return times, amps, meta
@@ -168,7 +168,7 @@ def load_shaper(path: str | Path, option: str = "SHAPER") -> tuple[np.ndarray, n
     return parse_shaper_text(read_user_text(path, option, kind="shaper"), f"{option} {path}")
 
 
-def save_shaper(path: str | Path, doc: dict, option: str = "--out") -> None:
+def save_shaper(path: str | Path, doc: dict, option: str = "out") -> None:
     """Write a shaper document atomically (temp file + rename).
 
     Parameters

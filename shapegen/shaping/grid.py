@@ -35,30 +35,30 @@ SUPPRESSED_V = 0.5
 
 # ----------------------------------------------------------------------------- the tick
 
-def parse_tick_us(value, option: str = "--tick-us") -> int:
+def parse_tick_us(value, param: str = "tick_us") -> int:
     """A positive whole number of microseconds (the generated C carries the tick as an integer)."""
-    v = as_number(option, value)
+    v = as_number(param, value)
     if not math.isfinite(v) or v <= 0 or v != int(v):
-        raise UserError(f"{option}: the tick must be a positive whole number of microseconds, "
-                        f"got {value!r}")
+        raise UserError(f"{param}: the tick must be a positive whole number of microseconds, "
+                        f"got {value!r}", param=param)
     return int(v)
 
 
-def tick_seconds(tick_us, option: str = "--tick-us") -> float:
+def tick_seconds(tick_us, param: str = "tick_us") -> float:
     """:func:`parse_tick_us`, in seconds."""
-    return parse_tick_us(tick_us, option) * 1e-6
+    return parse_tick_us(tick_us, param) * 1e-6
 
 
-def check_tick_s(tick_s, option: str = "--tick-us") -> float:
+def check_tick_s(tick_s, param: str = "tick_us") -> float:
     """A tick given in seconds by a library caller: positive and finite."""
     if not (math.isfinite(tick_s) and tick_s > 0):
-        raise UserError(f"{option}: the tick must be positive, got {tick_s!r} s")
+        raise UserError(f"{param}: the tick must be positive, got {tick_s!r} s", param=param)
     return tick_s
 
 
 # ----------------------------------------------------------------------------- quantising
 
-def quantise_to_ticks(times_s, tick_s: float, option: str = "--tick-us") -> np.ndarray:
+def quantise_to_ticks(times_s, tick_s: float, param: str = "tick_us") -> np.ndarray:
     """Round instants to the nearest tick; two toggles on one tick is a UserError.
 
     Returns int64 ticks (first at 0).
@@ -69,9 +69,9 @@ def quantise_to_ticks(times_s, tick_s: float, option: str = "--tick-us") -> np.n
     if merged.size:
         i = int(merged[0])
         raise UserError(
-            f"{option}: a tick of {tick_s * 1e3:g} ms merges toggles {i} and {i + 1} "
+            f"{param}: a tick of {tick_s * 1e3:g} ms merges toggles {i} and {i + 1} "
             f"({t[i]:.4f} s and {t[i + 1]:.4f} s both fall on tick {ticks[i + 1]}); use a finer tick "
-            f"or a design with a larger minimum interval")
+            f"or a design with a larger minimum interval", param=param)
     return ticks
 
 

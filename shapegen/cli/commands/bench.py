@@ -105,7 +105,7 @@ def _table(shaper, ident):
     from shapegen.firmware.table import build_table
     times, amps, meta, path = shaper
     return build_table(times, amps, meta, ident.tick_us, capacity=ident.table_capacity,
-                       where=f"SHAPER {path}", option="the controller's tick", source=path)
+                       where=f"SHAPER {path}", param="the controller's tick", source=path)
 
 
 def _flags(P, flags: int) -> dict:

@@ -56,7 +56,7 @@ def run(run: Run, s: Section, out: View) -> None:
     out.data.update({"bands_hz": run.bands_hz, "vtol": vtol, "damping": zeta, "tick_s": run.tick_s,
                      "commands": {}})
     for name, (t, a, label) in run.commands.items():
-        tq = quantise_to_ticks(t, run.tick_s, option="[controller] tick_us") * run.tick_s
+        tq = quantise_to_ticks(t, run.tick_s, param="[controller] tick_us") * run.tick_s
         worst = [worst_in_band(t, a, b, zeta, V_GRID_POINTS) for b in run.bands_hz]
         worst_q = [worst_in_band(tq, a, b, zeta, V_GRID_POINTS) for b in run.bands_hz]
         gaps = np.diff(t)
