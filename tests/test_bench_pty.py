@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from bench_support import ideal_run_edges, render
+from proc_support import stop_process
 from shapegen.bench import protocol as P
 from shapegen.firmware.table import build_table
 from shapegen.shaping.document import load_shaper
@@ -57,13 +58,7 @@ class Server:
         raise AssertionError(f"the server never logged {text!r}: {self.log!r}")
 
     def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
         return self.proc.stderr.read()
 
 
@@ -111,7 +106,7 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
     srv = Server(fw_umei, tmp_path / "ee.bin")
     try:
         ident = bench(srv.port, "identify")
-        assert ident["protocol"] == "1.1" and ident["tick_us"] == 1000
+        assert ident["protocol"] == f"{P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}" == "1.2" and ident["tick_us"] == 1000
         assert ident["table_source"] == "compiled-in" and ident["active_table"]["count"] == 5
         up = bench(srv.port, "upload", str(t4))
         assert up["count"] == 25 and up["verified"] and up["table_source"] == "eeprom"

@@ -3,7 +3,8 @@
 A rendered ``s7-200`` directory holds one listing per timing strategy
 (:data:`shapegen.firmware.s7200.STRATEGY_FILES`); the listing chosen by ``--s7-timing`` is read
 exactly as it is on disk and run by :func:`emulator.s7200.run_listing` — its scan cycle, timers
-and timed interrupts are the interpreter's. This module only translates: the operator script
+and timed interrupts are the interpreter's, executed natively (the listing translated to C,
+bit-identical) where the translator supports every instruction, else by the interpreter. This module only translates: the operator script
 into the interpreter's input events, its output edges back to seconds from the press.
 
 The PLC powers up at t = 0 (first scan: SM0.1, the table initialisation in SBR_0, the
@@ -69,7 +70,8 @@ class S7Target:
 
     def check(self, strategy: str) -> None:
         """Parse and compile the listing now, so that a syntax error or an unsupported
-        instruction is reported (with its line number) before any work."""
+        instruction is reported (with its line number) before any work; then build its
+        native engine, or say why the interpreter runs it."""
         from emulator.s7200.cpu import CPU
         from emulator.s7200.parser import parse
         path = self.directory / STRATEGY_FILES[strategy]
@@ -81,6 +83,8 @@ class S7Target:
             raise exc.located(f"firmware: {path}", param="firmware") from None
         except UserError as exc:
             raise UserError(f"firmware: {path}: {exc}", param="firmware") from None
+        from emulator.s7200.run import prepare
+        prepare(text)
 
     def run(self, script: OperatorScript, t_end_s: float, strategy: str,
             scan_ms: tuple[float, float], seed: int, instruction_us: float = 0.0) -> ControllerRun:
@@ -89,7 +93,8 @@ class S7Target:
         result = run_listing(self.listing(strategy), events, PRE_ROLL_S + t_end_s,
                              scan_ms=scan_ms, seed=seed, io_map=self.io_map,
                              instruction_us=instruction_us,
-                             initial_inputs={name: bool(lv) for name, lv in script.initial})
+                             initial_inputs={name: bool(lv) for name, lv in script.initial},
+                             engine="auto")
         edges_in = result.edges
         per = {name: ([], []) for name in OUTPUTS}
         for t, name, level in edges_in:

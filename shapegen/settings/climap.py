@@ -147,7 +147,7 @@ PARAM_OPTIONS: dict[Any, str] = {
     "monte_carlo_runs": "--runs", "hold_s": "--hold", "fit": "--fit", "offset_m": "--offset",
     "workers": "--workers", "method": "--method", "csv": "--csv", "model": "--model",
     "trolley_rope_spacing_m": "--trolley-rope-spacing", "hoist_profile": "--hoist-profile",
-    "signal": "--signal", "listen": "--listen", "protocol": "--protocol",
+    "signal": "--signal", "listen": "--listen", "protocol": "--protocol", "schedule": "--schedule",
     # the crane (shapegen.dynamics.crane.CraneParameters)
     "container_mass_kg": "--container-mass", "spreader_mass_kg": "--spreader-mass",
     "container_height_m": "--height", "container_width_m": "--width", "g": "--g",

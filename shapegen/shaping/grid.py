@@ -58,13 +58,18 @@ def check_tick_s(tick_s, param: str = "tick_us") -> float:
 
 # ----------------------------------------------------------------------------- quantising
 
+def nearest_ticks(times_s, tick_s: float) -> np.ndarray:
+    """Instants rounded to the nearest tick (int64), coincident ones left coincident."""
+    return np.rint(np.asarray(times_s, dtype=float) / tick_s).astype(np.int64)
+
+
 def quantise_to_ticks(times_s, tick_s: float, param: str = "tick_us") -> np.ndarray:
     """Round instants to the nearest tick; two toggles on one tick is a UserError.
 
     Returns int64 ticks (first at 0).
     """
     t = np.asarray(times_s, dtype=float)
-    ticks = np.rint(t / tick_s).astype(np.int64)
+    ticks = nearest_ticks(t, tick_s)
     merged = np.nonzero(np.diff(ticks) <= 0)[0]
     if merged.size:
         i = int(merged[0])
@@ -75,9 +80,16 @@ def quantise_to_ticks(times_s, tick_s: float, param: str = "tick_us") -> np.ndar
     return ticks
 
 
+def ticks_to_cover(duration, tick) -> int:
+    """The fewest whole ticks that last at least ``duration`` (both in one unit): a dead time,
+    a hold, a minimum interval is never shortened by the grid. A billionth of a tick of slack,
+    so a duration of exactly k ticks is k ticks in floating point too."""
+    return int(math.ceil(duration / tick - 1e-9))
+
+
 def min_gap_ticks(min_interval_s: float, tick_s: float) -> int:
     """The fewest whole ticks that keep two toggles at least ``min_interval_s`` apart (≥ 1)."""
-    return max(1, int(math.ceil(min_interval_s / tick_s - 1e-9)))
+    return max(1, ticks_to_cover(min_interval_s, tick_s))
 
 
 def open_gaps(ticks, min_gap: int) -> np.ndarray:
