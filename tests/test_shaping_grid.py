@@ -30,9 +30,10 @@ def test_min_gap_is_at_least_one_tick():
 
 @pytest.mark.parametrize("text", ["0", "-5", "1.5", "nan", "inf", "ms"])
 def test_one_tick_validator(text):
-    with pytest.raises(UserError, match="^--tick-us: "):
+    with pytest.raises(UserError, match="^tick_us: ") as err:    # the CLI names it --tick-us
         parse_tick_us(text)
-    with pytest.raises(UserError, match="^--tick-us: "):
+    assert err.value.param == "tick_us"
+    with pytest.raises(UserError, match="^tick_us: "):
         tick_seconds(text)
 
 
