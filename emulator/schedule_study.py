@@ -245,3 +245,24 @@ def constant_speed_hoist(length_m: float, speed_m_s: float, duration_s: float):
         return RopeLength.constant(length_m)
     return RopeLength(np.array([0.0, float(duration_s)]),
                       np.array([float(length_m), float(length_m) + float(speed_m_s) * float(duration_s)]))
+
+
+def drive_residual_vibration(times_s, amplitudes, freqs_hz, drive, tail_s: float = 3.0) -> np.ndarray:
+    """V of a command as the payload receives it through a speed drive: |∫ v̇ e^{−jωt} dt| / v_max
+    of the drive's velocity response (:meth:`~emulator.plants.crane.SpeedDrive.profile`: pieces
+    a = A + B e^{−(t − tᵢ)/τ} and velocity jumps, integrated in closed form) to the command's
+    levels, for every frequency (undamped). An ideal drive gives the command's own V; a drive
+    that cannot finish a pulse before the next toggle gives more."""
+    t = np.asarray(times_s, float)
+    levels = np.cumsum(np.asarray(amplitudes, float))
+    prof = drive.profile(t, levels, float(t[-1]) + tail_s + drive.settle_s())
+    t0 = prof.t0_s
+    t1 = np.append(t0[1:], prof.t_end_s)
+    w = 2 * np.pi * np.atleast_1d(np.asarray(freqs_hz, float))[:, None]
+    e0, e1 = np.exp(-1j * w * t0), np.exp(-1j * w * t1)
+    z = (prof.dv * e0).sum(axis=1)
+    z += (prof.A * (e1 - e0) / (-1j * w)).sum(axis=1)
+    if prof.inv_tau > 0:
+        decay = np.exp(-(t1 - t0) * prof.inv_tau)
+        z += (prof.B * (decay * e1 - e0) / (-(prof.inv_tau + 1j * w))).sum(axis=1)
+    return np.abs(z) / drive.speed_m_s
