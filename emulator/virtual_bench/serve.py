@@ -90,7 +90,7 @@ def _hoist_input(args, vc) -> str | None:
         return None
     fault = getattr(args, "hoist_fault", None) or "none"
     if fault not in ("none", "stale", "invalid"):
-        raise UserError(f"--hoist-fault: must be one of none, stale, invalid, got {fault!r}")
+        raise UserError(f"hoist_fault: must be one of none, stale, invalid, got {fault!r}", param="hoist_fault")
     console = "stdin: hoist_mm N | hoist_invalid | hoist_off"
     length = getattr(args, "length", None)
     if fault == "stale" or (length is None and fault == "none"):
