@@ -235,7 +235,7 @@ def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | Non
     """
     if setup.model == "multibody":
         from shapegen.errors import UserError
-        raise UserError("--model: hoisting during travel needs a rope model (masoud or masoud-articulated)")
+        raise UserError("model: hoisting during travel needs a rope model (masoud or masoud-articulated)", param="model")
     l0, l1 = float(hoist.length_m[0]), float(hoist.length_m[-1])
     common = max(setup.hold_s, pair.common_hold_ticks * pair.fixed.tick_s) if hold_s is None else float(hold_s)
     moving = replace(setup, crane=replace(setup.crane, hoisting_length_m=l0), hoist=hoist, hold_s=common)

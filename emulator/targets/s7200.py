@@ -27,6 +27,7 @@ from shapegen.firmware.s7200 import STRATEGY_FILES
 from shapegen.shaping.grid import min_safe_hold_ticks
 
 from emulator.operator import OperatorScript
+from emulator.s7200.memory import ListingError
 from emulator.targets.psoc5lp import ControllerRun, _PrivateRender, level_changes
 
 OUTPUTS = ("run", "dir_fwd", "dir_rev")
@@ -39,16 +40,16 @@ class S7Target:
 
     target = "s7-200"
 
-    def __init__(self, directory: Path | str, option: str = "--firmware"):
+    def __init__(self, directory: Path | str, param: str = "firmware"):
         d = Path(directory)
-        manifest = load_manifest(d, option, target="s7-200")
+        manifest = load_manifest(d, param, target="s7-200")
         self.directory = d
         self.manifest = manifest
         self.tick_us = int(manifest.get("tick_us", 1000))
         self.tick_s = self.tick_us * 1e-6
         ticks = np.asarray(manifest.get("toggle_ticks", []), dtype=np.int64)
         if ticks.size == 0:
-            raise UserError(f"{option}: {d / 'shapegen_project.json'} lists no toggle_ticks")
+            raise UserError(f"{param}: {d / 'shapegen_project.json'} lists no toggle_ticks", param=param)
         self._ticks = ticks
         msh = manifest.get("min_safe_hold_ticks")
         self._msh = min_safe_hold_ticks(ticks) if msh is None else int(msh)
@@ -65,15 +66,17 @@ class S7Target:
                 self.hoist_input = HoistAnalog.from_manifest(s7s["hoist_input"])
                 self._bounds = [int(b) for b in self.schedule["bounds_mm"]]
             except (KeyError, TypeError, ValueError) as exc:
-                raise UserError(f"{option}: {d / 'shapegen_project.json'}: s7200_schedule is "
+                raise UserError(f"{param}: {d / 'shapegen_project.json'}: s7200_schedule is "
                                 f"incomplete ({exc.__class__.__name__}: {exc}); re-render it") from None
             except UserError as exc:
-                raise UserError(f"{option}: {d / 'shapegen_project.json'}: s7200_schedule: {exc}") from None
+                inner = exc.param if isinstance(exc.param, tuple) else (exc.param,) if exc.param else ()
+                raise UserError(f"{param}: {d / 'shapegen_project.json'}: s7200_schedule: {exc}",
+                                param=(param, *inner)) from None
         self.hoist = None            # (plant length mm, fault, raw reading): set_hoist()
         self.hoist_events = ()       # later changes of the hoist input: (time_s from the press, raw)
         self.segment = None          # the segment the last run's press latched
 
-    def hoist_raw(self, length_m: float, fault: str = "none", option: str = "--length") -> int:
+    def hoist_raw(self, length_m: float, fault: str = "none", option: str = "hoisting_length_m") -> int:
         """The raw value the hoist input reports for the plant's hoisting length, or under a
         fault: ``invalid`` the module's wire-break / overflow code 32767, ``stale`` a value
         outside the live range (a dead 4-20 mA loop reads 0), ``out-of-range`` a live reading
@@ -81,9 +84,9 @@ class S7Target:
         from shapegen.firmware.s7200 import HOIST_FAULTS, WIRE_BREAK_CODES
         h = self.hoist_input
         if h is None:
-            raise UserError(f"{option}: {self.directory} has no hoist-length schedule")
+            raise UserError(f"{option}: {self.directory} has no hoist-length schedule", param=option)
         if fault not in HOIST_FAULTS:
-            raise UserError(f"--hoist-fault: must be one of {', '.join(HOIST_FAULTS)}, got {fault!r}")
+            raise UserError(f"hoist_fault: must be one of {', '.join(HOIST_FAULTS)}, got {fault!r}", param="hoist_fault")
         if fault == "invalid":
             return WIRE_BREAK_CODES[0]
         if fault == "stale":
@@ -91,22 +94,22 @@ class S7Target:
                 if not h.raw_min <= raw <= h.raw_max and raw not in WIRE_BREAK_CODES \
                         and -32768 < raw < 32767:
                     return raw
-            raise UserError("--hoist-fault: stale needs raw values outside the live range")
+            raise UserError("hoist_fault: stale needs raw values outside the live range", param="hoist_fault")
         if fault == "out-of-range":
             lo, hi = self._bounds[0], self._bounds[-1]
             for mm in (hi + 1000, lo - 1000, hi + h.mm_span // 100, lo - h.mm_span // 100):
                 raw = h.raw_of_mm(mm)
                 if h.raw_min <= raw <= h.raw_max and not lo <= h.mm_of_raw(raw) <= hi:
                     return raw
-            raise UserError(f"--hoist-fault: out-of-range: the hoist input's live range "
+            raise UserError(f"hoist_fault: out-of-range: the hoist input's live range "
                             f"({h.mm_at_raw_min}-{h.mm_at_raw_max} mm) has no length outside the "
-                            f"envelope {lo}-{hi} mm")
+                            f"envelope {lo}-{hi} mm", param="hoist_fault")
         mm = float(length_m) * 1000.0
         if not math.isfinite(mm) or mm < 0:
-            raise UserError(f"{option}: {length_m} m is not a hoisting length")
+            raise UserError(f"{option}: {length_m} m is not a hoisting length", param=option)
         return h.raw_of_mm(mm)
 
-    def set_hoist(self, length_m: float, fault: str = "none", option: str = "--length",
+    def set_hoist(self, length_m: float, fault: str = "none", option: str = "hoisting_length_m",
                   changes=()) -> int:
         """Feed a scheduled listing's hoist input (AIWn or the V word) with the plant's hoisting
         length at the module's resolution, or a fault; ``changes``: later values
@@ -144,14 +147,14 @@ class S7Target:
 
     def listing(self, strategy: str) -> str:
         if strategy not in STRATEGY_FILES:
-            raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
+            raise UserError(f"s7_timing: unknown strategy {strategy!r} (scan or interrupt)", param="s7_timing")
         text = self._listings.get(strategy)
         if text is None:
             path = self.directory / STRATEGY_FILES[strategy]
             if not path.exists():
-                raise UserError(f"--firmware: {self.directory} is not a rendered s7-200 directory "
-                                f"(no {path.name})")
-            text = read_user_text(path, "--firmware", encoding="utf-8", kind="listing")
+                raise UserError(f"firmware: {self.directory} is not a rendered s7-200 directory "
+                                f"(no {path.name})", param="firmware")
+            text = read_user_text(path, "firmware", encoding="utf-8", kind="listing")
             self._listings[strategy] = text
         return text
 
@@ -162,16 +165,14 @@ class S7Target:
         from emulator.s7200.cpu import CPU
         from emulator.s7200.parser import parse
         path = self.directory / STRATEGY_FILES[strategy]
-        text = self.listing(strategy)        # its own errors already name --firmware
+        text = self.listing(strategy)        # its own errors already name the firmware
         try:
             CPU(parse(text, str(path)))
+        except ListingError as exc:
+            # name the parameter and the file once, then the line and the reason
+            raise exc.located(f"firmware: {path}", param="firmware") from None
         except UserError as exc:
-            # The parser names its source (the path), the compiler says "listing": name the
-            # option and the file once, then the line and the reason.
-            msg = str(exc)
-            for prefix in (f"{path}: ", "listing: "):
-                msg = msg[len(prefix):] if msg.startswith(prefix) else msg
-            raise UserError(f"--firmware: {path}: {msg}") from None
+            raise UserError(f"firmware: {path}: {exc}", param="firmware") from None
         from emulator.s7200.run import prepare
         prepare(text)
 

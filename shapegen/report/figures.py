@@ -47,7 +47,7 @@ def png_bytes(fig, dpi: int = DPI) -> bytes:
     return buf.getvalue()
 
 
-def save_png(fig, path: str | Path, option: str = "--plot", dpi: int = DPI) -> Path:
+def save_png(fig, path: str | Path, option: str = "plot", dpi: int = DPI) -> Path:
     """Write ``fig`` as a PNG to ``path`` atomically (``option`` names the path in errors)."""
     write_bytes_atomic(path, png_bytes(fig, dpi), option)
     return Path(path)
