@@ -201,7 +201,7 @@ def run_monte_carlo(spec: ControllerSpec, setup: Setup, runs: int, seed: int = 0
     then: each run has its own geometry).
     """
     if not (isinstance(runs, int) and runs >= 1):
-        raise UserError(f"--runs: must be a positive integer, got {runs!r}")
+        raise UserError(f"monte_carlo_runs: must be a positive integer, got {runs!r}", param="monte_carlo_runs")
     ideal = ideal_residual(spec, setup) if envelope is None else None
     if chunks is None:
         workers = getattr(executor, "_max_workers", None) or DEFAULT_WORKERS

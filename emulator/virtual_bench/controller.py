@@ -41,28 +41,28 @@ def check_controller_file(path, option: str, what: str) -> None:
     except FileNotFoundError:
         return
     except OSError as exc:
-        raise UserError(f"{option}: cannot use {path} as the {what} ({exc.strerror})") from None
+        raise UserError(f"{option}: cannot use {path} as the {what} ({exc.strerror})", param=option) from None
     if stat.S_ISLNK(st.st_mode):
         raise UserError(f"{option}: {path} is a symbolic link; the {what} is never written "
-                        f"through a link")
+                        f"through a link", param=option)
     if not stat.S_ISREG(st.st_mode):
         raise UserError(f"{option}: {path} is not a regular file; the {what} is written only "
-                        f"to a regular file")
+                        f"to a regular file", param=option)
 
 
-def check_tree(src_dir: Path, option: str = "--firmware") -> dict:
+def check_tree(src_dir: Path, option: str = "firmware") -> dict:
     """The manifest of a rendered psoc5lp tree; anything else is a UserError."""
     src_dir = Path(src_dir)
     if not (src_dir / MANIFEST).exists():
         raise UserError(f"{option}: {src_dir} is not a rendered firmware directory "
-                        f"(no {MANIFEST})")
+                        f"(no {MANIFEST})", param=option)
     manifest = read_user_json(src_dir / MANIFEST, option, kind="manifest")
     if manifest.get("target") != "psoc5lp":
         raise UserError(f"{option}: {src_dir} is a {manifest.get('target')!r} tree; the virtual "
-                        f"bench controller runs psoc5lp firmware")
+                        f"bench controller runs psoc5lp firmware", param=option)
     for name in ("main.c", "bench_link.c", "shaper_core.c"):
         if not (src_dir / name).is_file():
-            raise UserError(f"{option}: {src_dir} has no {name}")
+            raise UserError(f"{option}: {src_dir} has no {name}", param=option)
     return manifest
 
 
@@ -77,7 +77,7 @@ class VirtualController:
         File backing the EEPROM (created on the first write); None keeps it in RAM.
     """
 
-    def __init__(self, src_dir, eeprom_path=None, eeprom_option: str = "--eeprom"):
+    def __init__(self, src_dir, eeprom_path=None, eeprom_option: str = "eeprom"):
         self.src_dir = Path(src_dir)
         self.manifest = check_tree(self.src_dir)
         if eeprom_path is not None:
@@ -144,8 +144,8 @@ class VirtualController:
         self.lib.sg_app_init()
         isr = self._isr_slot.value
         if not isr:
-            raise UserError(f"--firmware: {self.src_dir}: main.c did not start the tick interrupt "
-                            f"(the compiled-in table fails its shape or CRC check)")
+            raise UserError(f"firmware: {self.src_dir}: main.c did not start the tick interrupt "
+                            f"(the compiled-in table fails its shape or CRC check)", param="firmware")
         self._isr = ctypes.CFUNCTYPE(None)(isr)
         self.ticks = 0
         for role, value in self.inputs.items():
@@ -191,9 +191,9 @@ class VirtualController:
         (with the error flag unless ``valid``) before every main-loop pass, i.e. a fresh
         reading every tick; None: the encoder stops delivering (the reading goes stale)."""
         if not self.scheduled:
-            raise UserError(f"--length: {self.src_dir} has no hoist-length schedule (no hoist encoder)")
+            raise UserError(f"hoisting_length_m: {self.src_dir} has no hoist-length schedule (no hoist encoder)", param="hoisting_length_m")
         if mm is not None and not 0 <= int(mm) <= HOIST_MM_MASK:
-            raise UserError(f"--length: {mm} mm is beyond the hoist encoder's 24-bit range")
+            raise UserError(f"hoisting_length_m: {mm} mm is beyond the hoist encoder's 24-bit range", param="hoisting_length_m")
         self.hoist = None if mm is None else (int(mm), bool(valid))
 
     def outputs(self) -> dict:

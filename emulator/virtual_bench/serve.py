@@ -54,22 +54,24 @@ def _firmware_dir(args, stack: contextlib.ExitStack) -> Path:
     schedule = getattr(args, "schedule", None)
     shaper = getattr(args, "shaper", None)
     if sum(1 for x in (firmware, schedule, shaper) if x) > 1:
-        raise UserError("--serve: give one of a SHAPER file, --firmware DIR or --schedule SCHEDULE")
+        raise UserError("serve: give one of a SHAPER file, firmware DIR or schedule SCHEDULE",
+                        param=("serve", "firmware", "schedule"))
     if firmware:
         check_tree(Path(firmware), "--firmware")
         return Path(firmware)
     if not (shaper or schedule):
-        raise UserError("--serve: give a SHAPER file, --firmware DIR or --schedule SCHEDULE")
+        raise UserError("serve: give a SHAPER file, firmware DIR or schedule SCHEDULE",
+                        param=("serve", "firmware", "schedule"))
     from shapegen.shaping.grid import parse_tick_us
     tick_us = parse_tick_us(getattr(args, "tick_us", None) or 1000)
     tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sg-serve-")))
     if schedule:
         from shapegen.firmware.render import render_schedule_tree
         from shapegen.firmware.schedule import peek_schedule
-        doc = peek_schedule(schedule, "--schedule")
+        doc = peek_schedule(schedule, "schedule")
         if doc is None:
-            raise UserError(f"--schedule: {schedule} is not a shapegen.schedule/1 document")
-        render_schedule_tree(doc, "psoc5lp", tick_us, tmp / "fw", where=f"--schedule {schedule}",
+            raise UserError(f"schedule: {schedule} is not a shapegen.schedule/1 document", param="schedule")
+        render_schedule_tree(doc, "psoc5lp", tick_us, tmp / "fw", where=f"schedule {schedule}",
                              source=str(schedule))
         return tmp / "fw"
     from shapegen.firmware.render import render_tree
@@ -88,7 +90,7 @@ def _hoist_input(args, vc) -> str | None:
         return None
     fault = getattr(args, "hoist_fault", None) or "none"
     if fault not in ("none", "stale", "invalid"):
-        raise UserError(f"--hoist-fault: must be one of none, stale, invalid, got {fault!r}")
+        raise UserError(f"hoist_fault: must be one of none, stale, invalid, got {fault!r}", param="hoist_fault")
     console = "stdin: hoist_mm N | hoist_invalid | hoist_off"
     length = getattr(args, "length", None)
     if fault == "stale" or (length is None and fault == "none"):
@@ -96,9 +98,10 @@ def _hoist_input(args, vc) -> str | None:
     mm = 0
     if length is not None:
         import math
-        length_m = as_number("--length", length)
+        length_m = as_number("hoisting_length_m", length)
         if not (math.isfinite(length_m) and length_m >= 0):
-            raise UserError(f"--length: must be a non-negative hoisting length in metres, got {length!r}")
+            raise UserError(f"hoisting_length_m: must be a non-negative hoisting length in metres, "
+                            f"got {length!r}", param="hoisting_length_m")
         mm = int(round(length_m * 1000.0))
     vc.set_hoist(mm, valid=fault == "none")
     what = "readings flagged invalid (--hoist-fault invalid)" if fault == "invalid" else f"{mm} mm every tick"
@@ -115,7 +118,7 @@ def _eeprom_path(args, fw_dir: Path) -> tuple[Path, str]:
     if explicit:
         p = Path(explicit)
         if not p.resolve().parent.is_dir():
-            raise UserError(f"--eeprom: directory {p.resolve().parent} does not exist")
+            raise UserError(f"eeprom: directory {p.resolve().parent} does not exist", param="eeprom")
         return p, "--eeprom"
     if getattr(args, "firmware", None) and os.access(fw_dir, os.W_OK):
         return fw_dir / "bench_eeprom.bin", "--firmware"
@@ -154,7 +157,7 @@ def check_eeprom_file(path: Path, option: str, args, fw_dir: Path) -> None:
         if same:
             what = "SHAPER file" if input_option == "SHAPER" else f"{input_option} input"
             raise UserError(f"{option}: {path} is the {what} {p}; the virtual EEPROM must be "
-                            f"a file of its own")
+                            f"a file of its own", param=option)
 
 
 class _PlantMonitor:
@@ -278,13 +281,13 @@ def serve(args, plant_models: dict | None = None) -> int:
         from emulator.virtual_bench.s7200 import serve as serve_s7   # Modbus only: the S7-200 has no bench link
         return serve_s7(args)
     if target != "psoc5lp":
-        raise UserError(f"--target: the virtual bench controller runs psoc5lp firmware, not {target!r}")
+        raise UserError(f"target: the virtual bench controller runs psoc5lp firmware, not {target!r}", param="target")
     try:
         baud = int(getattr(args, "baud", None) or 115200)
     except ValueError:
-        raise UserError(f"--baud: {getattr(args, 'baud')!r} is not a whole number of bit/s") from None
+        raise UserError(f"baud: {getattr(args, 'baud')!r} is not a whole number of bit/s", param="baud") from None
     if baud <= 0:
-        raise UserError(f"--baud: must be a positive number of bit/s, got {baud}")
+        raise UserError(f"baud: must be a positive number of bit/s, got {baud}", param="baud")
     with contextlib.ExitStack() as stack:
         fw_dir = _firmware_dir(args, stack)
         eeprom, eeprom_option = _eeprom_path(args, fw_dir)
@@ -293,15 +296,15 @@ def serve(args, plant_models: dict | None = None) -> int:
         if cpu == "cortex-m3":
             from emulator.targets.cortexm3 import Cm3BenchController
             clock = getattr(args, "cpu_clock_hz", None)
-            clock_hz = 64e6 if clock is None else as_number("--cpu-clock-hz", clock)
+            clock_hz = 64e6 if clock is None else as_number("cpu_clock_hz", clock)
             if not 1e6 <= clock_hz <= 1e9:
-                raise UserError(f"--cpu-clock-hz: must be between 1e6 and 1e9 Hz, got {clock}")
-            vc = Cm3BenchController(fw_dir, eeprom_path=eeprom, eeprom_option=eeprom_option, baud=baud,
+                raise UserError(f"cpu_clock_hz: must be between 1e6 and 1e9 Hz, got {clock}", param="cpu_clock_hz")
+            vc = Cm3BenchController(fw_dir, eeprom_path=eeprom, eeprom_param=eeprom_option, baud=baud,
                                     cpu_clock_hz=clock_hz)
         elif cpu == "host":
             vc = VirtualController(fw_dir, eeprom_path=eeprom, eeprom_option=eeprom_option)
         else:
-            raise UserError(f"--cpu: must be one of host, cortex-m3, got {cpu!r}")
+            raise UserError(f"cpu: must be one of host, cortex-m3, got {cpu!r}", param="cpu")
         stack.callback(vc.close)
         # The physical inputs: joystick neutral, safety relay closed, mode switch as asked.
         vc.set_inputs(joy_fwd=0, joy_rev=0, safety=1, mode=0 if getattr(args, "unshaped", False) else 1)
