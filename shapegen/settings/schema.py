@@ -18,6 +18,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+# The default crane's numbers live with its physics (the paper's Table 1); the schema names them.
+from shapegen.dynamics import crane as C
 from shapegen.settings.ranges import CHOICES, RANGES
 
 TEMPLATES = {"crane": "crane.toml", "lab": "lab.toml"}
@@ -141,24 +143,24 @@ SCHEMA: tuple[Key, ...] = (
         choices=RIG_KINDS),
     Key("rig", "name", "str", "Panamax quay crane (paper, Table 1)", "free text for the report"),
 
-    Key("payload", "container_mass_kg", "float", 22000.0, "m, container mass", minimum=0.0),
-    Key("payload", "spreader_mass_kg", "float", 6000.0, "m_s, spreader mass", minimum=0.0),
-    Key("payload", "container_height_m", "float", 2.591, "a, container height", minimum=0.0),
-    Key("payload", "container_width_m", "float", 2.438, "d, container dimension along the travel",
+    Key("payload", "container_mass_kg", "float", C.DEFAULT_CONTAINER_MASS_KG, "m, container mass", minimum=0.0),
+    Key("payload", "spreader_mass_kg", "float", C.DEFAULT_SPREADER_MASS_KG, "m_s, spreader mass", minimum=0.0),
+    Key("payload", "container_height_m", "float", C.DEFAULT_CONTAINER_HEIGHT_M, "a, container height", minimum=0.0),
+    Key("payload", "container_width_m", "float", C.DEFAULT_CONTAINER_WIDTH_M, "d, container dimension along the travel",
         minimum=0.0),
     Key("payload", "container_length_m", "float", 6.06, "b, out of the plane of motion (report only)",
         minimum=0.0),
-    Key("payload", "g_m_s2", "float", 9.81, "gravitational acceleration", minimum=0.0),
-    Key("payload", "spreader_rope_spacing_m", "float", 2.438,
+    Key("payload", "g_m_s2", "float", C.DEFAULT_G, "gravitational acceleration", minimum=0.0),
+    Key("payload", "spreader_rope_spacing_m", "float", C.DEFAULT_ROPE_SPACING_M,
         "w, between the rope attachments on the spreader bar (plane of motion)", minimum=0.0),
-    Key("payload", "trolley_rope_spacing_m", "float", 2.438,
+    Key("payload", "trolley_rope_spacing_m", "float", C.DEFAULT_ROPE_SPACING_M,
         "d, between the rope sheaves on the trolley (plane of motion)", minimum=0.0),
     Key("payload", "model", "str", "multibody",
         "multibody | masoud | masoud-articulated: the payload model of simulate and the emulated crane",
         choices=("multibody", "masoud", "masoud-articulated")),
 
-    Key("envelope", "hoisting_length_m", "range", [10.0, 30.0], "ℓ range [min, max]", minimum=0.0),
-    Key("envelope", "offset_m", "range", [1.295, 3.295], "R range [min, max] (R ≥ a/2)", minimum=0.0),
+    Key("envelope", "hoisting_length_m", "range", list(C.DEFAULT_LENGTH_RANGE_M), "ℓ range [min, max]", minimum=0.0),
+    Key("envelope", "offset_m", "range", list(C.DEFAULT_OFFSET_RANGE_M), "R range [min, max] (R ≥ a/2)", minimum=0.0),
     Key("envelope", "hoisting_length_points", "int", 5, "grid points over the ℓ range", minimum=1,
         strict=False),
     Key("envelope", "offset_points", "int", 5, "grid points over the R range", minimum=1, strict=False),
@@ -166,8 +168,8 @@ SCHEMA: tuple[Key, ...] = (
         minimum=0.0),
     Key("envelope", "nominal_offset_m", "float", 1.5, "operating point for `modes`", minimum=0.0),
 
-    Key("maneuver", "distance_m", "float", 16.0, "trolley travel of the test maneuver", minimum=0.0),
-    Key("maneuver", "trolley_speed_m_s", "float", 2.0, "commanded trolley speed", minimum=0.0),
+    Key("maneuver", "distance_m", "float", C.DEFAULT_DISTANCE_M, "trolley travel of the test maneuver", minimum=0.0),
+    Key("maneuver", "trolley_speed_m_s", "float", C.DEFAULT_TROLLEY_SPEED_M_S, "commanded trolley speed", minimum=0.0),
     Key("maneuver", "settle_s", "float", 20.0, "observation time after the trolley stops",
         minimum=0.0),
     Key("maneuver", "max_hoist_speed_m_s", "float", 0.0,
