@@ -28,11 +28,11 @@ ROOT = Path(__file__).resolve().parents[1]
 class Server:
     """``shapegen emulate --serve --plant lab`` in a subprocess; ``port`` from its first stdout line."""
 
-    def __init__(self, fw_dir: Path | None, eeprom: Path | None, argv=None):
+    def __init__(self, fw_dir: Path | None, eeprom: Path | None, argv=None, stdin=None):
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         argv = argv or [sys.executable, "-m", "shapegen", "emulate", "--serve", "--plant", "lab", "--firmware", str(fw_dir),
                         "--eeprom", str(eeprom)]
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=stdin,
                                      stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
         ready, _, _ = select.select([self.proc.stdout], [], [], 60)
         line = self.proc.stdout.readline() if ready else ""

@@ -87,3 +87,77 @@ def test_a_main_loop_without_bench_link_poll_is_a_bench_timeout(fw_umei, tmp_pat
         assert re.search(r"no (answer|reply|response)|timed? ?out", r.stderr, re.I), r.stderr
     finally:
         srv.stop()
+
+
+# ---- the hoist encoder of a scheduled tree on the ARM image ---------------------------------
+
+@pytest.fixture(scope="module")
+def fw_sched(tmp_path_factory, hoist_schedule):
+    from shapegen.firmware.render import render_schedule_tree
+    from shapegen.firmware.schedule import HoistEncoder
+    doc = hoist_schedule(3)
+    out = tmp_path_factory.mktemp("fws") / "fw"
+    render_schedule_tree(doc, "psoc5lp", 1000, out, hoist=HoistEncoder(max_age_ms=20.0), source="sched3.json")
+    return doc, out
+
+
+def _mid_lengths(doc) -> list[float]:
+    """A hoisting length inside each segment of the document (segment i + 1 on the controller)."""
+    return [round((lo + hi) / 2, 3) for lo, hi in (s["hoisting_length_m"] for s in doc["segments"])]
+
+
+def _status_until(port, want, timeout_s: float = 20.0) -> dict:
+    end = time.monotonic() + timeout_s
+    while True:
+        st = bench(port, "status")
+        if want(st) or time.monotonic() > end:
+            return st
+        time.sleep(0.1)
+
+
+def test_the_arm_image_reads_the_hoist_encoder_and_selects_the_segment_of_each_length(fw_sched, tmp_path):
+    import subprocess
+    doc, fw = fw_sched
+    lengths = _mid_lengths(doc)
+    assert len(lengths) == 3
+    srv = Server(None, None, stdin=subprocess.PIPE,
+                 argv=[sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(fw),
+                       "--eeprom", str(tmp_path / "ee.bin"), "--cpu", "cortex-m3", "--plant", "none",
+                       "--length", str(lengths[0])])
+    try:
+        st = bench(srv.port, "status")
+        assert (st["segment"], st["hoisting_length_m"]) == (1, lengths[0]), st
+        assert st["schedule"]["segments"] == 3 and not st["schedule"]["fallback_in_use"]
+        for seg, length in enumerate(lengths[1:], start=2):       # the operator console's lines
+            srv.proc.stdin.write(f"hoist_mm {int(round(length * 1000))}\n")
+            srv.proc.stdin.flush()
+            st = _status_until(srv.port, lambda s, seg=seg: s["segment"] == seg)
+            assert (st["segment"], st["hoisting_length_m"]) == (seg, length), st
+        srv.proc.stdin.write("hoist_invalid\n")
+        srv.proc.stdin.flush()
+        st = _status_until(srv.port, lambda s: s["segment"] == 0)
+        assert st["segment"] == 0 and st["schedule"]["fallback_in_use"], st
+        assert st["schedule"]["fallback_reason"] == "invalid reading" and st["hoisting_length_m"] is None
+        srv.proc.stdin.write(f"hoist_mm {int(round(lengths[1] * 1000))}\n")
+        srv.proc.stdin.flush()
+        assert _status_until(srv.port, lambda s: s["segment"] == 2)["segment"] == 2
+        srv.proc.stdin.write("hoist_off\n")                        # no more frames: stale after 20 ms
+        srv.proc.stdin.flush()
+        st = _status_until(srv.port, lambda s: s["segment"] == 0)
+        assert st["segment"] == 0 and st["schedule"]["fallback_reason"] == "stale reading", st
+    finally:
+        log = srv.stop()
+    assert "the linked Cortex-M3 image" in log and f"{int(round(lengths[0] * 1000))} mm every tick" in log
+    assert "CPU PROBLEM" not in log
+
+
+@pytest.mark.parametrize("fault, reason", [("invalid", "invalid reading"), ("stale", "stale reading")])
+def test_a_hoist_encoder_fault_on_the_arm_image_runs_the_fallback(fw_sched, tmp_path, fault, reason):
+    doc, fw = fw_sched
+    srv = arm_server(fw, tmp_path / "ee.bin", "--length", str(_mid_lengths(doc)[2]), "--hoist-fault", fault)
+    try:
+        st = bench(srv.port, "status")
+        assert st["segment"] == 0 and st["schedule"]["fallback_in_use"], st
+        assert st["schedule"]["fallback_reason"] == reason and st["hoisting_length_m"] is None
+    finally:
+        srv.stop()

@@ -41,6 +41,7 @@ import numpy as np
 
 from shapegen.errors import UserError
 from shapegen.firmware.render import load_manifest
+from shapegen.firmware.schedule import HOIST_ERROR_BIT, HOIST_MM_MAX as HOIST_MM_MASK
 
 from emulator.operator import INPUTS, OperatorScript
 from emulator.targets.psoc5lp import INPUT_BITS, PRE_ROLL_TICKS, ControllerRun, output_edges
@@ -521,7 +522,13 @@ class Cm3BenchController:
         self.inputs = {"joy_fwd": 0, "joy_rev": 0, "mode": 1, "safety": 1}
         self.problem: str | None = None
         self.m = None
+        self.hoist = None            # (mm, valid): the encoder's frame, or None: no frames
         self.reset()
+        # The image's hoist encoder (cm3/project_stub.c: the SPI Master's RX buffer stand-in,
+        # a frame word and a pending flag in RAM) exists in scheduled trees only.
+        sym = self.m.image.symbols
+        self.scheduled = ("schedule" in self.target.manifest and "sg_host_hoist_frame" in sym
+                          and "sg_host_hoist_pending" in sym)
 
     def _bits(self) -> int:
         i = self.inputs
@@ -558,6 +565,8 @@ class Cm3BenchController:
         del poll        # the image's own main loop polls
         if self.problem is not None:
             return
+        if self.hoist is not None:
+            self._post_hoist_frame()
         self.rel += n * self.period_cycles
         stop = self.m.run(self.rel, 0)
         self.ticks += n
@@ -567,6 +576,27 @@ class Cm3BenchController:
                                        self.m.fault_text(st))["problem"]
         if self.eeprom_path is not None and self.m.eeprom_dirty():
             _write_eeprom_file(self.eeprom_path, self.m.eeprom())
+
+    def set_hoist(self, mm: int | None, valid: bool = True) -> None:
+        """The hoist encoder of a scheduled tree, as the host controller has it
+        (:meth:`emulator.virtual_bench.controller.VirtualController.set_hoist`): from now on a
+        frame of ``mm`` millimetres (bit 31, the encoder's error flag, unless ``valid``) waits
+        in the encoder's RX buffer at the start of every tick, so main.c's ``sg_hoist_poll``
+        reads a fresh value each tick; None: no more frames (the reading goes stale)."""
+        if not self.scheduled:
+            raise UserError(f"hoisting_length_m: {self.target.directory} has no hoist-length schedule "
+                            f"(no hoist encoder)", param="hoisting_length_m")
+        if mm is not None and not 0 <= int(mm) <= HOIST_MM_MASK:
+            raise UserError(f"hoisting_length_m: {mm} mm is beyond the hoist encoder's 24-bit range",
+                            param="hoisting_length_m")
+        self.hoist = None if mm is None else (int(mm), bool(valid))
+
+    def _post_hoist_frame(self) -> None:
+        mm, valid = self.hoist
+        sym = self.m.image.symbols
+        frame = (mm & HOIST_MM_MASK) | (0 if valid else HOIST_ERROR_BIT)
+        self.m.uc.mem_write(int(sym["sg_host_hoist_frame"]), int(frame).to_bytes(4, "little"))
+        self.m.uc.mem_write(int(sym["sg_host_hoist_pending"]), b"\x01")
 
     def output_bits(self) -> int:
         return self.m.out_bits()
