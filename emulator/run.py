@@ -362,6 +362,37 @@ def attach_plant(setup: Setup, emulations: list, with_ideal: bool = True, keep_r
         em.ideal_residual_pp_m = ideal_residual
 
 
+def crane_residuals(setups, emulations) -> np.ndarray:
+    """Stage 3 without the ideal reference for emulations that each have their own setup
+    (a sweep over configurations): the residual peak-to-peak (m) of each, also stored on it.
+
+    The multibody runs that share a step bound are integrated in one batch, each with its own
+    crane, drive profile and step grid, so each residual is bit for bit the one of
+    ``attach_plant(setup, [em], with_ideal=False)``. The rope models step a batch on one shared
+    grid, so they run one by one (batching them would move the grid and the results).
+    """
+    out = np.empty(len(emulations))
+    groups: dict = {}
+    for i, (setup, em) in enumerate(zip(setups, emulations)):
+        if setup.plant != "crane":
+            raise ValueError("crane_residuals: the setups must have the crane plant")
+        if setup.model == "multibody":
+            groups.setdefault(float(setup.max_step_s), []).append(i)
+        else:
+            attach_plant(setup, [em], with_ideal=False)
+            out[i] = em.residual_pp_m
+    for max_step, idx in groups.items():
+        profiles, starts = [], []
+        for i in idx:
+            (p,), (t0,) = crane_profiles(setups[i], [emulations[i]])
+            profiles.append(p)
+            starts.append(t0)
+        batch = plant_crane.integrate_payload([setups[i].crane for i in idx], profiles, max_step)
+        for i, pp in zip(idx, batch.residual_pp_m(np.array(starts))):
+            emulations[i].residual_pp_m = out[i] = float(pp)
+    return out
+
+
 @dataclass(frozen=True)
 class PlantTrace:
     """Uniform view of a plant response for traces and plots."""

@@ -31,7 +31,7 @@ import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
 
-from emulator.run import Setup, attach_plant, emulate_controller, release_start_s
+from emulator.run import Setup, attach_plant, crane_residuals, emulate_controller, release_start_s
 
 #: The criterion: scheduled ≤ fixed + CRITERION_MARGIN × fixed at every configuration.
 CRITERION_MARGIN = 0.10
@@ -115,19 +115,26 @@ def compare(pair: Controllers, configs, setup: Setup, hold_s: float | None = Non
     """
     tick = pair.fixed.tick_s
     common = max(setup.hold_s, pair.common_hold_ticks * tick) if hold_s is None else float(hold_s)
-    rows = []
+    rows, setups, ems, slots = [], [], [], []
+    # The controllers first (the schedule's hoist input set per configuration), then every
+    # run's payload in one batch: the payload of a run does not depend on the other runs.
     for c in configs:
         seg = pair.scheduled.set_hoist(c.hoisting_length_m)
         row = {"length_m": float(c.hoisting_length_m), "offset_m": float(c.offset_m), "segment": int(seg)}
         for key, hold in (("", common), ("pressed_", setup.hold_s))[:2 if as_pressed else 1]:
             s = replace(setup, crane=c, hold_s=hold)
-            em_s, em_f = _residual(pair.scheduled, s), _residual(pair.fixed, s)
-            row[f"{key}scheduled_pp_m"] = float(em_s.residual_pp_m)
-            row[f"{key}fixed_pp_m"] = float(em_f.residual_pp_m)
-            row[f"{key}scheduled_release_s"] = _release_s(pair.scheduled, hold)
-            row[f"{key}fixed_release_s"] = _release_s(pair.fixed, hold)
-            row[f"{key}pass"] = bool(em_s.residual_pp_m <= (1.0 + CRITERION_MARGIN) * em_f.residual_pp_m)
+            for which, controller in (("scheduled", pair.scheduled), ("fixed", pair.fixed)):
+                setups.append(s)
+                ems.append(emulate_controller(controller, s, np.random.default_rng(0)))
+                slots.append((row, f"{key}{which}_pp_m"))
+                row[f"{key}{which}_release_s"] = _release_s(controller, hold)
         rows.append(row)
+    for (row, name), pp in zip(slots, crane_residuals(setups, ems)):
+        row[name] = float(pp)
+    for row in rows:
+        for key in ("", "pressed_")[:2 if as_pressed else 1]:
+            row[f"{key}pass"] = bool(row[f"{key}scheduled_pp_m"]
+                                     <= (1.0 + CRITERION_MARGIN) * row[f"{key}fixed_pp_m"])
     out = {"hold_s": common, "pressed_hold_s": float(setup.hold_s), "criterion_margin": CRITERION_MARGIN,
            "rows": rows}
     for key in ("", "pressed_")[:2 if as_pressed else 1]:

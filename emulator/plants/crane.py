@@ -253,12 +253,20 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
     """Integrate the nonlinear payload for a batch of acceleration profiles (one per run).
 
     All runs start at rest. Runs with fewer steps are padded with zero-length steps, which RK4
-    leaves unchanged, so the whole batch advances in lockstep. ``model`` other than
-    ``multibody`` runs the rope models (:func:`integrate_rope_payload`).
+    leaves unchanged, so the whole batch advances in lockstep. ``params`` is one crane for the
+    whole batch or a sequence with one crane per profile (a sweep of configurations in one
+    pass): every run keeps its own step grid and coefficients, so it integrates bit for bit as
+    it would alone. ``model`` other than ``multibody`` runs the rope models
+    (:func:`integrate_rope_payload`, one crane).
     """
     if model != "multibody":
         return integrate_rope_payload(params, profiles, max_step_s, model, hoist)
     profiles = tuple(profiles)
+    per_run = not isinstance(params, CraneParameters)
+    if per_run:
+        params = tuple(params)
+        if len(params) != len(profiles):
+            raise ValueError("one crane per profile, or one crane for the batch")
     grids = [_step_grid(p, max_step_s) for p in profiles]
     K = max(g[0].size for g in grids)
     R = len(profiles)
@@ -305,5 +313,8 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
         out[k + 1, 1] = y[2]
         t_out[k + 1] = T0[:, k] + h
     out_phi, out_th, t_out = out[:, 0].T, out[:, 1].T, t_out.T
-    rel = container_relative_x_m(params, out_phi, out_th)
+    if per_run:
+        rel = np.array([container_relative_x_m(p, out_phi[r], out_th[r]) for r, p in enumerate(params)])
+    else:
+        rel = container_relative_x_m(params, out_phi, out_th)
     return PayloadBatch(t_out, out_phi, out_th, rel, profiles)

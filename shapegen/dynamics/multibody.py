@@ -30,7 +30,7 @@ State vectors are ``[φ, φ̇, θ, θ̇]`` (rad, rad/s) along the last axis.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import lru_cache
 
 import numpy as np
@@ -73,17 +73,33 @@ class _Coefficients:
         return cls(mt * ell * ell, m * ell * r, m * r * r + p.container_inertia_kgm2,
                    mt * g * ell, m * g * r, mt * ell, m * r, ell, r)
 
+    @classmethod
+    @lru_cache(maxsize=64)
+    def stack(cls, params: tuple) -> "_Coefficients":
+        """Arrays over a batch of cranes (one per member): each element is exactly the scalar
+        of :meth:`of`, so a member integrates bit for bit as it would alone."""
+        cs = [cls.of(p) for p in params]
+        return cls(*(np.array([getattr(c, f.name) for c in cs]) for f in fields(cls)))
+
+
+def _coefficients(params) -> _Coefficients:
+    """One crane's coefficients, or arrays over a batch (a sequence of cranes, one per member
+    along the last axis of the state arrays)."""
+    if isinstance(params, CraneParameters):
+        return _Coefficients.of(params)
+    return _Coefficients.stack(tuple(params))
+
 
 def payload_accelerations(params: CraneParameters, phi, dphi, theta, dtheta, trolley_accel_m_s2):
     """(φ̈, θ̈) of the full nonlinear model, numpy-vectorised (all arguments broadcast).
 
     Parameters
     ----------
-    params : the crane.
+    params : the crane, or a sequence of cranes (one per member of a batch: the last axis).
     phi, dphi, theta, dtheta : angles (rad) and rates (rad/s).
     trolley_accel_m_s2 : prescribed trolley acceleration ẍ.
     """
-    c = _Coefficients.of(params)
+    c = _coefficients(params)
     return _accelerations(c, np.asarray(phi, float), np.asarray(dphi, float),
                           np.asarray(theta, float), np.asarray(dtheta, float),
                           np.asarray(trolley_accel_m_s2, float), np)
@@ -105,9 +121,10 @@ def velocity_jump(params: CraneParameters, state, dv_m_s):
 
     The angles are continuous; the rates jump by Δq̇ = M(q)⁻¹ b(q) Δẋ (continuity of the
     generalised momenta through the impulse). ``state`` is ``[φ, φ̇, θ, θ̇]`` along the last
-    axis (any leading shape); ``dv_m_s`` broadcasts against the leading shape.
+    axis (any leading shape); ``dv_m_s`` broadcasts against the leading shape. ``params`` may
+    be a sequence of cranes, one per member along the last leading axis.
     """
-    c = _Coefficients.of(params)
+    c = _coefficients(params)
     s = np.array(state, dtype=float, copy=True)
     phi, theta = s[..., 0], s[..., 2]
     dv = np.asarray(dv_m_s, dtype=float)
