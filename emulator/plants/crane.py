@@ -54,7 +54,7 @@ class SpeedDrive:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_m_s) and self.speed_m_s > 0):
-            raise UserError(f"--speed: must be a positive finite number, got {self.speed_m_s!r}")
+            raise UserError(f"speed_m_s: must be a positive finite number, got {self.speed_m_s!r}", param="speed_m_s")
         for name in ("accel_limit_m_s2", "bandwidth_hz"):
             v = getattr(self, name)
             if not (v > 0):
@@ -185,7 +185,9 @@ def _local_steps(span: float, max_step_s: float, tau: float | None) -> np.ndarra
     """Step lengths covering one piece (uniform, or graded from τ/4 for an exponential)."""
     if span <= 0.0:
         return np.empty(0)
-    if tau is None or tau * GRADED_FIRST_STEP_TAU >= max_step_s:
+    # tau 0 (a ramp-only drive has no lag; so does a bandwidth so large that 1/τ overflows):
+    # graded steps from τ/4 = 0 would never advance
+    if tau is None or not tau > 0.0 or tau * GRADED_FIRST_STEP_TAU >= max_step_s:
         n = int(np.ceil(span / max_step_s - 1e-12))
         return np.full(n, span / n)
     steps, h, s = [], tau * GRADED_FIRST_STEP_TAU, 0.0
@@ -203,7 +205,7 @@ def _step_grid(profile: AccelProfile, max_step_s: float):
     """Per-step arrays (t_start, h, A, B, t_piece, dv) with every piece boundary on the grid."""
     ends = np.append(profile.t0_s[1:], profile.t_end_s)
     span = np.maximum(ends - profile.t0_s, 0.0)
-    tau = 1.0 / profile.inv_tau if profile.inv_tau > 0 else None
+    tau = 1.0 / profile.inv_tau if 0.0 < profile.inv_tau < math.inf else None
     cols = {k: [] for k in ("t", "h", "A", "B", "tp", "dv")}
     carry = 0.0                       # a zero-length piece hands its jump to the next piece
     for i in range(span.size):

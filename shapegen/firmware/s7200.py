@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from shapegen._version import __version__
-from shapegen.errors import UserError
+from shapegen.errors import UserError, lead
 from shapegen.fileio import write_json_atomic, write_text_atomic
 from shapegen.crc import table_crc
 from shapegen.shaping.grid import min_safe_hold_ticks, ticks_to_cover
@@ -88,22 +88,22 @@ def resolve_io_map(io_map: dict | None, option: str = "io_map") -> dict:
     io = {k: v[0] for k, v in IO_DEFAULTS.items()}
     for key, addr in (io_map or {}).items():
         if key not in IO_DEFAULTS:
-            raise UserError(f"{option}: unknown signal {key!r} (known: {', '.join(IO_DEFAULTS)})")
+            raise UserError(f"{option}: unknown signal {key!r} (known: {', '.join(IO_DEFAULTS)})", param=option)
         m = _BIT_RE.match(str(addr).strip().upper())
         want = "I" if IO_DEFAULTS[key][1] == "in" else "Q"
         if not m or m.group(1) != want or int(m.group(2)) > 15:
-            raise UserError(f"{option}: {key} = {addr!r} must be a {want} bit such as {want}0.3")
+            raise UserError(f"{option}: {key} = {addr!r} must be a {want} bit such as {want}0.3", param=option)
         io[key] = str(addr).strip().upper()
     if len(set(io.values())) != len(io):
-        raise UserError(f"{option}: two signals share an address: {io}")
+        raise UserError(f"{option}: two signals share an address: {io}", param=option)
     return io
 
 
 def check_representable(toggle_ticks, tick_us: int) -> tuple[np.ndarray, int]:
     """The S7-200's limits on a table; returns (ticks, tick_ms) or raises UserError."""
     if tick_us % 1000 or tick_us // 1000 not in TON_TIMERS:
-        raise UserError(f"--tick-us: the S7-200 has 1, 10 and 100 ms timers (and timed interrupts "
-                        f"in whole ms); {tick_us} us is none of 1000, 10000, 100000")
+        raise UserError(f"tick_us: the S7-200 has 1, 10 and 100 ms timers (and timed interrupts "
+                        f"in whole ms); {tick_us} us is none of 1000, 10000, 100000", param="tick_us")
     tick_ms = tick_us // 1000
     assert TIMED_INTERRUPT_MS[0] <= tick_ms <= TIMED_INTERRUPT_MS[1]
     ticks = np.asarray(list(toggle_ticks), dtype=np.int64)
@@ -112,14 +112,14 @@ def check_representable(toggle_ticks, tick_us: int) -> tuple[np.ndarray, int]:
     merged = np.nonzero(np.diff(ticks) <= 0)[0]
     if merged.size:
         i = int(merged[0])
-        raise UserError(f"--tick-us: at {tick_ms} ms toggles {i} and {i + 1} fall on the same or "
-                        f"decreasing ticks ({ticks[i]}, {ticks[i + 1]}); use a finer tick")
+        raise UserError(f"tick_us: at {tick_ms} ms toggles {i} and {i + 1} fall on the same or "
+                        f"decreasing ticks ({ticks[i]}, {ticks[i + 1]}); use a finer tick", param="tick_us")
     if ticks.size > TABLE_CAPACITY:
         raise UserError(f"SHAPER: {ticks.size} toggles exceed the S7-200 listing's capacity of "
                         f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)")
     if ticks[-1] > TIMER_MAX_COUNT:
-        raise UserError(f"--tick-us: the last toggle at tick {int(ticks[-1])} exceeds the S7-200 "
-                        f"timer range (TON counts stop at {TIMER_MAX_COUNT}); use a coarser tick")
+        raise UserError(f"tick_us: the last toggle at tick {int(ticks[-1])} exceeds the S7-200 "
+                        f"timer range (TON counts stop at {TIMER_MAX_COUNT}); use a coarser tick", param="tick_us")
     return ticks, tick_ms
 
 
@@ -158,14 +158,14 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
     ``schedule``: a hoist-length schedule's :func:`schedule_layout` (``toggle_ticks`` is then
     its fallback, table 0)."""
     if strategy not in STRATEGY_FILES:
-        raise UserError(f"--s7-timing: unknown strategy {strategy!r} (scan or interrupt)")
+        raise UserError(f"s7_timing: unknown strategy {strategy!r} (scan or interrupt)", param="s7_timing")
     prov = dict(provenance or {})
     ticks, tick_ms = check_representable(toggle_ticks, tick_us)
     io = resolve_io_map(prov.get("io_map"))
     msh = prov.get("min_safe_hold_ticks")
     msh = min_safe_hold_ticks(ticks) if msh is None else int(msh)
     if not 0 <= msh <= TIMER_MAX_COUNT:
-        raise UserError(f"--tick-us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}")
+        raise UserError(f"tick_us: min safe hold of {msh} ticks exceeds the timer range {TIMER_MAX_COUNT}", param="tick_us")
     if "dead_time_ticks" in prov:
         dead = int(prov["dead_time_ticks"])
     else:
@@ -219,7 +219,7 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
     listings = {s: render_listing(toggle_ticks, tick_us, prov, s, schedule) for s in STRATEGY_FILES}
     ticks, _ = check_representable(toggle_ticks, tick_us)
     for strategy, text in listings.items():
-        write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "--out", newline="")
+        write_text_atomic(out_dir / STRATEGY_FILES[strategy], text, "out", newline="")
     manifest = {
         "format": "shapegen.project/1",
         "target": TARGET,
@@ -238,7 +238,7 @@ def render_s7200(out_dir: Path, toggle_ticks: list[int], tick_us: int, provenanc
     }
     if schedule is not None:
         manifest["s7200_schedule"] = schedule_manifest(schedule)
-    write_json_atomic(out_dir / MANIFEST, manifest, "--out")
+    write_json_atomic(out_dir / MANIFEST, manifest, "out")
 
 
 # --------------------------------------------------------------------------------------------
@@ -326,36 +326,36 @@ class HoistAnalog:
     def validate(self) -> None:
         m = _SOURCE_RE.match(str(self.source).strip().upper())
         if not m:
-            raise UserError(f"--hoist-input: {self.source!r} is not AIW0..AIW62 or a V word VWn")
+            raise UserError(f"hoist_input: {self.source!r} is not AIW0..AIW62 or a V word VWn", param="hoist_input")
         n = int(m.group(2))
         if m.group(1) == "AIW" and (n % 2 or n > 62):
-            raise UserError(f"--hoist-input: {self.source}: analog inputs are AIW0, AIW2, ... AIW62")
+            raise UserError(f"hoist_input: {self.source}: analog inputs are AIW0, AIW2, ... AIW62", param="hoist_input")
         if m.group(1) == "VW":
             # not the listing's own memory: state, tables, schedule, Modbus registers and library
             for lo, hi, what in ((0, SCHEDULE_END_VB, "the listing's state and tables"),
                                  (MODBUS_BASE_VB, MODBUS_LIBRARY_END_VB, "the Modbus registers and library")):
                 if lo <= n + 1 and n < hi:
-                    raise UserError(f"--hoist-input: {self.source} overlaps {what} (VB{lo}-VB{hi - 1})")
+                    raise UserError(f"hoist_input: {self.source} overlaps {what} (VB{lo}-VB{hi - 1})", param="hoist_input")
             if n + 2 > V_MEMORY_BYTES:
-                raise UserError(f"--hoist-input: {self.source} is beyond the CPU 214's V memory "
-                                f"(VB0-VB{V_MEMORY_BYTES - 1})")
+                raise UserError(f"hoist_input: {self.source} is beyond the CPU 214's V memory "
+                                f"(VB0-VB{V_MEMORY_BYTES - 1})", param="hoist_input")
         for name, v in (("raw_min", self.raw_min), ("raw_max", self.raw_max),
                         ("raw_step", self.raw_step), ("mm_at_raw_min", self.mm_at_raw_min),
                         ("mm_at_raw_max", self.mm_at_raw_max)):
             if isinstance(v, bool) or not isinstance(v, int):
-                raise UserError(f"--hoist-scaling: {name} must be a whole number, got {v!r}")
+                raise UserError(f"hoist_scaling: {name} must be a whole number, got {v!r}", param="hoist_scaling")
         if not -32768 < self.raw_min < self.raw_max < 32767:
-            raise UserError(f"--hoist-raw: need -32768 < MIN < MAX < 32767 (the wire-break codes "
-                            f"are never live), got {self.raw_min}:{self.raw_max}")
+            raise UserError(f"hoist_raw: need -32768 < MIN < MAX < 32767 (the wire-break codes "
+                            f"are never live), got {self.raw_min}:{self.raw_max}", param="hoist_raw")
         if not 1 <= self.raw_step <= self.raw_span:
-            raise UserError(f"--hoist-raw-step: must be 1..{self.raw_span}, got {self.raw_step}")
+            raise UserError(f"hoist_raw_step: must be 1..{self.raw_span}, got {self.raw_step}", param="hoist_raw_step")
         if self.mm_span == 0 or not all(0 <= v < 2**31 for v in (self.mm_at_raw_min, self.mm_at_raw_max)):
-            raise UserError(f"--hoist-mm: need two different lengths >= 0 mm, got "
-                            f"{self.mm_at_raw_min}:{self.mm_at_raw_max}")
+            raise UserError(f"hoist_mm: need two different lengths >= 0 mm, got "
+                            f"{self.mm_at_raw_min}:{self.mm_at_raw_max}", param="hoist_mm")
         # the listing scales in DINT: (raw - raw_min) * mm span must not overflow
         if self.raw_span * abs(self.mm_span) >= 2**31:
-            raise UserError(f"--hoist-mm: raw span {self.raw_span} x length span {abs(self.mm_span)} mm "
-                            f"overflows the S7-200's 32-bit multiplication; narrow the ranges")
+            raise UserError(f"hoist_mm: raw span {self.raw_span} x length span {abs(self.mm_span)} mm "
+                            f"overflows the S7-200's 32-bit multiplication; narrow the ranges", param="hoist_mm")
 
     def mm_of_raw(self, raw: int) -> int:
         """The listing's scaling, integer for integer (``/D`` truncates toward zero)."""
@@ -407,7 +407,7 @@ def check_schedule_fits(tables: list[dict], bounds_mm: list[int], where: str) ->
     n = len(tables)
     if n > SCHEDULE_MAX_TABLES:
         raise UserError(f"{where}: segment {SCHEDULE_MAX_TABLES}: the schedule needs {n} tables "
-                        f"(fallback included), the S7-200 listing holds {SCHEDULE_MAX_TABLES}")
+                        f"(fallback included), the S7-200 listing holds {SCHEDULE_MAX_TABLES}", param=lead(where))
     used = 0
     for t in tables:
         used += t["count"] + DESCRIPTOR_MOVES
@@ -415,9 +415,9 @@ def check_schedule_fits(tables: list[dict], bounds_mm: list[int], where: str) ->
             raise UserError(f"{where}: {t['name']}: the tables need {sum(x['count'] for x in tables)} "
                             f"instants plus {DESCRIPTOR_MOVES} directory moves per table and "
                             f"{len(bounds_mm)} boundaries, above the S7-200 listing's capacity of "
-                            f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)")
+                            f"{TABLE_CAPACITY} (V memory table and SBR_0 program size)", param=lead(where))
     if bounds_mm[-1] >= 2**31:
-        raise UserError(f"{where}: segment {n - 1}: boundary {bounds_mm[-1]} mm is beyond a DINT")
+        raise UserError(f"{where}: segment {n - 1}: boundary {bounds_mm[-1]} mm is beyond a DINT", param=lead(where))
 
 
 def schedule_layout(fallback_ticks, segments: list[dict], bounds_mm: list[int], tick_us: int,
@@ -436,11 +436,11 @@ def schedule_layout(fallback_ticks, segments: list[dict], bounds_mm: list[int], 
         try:
             tk, _ = check_representable(ticks, tick_us)
         except UserError as exc:
-            raise UserError(f"{where}: {name}: {exc}") from None
+            raise UserError(f"{where}: {name}: {exc}", param=lead(where)) from None
         msh = min_safe_hold_ticks(tk) if msh is None else int(msh)
         if not 0 <= msh <= TIMER_MAX_COUNT:
             raise UserError(f"{where}: {name}: min safe hold of {msh} ticks exceeds the timer range "
-                            f"{TIMER_MAX_COUNT}")
+                            f"{TIMER_MAX_COUNT}", param=lead(where))
         tables.append({"index": i, "name": name, "ticks": [int(t) for t in tk], "count": int(tk.size),
                        "crc": table_crc(tk), "min_safe_hold": msh, "last_tick": int(tk[-1]),
                        "base_vb": base, "end_vb": base + 2 * int(tk.size),
