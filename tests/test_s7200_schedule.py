@@ -418,3 +418,16 @@ def test_a_v_word_hoist_input_written_by_a_drive_link(schedule_doc, tmp_path, st
         assert np.max(np.abs(t - it)) < (1e-9 if strategy == "interrupt" else TICK_S + 1e-9)
         assert _word(res.memory["V"], "latched_segment") == seg
         assert _word(res.memory["V"], "status") == (0 if seg else 2)
+
+
+def test_the_emulated_hoist_moving_during_the_move_keeps_the_latched_table(controllers, schedule_doc):
+    """S7Target feeds later readings (a hoist profile) to the input: the press latched 12 m."""
+    scheduled, _ = controllers
+    assert scheduled.set_hoist(12.0, changes=[(0.5, 18.0), (1.0, 25.0), (2.0, 29.0)]) == 1
+    em = emulate(scheduled, replace(crane_setup(12.0), plant="none", hold_s=8.0), seed=0,
+                 keep_response=False)
+    assert em.schedule["segment"] == 1 and not em.edge_count_mismatch
+    assert em.schedule["reading_segment"] == 3              # the input did follow the hoist
+    np.testing.assert_allclose(em.controller_edges["run"][0],
+                               ideal_edges(doc_ticks(schedule_doc["segments"][0]), 0.0, 8.0)[0], atol=1e-9)
+    scheduled.set_hoist(12.0)

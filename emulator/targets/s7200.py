@@ -208,7 +208,8 @@ class S7Target:
             self.segment = word("latched_segment")
             info["schedule"] = {"segment": self.segment, "hoist_mm": self.hoist[0],
                                 "hoist_fault": self.hoist[1], "hoist_raw": self.hoist[2],
-                                "hoist_status": word("status")}
+                                "hoist_status": word("status"),
+                                "reading_segment": word("reading_segment")}   # at the run's end
         return ControllerRun(edges, int(result.interrupts_lost), info)
 
 
