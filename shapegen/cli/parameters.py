@@ -1,12 +1,27 @@
 """Parameters ↔ command-line options: the one place the CLI names what the library calls a parameter.
 
-:data:`OPTION_PARAMETERS` takes an option to the parameter whose physical range
-(:data:`shapegen.settings.ranges.RANGES`) checks its numbers.
+The library raises :class:`~shapegen.errors.UserError` with ``param=`` (``"vtol"``); :func:`describe`
+shows it as the option (``--vtol``, ``shapegen.settings.climap.PARAM_OPTIONS``) or, when the option's value came from
+the ``--config`` file, as ``file:line: [section] key``. :data:`OPTION_PARAMETERS` goes the other
+way: an option to the parameter whose physical range (:data:`shapegen.settings.ranges.RANGES`)
+checks its numbers. :func:`default` gives an option the schema's default.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+from shapegen.settings.climap import PARAM_OPTIONS, option_of, options_named  # noqa: F401 (the table)
+
+def describe(exc, command: str | None = None, config_where: dict[str, str] | None = None) -> str:
+    """The message of a :class:`~shapegen.errors.UserError` in the user's words: each parameter it
+    names replaced by its option, or by the configuration line that set that option."""
+    return options_named(exc, command, lambda option: (config_where or {}).get(option, option))
+
+
+def from_config(args, option: str) -> bool:
+    """Did ``option``'s value come from the ``--config`` file (not typed on the command line)?"""
+    return option in (getattr(args, "config_where", None) or {})
 
 
 #: Command-line option -> parameter of ``RANGES``; ``(command, option)`` where one option
