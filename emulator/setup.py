@@ -68,6 +68,15 @@ def plant_models(params: dict, s: EmulationSettings) -> dict:
                 max_step_s=float(params["residual"]["max_step_ms"]) * 1e-3)
 
 
+def bench_models(params: dict, s: EmulationSettings) -> dict:
+    """The models the virtual bench controller (``shapegen emulate --serve``) evaluates each
+    maneuver on, keyed as :func:`emulator.virtual_bench.serve.serve` reads them."""
+    kw = plant_models(params, s)
+    return {"run": kw["relay_run"], "dir": kw["relay_dir"], "plant": kw["plant"], "crane": kw["crane"],
+            "drive": kw["drive"], "rig": kw["lab"], "window_s": kw["window_s"],
+            "max_step_s": kw["max_step_s"]}
+
+
 def build_setup(params: dict, s: EmulationSettings, tick_s: float) -> Setup:
     """The :class:`~emulator.run.Setup` of one emulation on a controller ticking every ``tick_s``."""
     return Setup(hold_s=s.hold_s, shaped=s.shaped,

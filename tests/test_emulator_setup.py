@@ -48,3 +48,18 @@ def test_the_demo_setup_is_the_configured_machine():
                                                         + cfg["envelope.nominal_offset_m"])
     assert setup.hold_s == pytest.approx(cfg.press_hold_s)
     assert config_settings(default_config()).s7_strategy == default_config()["controller.s7_timing"]
+
+
+def test_the_virtual_bench_evaluates_on_the_same_models():
+    from emulator.setup import bench_models
+    from emulator.virtual_bench.serve import default_plant_models
+    prm = P.load_params(None)
+    m = default_plant_models()
+    assert m["plant"] == "lab" and m["rig"] == P.lab_rig(prm)
+    assert m["run"] == P.relay_model(prm, "run") and m["dir"] == P.relay_model(prm, "direction")
+    assert m["window_s"] == prm["residual"]["window_s"]
+    s = EmulationSettings(hold_s=2.0, plant="crane", speed_m_s=1.0, relay_operate_ms=3.0)
+    setup = build_setup(prm, s, 1e-3)
+    b = bench_models(prm, s)
+    assert (b["run"], b["dir"], b["drive"], b["crane"], b["window_s"], b["max_step_s"]) == \
+        (setup.relay_run, setup.relay_dir, setup.drive, setup.crane, setup.window_s, setup.max_step_s)

@@ -223,11 +223,9 @@ def default_plant_models(params_file=None) -> dict:
     ``shapegen emulate --serve`` passes the models it built from its own options instead, so
     ``--plant crane --length 30 --offset 1.5 --speed 2`` means what it means for ``shapegen emulate``.
     """
-    from emulator import params as prm_mod
-    prm = prm_mod.load_params(params_file)
-    return {"run": prm_mod.relay_model(prm, "run", None, None),
-            "dir": prm_mod.relay_model(prm, "direction", None, None),
-            "plant": "lab", "rig": prm_mod.lab_rig(prm), "window_s": float(prm["residual"]["window_s"])}
+    from emulator.params import load_params
+    from emulator.setup import EmulationSettings, bench_models
+    return bench_models(load_params(params_file), EmulationSettings(hold_s=1.0, plant="lab"))
 
 
 def _evaluate(edges, tick_s: float, models: dict) -> str:

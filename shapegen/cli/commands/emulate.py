@@ -215,13 +215,9 @@ def build(args):
 def run(args) -> int:
     if args.serve:
         from emulator.virtual_bench.serve import serve
-        from emulator.setup import plant_models
+        from emulator.setup import bench_models
         cfg = build(args)
-        kw = plant_models(cfg["params"], cfg["settings"])
-        models = {"run": kw["relay_run"], "dir": kw["relay_dir"], "plant": kw["plant"],
-                  "crane": kw["crane"], "drive": kw["drive"], "rig": kw["lab"],
-                  "window_s": kw["window_s"], "max_step_s": kw["max_step_s"]}
-        return serve(args, plant_models=models)
+        return serve(args, plant_models=bench_models(cfg["params"], cfg["settings"]))
     from shapegen.cli import emit_json
     from shapegen.shaping.document import load_shaper
     from emulator.setup import build_setup
