@@ -166,3 +166,36 @@ def test_a_run_in_a_batch_gets_the_residual_it_gets_alone(table4):
     together = integrate_payload(CRANE, runs).residual_pp_m(starts)
     alone = [integrate_payload(CRANE, [p]).residual_pp_m(starts[i:i + 1])[0] for i, p in enumerate(runs)]
     assert together.tolist() == alone
+
+
+def test_a_batch_with_one_crane_per_run_gets_each_residual_it_gets_alone(table4):
+    # The schedule study integrates all its configurations (ℓ, R) in one batch: each run keeps
+    # its own crane coefficients and steps, so batching must not move a residual by one bit.
+    t_ref, lv = _ref_edges(table4)
+    t, a = maneuver_toggles(*table4, 8.0)
+    cranes = [CraneParameters(hoisting_length_m=ell, offset_m=r) for ell, r in ((10.0, 1.295), (30.0, 3.295), (20.0, 2.5))]
+    runs = [AccelProfile.velocity_steps(t, 2.0 * a, t[-1] + 20.0),
+            SpeedDrive(2.0, 10.0).profile(t_ref, lv, t[-1] + 20.0),        # ramp only
+            SpeedDrive(2.0, 10.0, 5.0).profile(t_ref, lv, t[-1] + 25.0)]   # ramp and lag
+    starts = np.array([t[-1], t[-1] + 0.2, t[-1] + 2.0])
+    together = integrate_payload(cranes, runs).residual_pp_m(starts)
+    alone = [integrate_payload(c, [p]).residual_pp_m(starts[i:i + 1])[0]
+             for i, (c, p) in enumerate(zip(cranes, runs))]
+    assert together.tolist() == alone
+    with pytest.raises(ValueError):
+        integrate_payload(cranes[:2], runs)
+
+
+def test_a_ramp_only_drive_steps_uniformly_and_matches_dop853():
+    # SpeedDrive(2, 10): infinite bandwidth, finite acceleration limit: no lag, so τ = 0 and
+    # the graded steps (from τ/4) must not be used; the ramps are constant pieces.
+    from emulator.plants.crane import _local_steps
+    assert _local_steps(1.0, 0.05, 0.0).tolist() == [0.05] * 20
+    drive = SpeedDrive(2.0, 10.0)
+    assert drive.tau_s == 0.0
+    prof = drive.profile([0.0, 0.1, 5.0, 5.05], [1.0, 0.0, 1.0, 0.0], 30.0)    # pulses the ramp cannot finish
+    batch = integrate_payload(CRANE, [prof])
+    ref = simulate_trolley(CRANE, prof.t0_s[1:], prof.A[1:], dv_m_s=prof.dv[1:], t_end_s=30.0,
+                           t_eval=np.minimum(batch.t_s[0], 30.0))
+    np.testing.assert_allclose(batch.rel_x_m[0], ref.container_rel_x_m, atol=2e-4)
+    assert np.ptp(ref.container_rel_x_m[ref.t_s >= 6.0]) > 0.05

@@ -185,7 +185,9 @@ def _local_steps(span: float, max_step_s: float, tau: float | None) -> np.ndarra
     """Step lengths covering one piece (uniform, or graded from τ/4 for an exponential)."""
     if span <= 0.0:
         return np.empty(0)
-    if tau is None or tau * GRADED_FIRST_STEP_TAU >= max_step_s:
+    # tau 0 (a ramp-only drive has no lag; so does a bandwidth so large that 1/τ overflows):
+    # graded steps from τ/4 = 0 would never advance
+    if tau is None or not tau > 0.0 or tau * GRADED_FIRST_STEP_TAU >= max_step_s:
         n = int(np.ceil(span / max_step_s - 1e-12))
         return np.full(n, span / n)
     steps, h, s = [], tau * GRADED_FIRST_STEP_TAU, 0.0
@@ -203,7 +205,7 @@ def _step_grid(profile: AccelProfile, max_step_s: float):
     """Per-step arrays (t_start, h, A, B, t_piece, dv) with every piece boundary on the grid."""
     ends = np.append(profile.t0_s[1:], profile.t_end_s)
     span = np.maximum(ends - profile.t0_s, 0.0)
-    tau = 1.0 / profile.inv_tau if profile.inv_tau > 0 else None
+    tau = 1.0 / profile.inv_tau if 0.0 < profile.inv_tau < math.inf else None
     cols = {k: [] for k in ("t", "h", "A", "B", "tp", "dv")}
     carry = 0.0                       # a zero-length piece hands its jump to the next piece
     for i in range(span.size):
@@ -253,12 +255,20 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
     """Integrate the nonlinear payload for a batch of acceleration profiles (one per run).
 
     All runs start at rest. Runs with fewer steps are padded with zero-length steps, which RK4
-    leaves unchanged, so the whole batch advances in lockstep. ``model`` other than
-    ``multibody`` runs the rope models (:func:`integrate_rope_payload`).
+    leaves unchanged, so the whole batch advances in lockstep. ``params`` is one crane for the
+    whole batch or a sequence with one crane per profile (a sweep of configurations in one
+    pass): every run keeps its own step grid and coefficients, so it integrates bit for bit as
+    it would alone. ``model`` other than ``multibody`` runs the rope models
+    (:func:`integrate_rope_payload`, one crane).
     """
     if model != "multibody":
         return integrate_rope_payload(params, profiles, max_step_s, model, hoist)
     profiles = tuple(profiles)
+    per_run = not isinstance(params, CraneParameters)
+    if per_run:
+        params = tuple(params)
+        if len(params) != len(profiles):
+            raise ValueError("one crane per profile, or one crane for the batch")
     grids = [_step_grid(p, max_step_s) for p in profiles]
     K = max(g[0].size for g in grids)
     R = len(profiles)
@@ -305,5 +315,8 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
         out[k + 1, 1] = y[2]
         t_out[k + 1] = T0[:, k] + h
     out_phi, out_th, t_out = out[:, 0].T, out[:, 1].T, t_out.T
-    rel = container_relative_x_m(params, out_phi, out_th)
+    if per_run:
+        rel = np.array([container_relative_x_m(p, out_phi[r], out_th[r]) for r, p in enumerate(params)])
+    else:
+        rel = container_relative_x_m(params, out_phi, out_th)
     return PayloadBatch(t_out, out_phi, out_th, rel, profiles)
