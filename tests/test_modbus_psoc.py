@@ -131,6 +131,7 @@ def test_every_register_during_maneuvers_matches_the_core(loop):
         for name, value in want.items():
             assert regs[M.BY_NAME[name].address] == value, (tick, name, regs, want)
         assert got["segment"] == M.NO_SEGMENT and got["map_version"] == M.MAP_VERSION
+        assert (got["hoist_mm"], got["fallback_in_use"]) == (M.NO_HOIST_READING, 0)
     # the map showed every phase of a shaped maneuver, then the lockout
     assert {0, 1, 2, 3, 4} <= seen_states
     last = M.decode(words[-1])
@@ -258,3 +259,63 @@ def test_docs_table_is_the_register_map():
     got = [(int(r[1]), r[3].strip().strip("`"), r[6].strip().strip("*") == "yes") for r in rows
            if r[1].strip().isdigit()]
     assert got == [(r.address, r.name, r.writable) for r in M.REGISTERS]
+
+
+# ---- a scheduled tree: the segment, the hoist reading and the fallback on the wire ----------
+
+@pytest.fixture(scope="module")
+def sched_tree(tmp_path_factory, hoist_schedule):
+    from shapegen.firmware.render import render_schedule_tree
+    from shapegen.firmware.schedule import HoistEncoder
+    doc = hoist_schedule(3)
+    out = tmp_path_factory.mktemp("mbs") / "fw"
+    render_schedule_tree(doc, "psoc5lp", 1000, out, hoist=HoistEncoder(max_age_ms=20.0), source="s.json")
+    return doc, out
+
+
+def test_a_scheduled_controller_reports_segment_hoist_length_and_fallback(sched_tree, tmp_path):
+    doc, fw = sched_tree
+    vc = VirtualController(fw, eeprom_path=tmp_path / "ee.bin")
+    lp = RealTimeLoop(vc)
+    client = ModbusSerialClient(port=lp.path, baudrate=115200, timeout=0.5, retries=0)
+    assert client.connect()
+    seg_reg, hoist_reg, fb_reg = (M.BY_NAME[n].address for n in ("segment", "hoist_mm", "fallback_in_use"))
+
+    def settled(want, timeout_s=5.0):
+        """The status block once the three registers read ``want`` (or the last read)."""
+        end = time.monotonic() + timeout_s
+        while True:
+            r = client.read_holding_registers(0, count=M.STATUS_COUNT, device_id=1)
+            assert not r.isError(), r
+            regs = r.registers
+            if (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == want or time.monotonic() > end:
+                return regs
+            time.sleep(0.02)
+    try:
+        regs = settled((0, M.NO_HOIST_READING, 1))       # no reading yet: the fallback
+        assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, M.NO_HOIST_READING, 1)
+        for i, (lo, hi) in enumerate(s["hoisting_length_m"] for s in doc["segments"]):
+            for mm in (int(lo * 1000) + 1, int(round((lo + hi) * 500)), int(hi * 1000) - 1):
+                lp.call(lambda mm=mm: vc.set_hoist(mm))
+                regs = settled((i + 1, mm, 0))
+                assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (i + 1, mm, 0), (mm, regs)
+        lp.call(lambda: vc.set_hoist(15000, valid=False))   # the encoder flags an error
+        regs = settled((0, M.NO_HOIST_READING, 1))
+        assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, M.NO_HOIST_READING, 1)
+        lo, hi = doc["segments"][1]["hoisting_length_m"]
+        mid2 = int(round((lo + hi) * 500))
+        lp.call(lambda: vc.set_hoist(mid2))                  # a valid reading again
+        regs = settled((2, mid2, 0))
+        assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (2, mid2, 0)
+        lp.call(lambda: vc.set_hoist(None))                  # stale after 20 ms
+        regs = settled((0, M.NO_HOIST_READING, 1))
+        assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, M.NO_HOIST_READING, 1)
+        out_of_envelope = int(doc["segments"][-1]["hoisting_length_m"][1] * 1000) + 5000
+        lp.call(lambda: vc.set_hoist(out_of_envelope))       # valid, but outside: the fallback
+        regs = settled((0, out_of_envelope, 1))
+        assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, out_of_envelope, 1)
+        assert M.decode(regs)["map_version"] == M.MAP_VERSION == 2
+    finally:
+        client.close()
+        lp.close()
+        vc.close()

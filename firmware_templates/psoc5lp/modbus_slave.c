@@ -51,6 +51,7 @@ static uint16_t frames_ok;
 static uint16_t frames_bad;
 static uint8_t mode_select;          /* MB_MODE_* */
 static uint16_t segment_reg = MB_NO_SEGMENT;
+static uint16_t hoist_reg = MB_NO_HOIST_READING;
 
 /* Written by the tick ISR only (main loop reads halfwords: atomic on Cortex-M3). */
 static volatile uint16_t isr_maneuvers;
@@ -255,6 +256,12 @@ static uint16_t register_value(const mb_snapshot_t *s, uint16_t addr)
         break;
     case MB_REG_SEGMENT:
         v = segment_reg;
+        break;
+    case MB_REG_HOIST_MM:
+        v = hoist_reg;
+        break;
+    case MB_REG_FALLBACK_IN_USE:
+        v = (segment_reg == 0u) ? 1u : 0u;     /* segment 0 is the fallback command */
         break;
     case MB_REG_TICK_US:
         v = (SG_TICK_US > MB_U16_MAX) ? (uint16_t)MB_U16_MAX : (uint16_t)SG_TICK_US;
@@ -537,6 +544,16 @@ void modbus_slave_set_segment(uint8_t segment)
     segment_reg = segment;
 }
 
+void modbus_slave_set_hoist(uint32_t hoist_mm, bool reading_ok)
+{
+    if (!reading_ok) {
+        hoist_reg = MB_NO_HOIST_READING;
+    } else {
+        hoist_reg = (hoist_mm >= (uint32_t)(MB_NO_HOIST_READING - 1u))
+                    ? (uint16_t)(MB_NO_HOIST_READING - 1u) : (uint16_t)hoist_mm;
+    }
+}
+
 void modbus_slave_add_lost_ticks(uint16_t n)
 {
     lost_ticks = (uint16_t)(lost_ticks + n);
@@ -562,6 +579,7 @@ void modbus_slave_init(sg_core_t *core, bool table_ok)
     lost_ticks = 0u;
     base_lost = 0u;
     segment_reg = MB_NO_SEGMENT;
+    hoist_reg = MB_NO_HOIST_READING;
     MB_UART(Start)();
 }
 

@@ -58,6 +58,11 @@ void modbus_slave_add_lost_ticks(uint16_t n);
  * register says MB_NO_SEGMENT (one table, no schedule). */
 void modbus_slave_set_segment(uint8_t segment);
 
+/* Main loop, schedule trees: the hoist encoder's last reading in mm and whether it is valid
+ * and fresh (sg_schedule_hoist_valid/_fresh); the hoist_mm register (MB_NO_HOIST_READING
+ * unless reading_ok, and without a call). */
+void modbus_slave_set_hoist(uint32_t hoist_mm, bool reading_ok);
+
 /* Diagnostics: good frames for this slave, frames dropped for a bad CRC or overrun. */
 uint16_t modbus_slave_frames_ok(void);
 uint16_t modbus_slave_frames_bad(void);

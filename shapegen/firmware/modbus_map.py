@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-MAP_VERSION = 1
+MAP_VERSION = 2          # 2: hoist_mm and fallback_in_use after segment
 DEFAULT_SLAVE_ADDRESS = 1
 DEFAULT_BAUD = 115200
 BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200)   # the S7-200 library's set too
@@ -39,6 +39,9 @@ MODE_SELECT = {"mode_input": 0, "shaped": 1, "unshaped": 2}
 
 #: segment register when the controller runs one table (no hoist schedule)
 NO_SEGMENT = 0xFFFF
+#: hoist_mm register without a valid, fresh reading (or without a hoist schedule); readings
+#: of 65534 mm and more read 65534
+NO_HOIST_READING = 0xFFFF
 
 #: Modbus exception codes the slaves answer
 EXC_ILLEGAL_FUNCTION = 1
@@ -82,6 +85,11 @@ REGISTERS = tuple(Register(n, a, u, s, w, d) for a, (n, (u, s), w, d) in enumera
     ("table_count", ("", 1), False, "toggles of the active table"),
     ("segment", ("", 1), False, "hoist-schedule segment in force (0 fallback, 1..n, 255 "
                                 "suspended); 65535 = no schedule"),
+    ("hoist_mm", ("mm", 1), False, "the hoist encoder's reading, valid and fresh (saturates at "
+                                   "65534); 65535 = no such reading or no schedule"),
+    ("fallback_in_use", ("", 1), False, "1 while the fallback (full-envelope) command is the one "
+                                        "a press takes: the reading is invalid, stale or outside "
+                                        "the envelope; 0 otherwise or without a schedule"),
     ("tick_us", ("us", 1), False, "controller tick"),
     ("firmware_version", ("", 1), False, "major * 256 + minor of the shapegen that rendered it"),
     ("map_version", ("", 1), False, f"this register map's version ({MAP_VERSION})"),

@@ -193,7 +193,7 @@ def modbus_context(opts: PsocOptions, tick_us: int) -> dict:
             "registers": [r.manifest() for r in modbus_map.REGISTERS],
             "states": modbus_map.STATES, "flag_bits": modbus_map.FLAG_BITS,
             "commands": modbus_map.COMMANDS, "mode_select": modbus_map.MODE_SELECT,
-            "no_segment": modbus_map.NO_SEGMENT}
+            "no_segment": modbus_map.NO_SEGMENT, "no_hoist_reading": modbus_map.NO_HOIST_READING}
 
 
 def render_template(rel: str, context: dict, root: Path | None = None) -> str:

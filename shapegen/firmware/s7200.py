@@ -140,13 +140,15 @@ def modbus_layout(tick_us: int, prov: dict) -> dict:
     # VW is big-endian: register bit b is V(flags + 1).b below 8, V(flags).(b - 8) above
     flag = {n: f"V{flags + (0 if b >= 8 else 1)}.{b % 8}" for n, b in modbus_map.FLAG_BITS.items()}
     rn = base + 2 * modbus_map.BY_NAME["release_now"].address
+    priv = base + 2 * modbus_map.REGISTER_COUNT       # the listing's own words, after the map
+    assert priv + 10 <= MODBUS_LIBRARY_VB
     version = (str(prov.get("shapegen_version") or __version__) + ".0.0").split(".")
     fw = (int(version[0]) << 8 | int(version[1])) if version[0].isdigit() and version[1].isdigit() else 0
     return {"base": base, "addr": addr, "baud": baud, "count": modbus_map.REGISTER_COUNT,
             "status_count": modbus_map.STATUS_COUNT, "w": w, "flag": flag,
             "release_now_bit": f"V{rn + 1}.0", "library_vb": MODBUS_LIBRARY_VB,
-            "priv": {"prev_state": f"VB{base + 40}", "maneuvers": f"VW{base + 42}",
-                     "estops": f"VW{base + 44}", "lost": f"VW{base + 46}", "mode": f"VW{base + 48}"},
+            "priv": {"prev_state": f"VB{priv}", "maneuvers": f"VW{priv + 2}",
+                     "estops": f"VW{priv + 4}", "lost": f"VW{priv + 6}", "mode": f"VW{priv + 8}"},
             "tick_us": min(int(tick_us), 0xFFFF), "firmware_version": fw & 0xFFFF,
             "map_version": modbus_map.MAP_VERSION}
 

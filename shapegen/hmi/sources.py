@@ -92,10 +92,22 @@ class ModbusSource:
                 "last_hold_s": v["last_hold_s"], "safety_ok": "safety_ok" in flags,
                 "run": "run" in flags, "maneuvers": v["maneuvers"], "estops": v["estops"],
                 "table_crc": v["table_crc"], "shaped": "maneuver_shaped" in flags,
+                **_schedule_view(v.get("segment", M.NO_SEGMENT), v.get("hoist_mm", M.NO_HOIST_READING),
+                                 bool(v.get("fallback_in_use", 0))),
                 "edges": self.edges.update(v["state_name"], t, v["last_hold_s"])}
 
     def close(self) -> None:
         self.client.close()
+
+
+def _schedule_view(segment: int, hoist_mm: int, fallback: bool) -> dict:
+    """The page's hoist-schedule fields from the register values: ``segment`` (0 the fallback,
+    1..n; None without a schedule), ``hoist_length_m`` (None without a valid, fresh reading)
+    and ``fallback_in_use``."""
+    scheduled = segment != M.NO_SEGMENT
+    return {"segment": segment if scheduled else None,
+            "hoist_length_m": None if hoist_mm == M.NO_HOIST_READING else hoist_mm / 1000.0,
+            "fallback_in_use": bool(fallback) if scheduled else None}
 
 
 class BenchSource:
@@ -130,7 +142,17 @@ class BenchSource:
                 "remaining_s": None, "last_hold_s": st.last_hold_ticks * self.tick_s,
                 "safety_ok": None, "run": bool(st.outputs & 1), "maneuvers": st.maneuvers_learned,
                 "estops": None, "table_crc": self.identity.active_crc, "shaped": None,
+                **self._schedule(st),
                 "edges": self.trace_edges or self.edges.update(state, t)}
+
+    @staticmethod
+    def _schedule(st) -> dict:
+        from shapegen.bench import protocol as P
+        if not st.tables or st.segment is None or st.segment == P.SEGMENT_NONE:
+            return _schedule_view(M.NO_SEGMENT, M.NO_HOIST_READING, False)
+        fresh = (st.hoist_flags or 0) & (P.HOIST_VALID | P.HOIST_FRESH) == P.HOIST_VALID | P.HOIST_FRESH
+        return _schedule_view(st.segment, min(st.hoist_mm, M.NO_HOIST_READING - 1) if fresh
+                              else M.NO_HOIST_READING, st.segment == 0)
 
     def close(self) -> None:
         self.client.close()
