@@ -35,10 +35,10 @@ BANNER = ("document.getElementById('banner').className.includes('on') && "
 class Rig:
     """serve + hmi + browser; ``set(name, level)`` moves the emulated machine's inputs."""
 
-    def __init__(self, fw: Path, target: str):
+    def __init__(self, fw: Path, target: str, extra=()):
         self.procs = []
         self.serve = self._start([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(fw),
-                                  "--target", target, "--serve", "--plant", "none"], stdin=True)
+                                  "--target", target, "--serve", "--plant", "none", *extra], stdin=True)
         lines = [self.serve.stdout.readline().split() for _ in range(2 if target == "psoc5lp" else 1)]
         self.ports = {k: v for k, v in lines}
         assert "MODBUS" in self.ports, lines
@@ -175,3 +175,36 @@ def test_hmi_over_the_bench_link_follows_a_maneuver(tmp_path):
     finally:
         for p in reversed(procs):
             stop_process(p)
+
+
+def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, hoist_schedule):
+    """A scheduled controller's segment, hoist reading and fallback reach the page through the
+    Modbus registers: in ``/state.json`` and on the rendered page, for a length in a segment,
+    then under an encoder fault (the fallback)."""
+    import json
+    import urllib.request
+
+    from shapegen.firmware.render import render_schedule_tree
+    from shapegen.firmware.schedule import HoistEncoder
+    doc = hoist_schedule(3)
+    fw = tmp_path / "fw"
+    render_schedule_tree(doc, "psoc5lp", 1000, fw, hoist=HoistEncoder(max_age_ms=20.0), source="s.json")
+    lo, hi = doc["segments"][1]["hoisting_length_m"]
+    mm = int(round((lo + hi) * 500))
+    rig = Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}"))
+    try:
+        b = rig.browser
+        b.wait_for("window.__hmi.last.segment === 2", timeout_s=10)
+        v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))
+        assert (v["segment"], v["hoist_length_m"], v["fallback_in_use"]) == (2, mm / 1000, False), v
+        b.wait_for("document.getElementById('segment').textContent === '2'", timeout_s=5)
+        assert b.eval("document.getElementById('hoist').textContent") == f"{mm / 1000:.3f}"
+        assert b.eval("document.getElementById('schedule-row').hidden") is False
+        rig.serve.stdin.write("hoist_invalid\n")
+        rig.serve.stdin.flush()
+        b.wait_for("document.getElementById('segment').textContent === 'fallback'", timeout_s=5)
+        v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))
+        assert (v["segment"], v["hoist_length_m"], v["fallback_in_use"]) == (0, None, True), v
+        assert b.eval("document.getElementById('hoist').textContent") == "--"
+    finally:
+        rig.close()
