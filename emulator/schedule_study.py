@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
+from shapegen.dynamics.prescribed import RopeLength
 
 from emulator.run import Setup, attach_plant, crane_residuals, emulate_controller, release_start_s
 
@@ -219,7 +220,8 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
                        "fixed_pp_m": f["residual_pp_m"]} for s, f in zip(rs, rf)]}
 
 
-def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | None = None) -> dict:
+def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | None = None,
+                     memo: dict | None = None) -> dict:
     """What the latched segment costs when the hoist moves during the command.
 
     The scheduled controller latches the segment of ℓ at the press (ℓ(0) of ``hoist``) and runs
@@ -236,6 +238,12 @@ def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | Non
         ``press_length_m``, ``final_length_m``, ``latched_segment``, ``final_segment``,
         ``hold_s`` and the residuals ``latched_pp_m``, ``final_segment_pp_m``, ``fixed_pp_m``,
         ``static_latched_pp_m``.
+
+    ``memo``: a dict shared by calls on one ``pair`` (the static reference of one press length
+    is the same run for every hoist profile). Within a call and through ``memo`` a run the same
+    as one already made (the same controller, hoist reading, setup and rope) is not repeated:
+    at zero speed the hoisting move is the static one, and the final length's segment the
+    latched one.
     """
     if setup.model == "multibody":
         from shapegen.errors import UserError
@@ -248,13 +256,23 @@ def hoist_latch_cost(pair: Controllers, setup: Setup, hoist, hold_s: float | Non
     out = {"press_length_m": l0, "final_length_m": l1, "hold_s": common, "model": setup.model,
            "latched_segment": int(latched)}
 
-    # One run per plant batch: the rope model steps a batch on one grid holding every run's
-    # piece boundaries, so batching these would move their residuals (by ~1e-5).
-    out["latched_pp_m"] = float(_residuals([(pair.scheduled, moving)])[0].residual_pp_m)
-    out["static_latched_pp_m"] = float(_residuals([(pair.scheduled, static)])[0].residual_pp_m)
+    memo = {} if memo is None else memo
+
+    def residual(role: str, s: Setup) -> float:
+        # One run per plant batch: the rope model steps a batch on one grid holding every run's
+        # piece boundaries, so batching these would move their residuals (by ~1e-5).
+        controller = getattr(pair, role)
+        rope = s.hoist if s.hoist is not None else RopeLength.constant(s.crane.hoisting_length_m)
+        key = (role, getattr(controller, "hoist", None), replace(s, hoist=None),
+               tuple(rope.t_s.tolist()), tuple(rope.length_m.tolist()))
+        if key not in memo:
+            memo[key] = float(_residuals([(controller, s)])[0].residual_pp_m)
+        return memo[key]
+    out["latched_pp_m"] = residual("scheduled", moving)
+    out["static_latched_pp_m"] = residual("scheduled", static)
     out["final_segment"] = int(pair.scheduled.set_hoist(l1))
-    out["final_segment_pp_m"] = float(_residuals([(pair.scheduled, moving)])[0].residual_pp_m)
-    out["fixed_pp_m"] = float(_residuals([(pair.fixed, moving)])[0].residual_pp_m)
+    out["final_segment_pp_m"] = residual("scheduled", moving)
+    out["fixed_pp_m"] = residual("fixed", moving)
     pair.scheduled.set_hoist(l0)
     return out
 

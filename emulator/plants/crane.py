@@ -30,7 +30,8 @@ import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
-from shapegen.dynamics.multibody import container_relative_x_m, payload_accelerations, velocity_jump
+from shapegen.dynamics.multibody import (batch_coefficients, container_relative_x_m, payload_accelerations,
+                                         velocity_jump)
 from shapegen.dynamics.prescribed import lagged_piece
 
 #: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.18 at 50 ms): the
@@ -265,10 +266,12 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
         return integrate_rope_payload(params, profiles, max_step_s, model, hoist)
     profiles = tuple(profiles)
     per_run = not isinstance(params, CraneParameters)
+    cranes = params
     if per_run:
-        params = tuple(params)
-        if len(params) != len(profiles):
+        cranes = tuple(params)
+        if len(cranes) != len(profiles):
             raise ValueError("one crane per profile, or one crane for the batch")
+        params = batch_coefficients(cranes)      # built once, not at every stage
     grids = [_step_grid(p, max_step_s) for p in profiles]
     K = max(g[0].size for g in grids)
     R = len(profiles)
@@ -316,7 +319,7 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
         t_out[k + 1] = T0[:, k] + h
     out_phi, out_th, t_out = out[:, 0].T, out[:, 1].T, t_out.T
     if per_run:
-        rel = np.array([container_relative_x_m(p, out_phi[r], out_th[r]) for r, p in enumerate(params)])
+        rel = np.array([container_relative_x_m(p, out_phi[r], out_th[r]) for r, p in enumerate(cranes)])
     else:
-        rel = container_relative_x_m(params, out_phi, out_th)
+        rel = container_relative_x_m(cranes, out_phi, out_th)
     return PayloadBatch(t_out, out_phi, out_th, rel, profiles)

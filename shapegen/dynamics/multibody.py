@@ -74,20 +74,28 @@ class _Coefficients:
                    mt * g * ell, m * g * r, mt * ell, m * r, ell, r)
 
     @classmethod
-    @lru_cache(maxsize=64)
-    def stack(cls, params: tuple) -> "_Coefficients":
+    def stack(cls, params) -> "_Coefficients":
         """Arrays over a batch of cranes (one per member): each element is exactly the scalar
         of :meth:`of`, so a member integrates bit for bit as it would alone."""
         cs = [cls.of(p) for p in params]
         return cls(*(np.array([getattr(c, f.name) for c in cs]) for f in fields(cls)))
 
 
+def batch_coefficients(params) -> _Coefficients:
+    """The equations' coefficients of a batch of cranes (one per member along the last axis of
+    the state arrays), built once: pass the result as ``params`` to :func:`payload_accelerations`
+    and :func:`velocity_jump` inside an integration loop instead of the sequence."""
+    return _Coefficients.stack(params)
+
+
 def _coefficients(params) -> _Coefficients:
-    """One crane's coefficients, or arrays over a batch (a sequence of cranes, one per member
-    along the last axis of the state arrays)."""
+    """One crane's coefficients, or arrays over a batch (a sequence of cranes, or their
+    :func:`batch_coefficients`)."""
     if isinstance(params, CraneParameters):
         return _Coefficients.of(params)
-    return _Coefficients.stack(tuple(params))
+    if isinstance(params, _Coefficients):
+        return params
+    return _Coefficients.stack(params)
 
 
 def payload_accelerations(params: CraneParameters, phi, dphi, theta, dtheta, trolley_accel_m_s2):

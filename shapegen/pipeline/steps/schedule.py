@@ -113,16 +113,16 @@ def _latch_study(run: Run, pair, hoist_latch_cost, constant_speed_hoist, model_s
     lo, hi = segs[0]["hoisting_length_m"]
     l0 = round(0.5 * (lo + hi), 1)
     setup = replace(model_setup, model=HOIST_MODEL, crane=cfg.crane(l0, cfg["envelope.nominal_offset_m"]))
-    rows = []
+    rows, memo = [], {}          # memo: the rope-held reference is one run for every speed
     for v in (QUICK_HOIST_SPEEDS_M_S if run.quick else HOIST_SPEEDS_M_S):
         rows.append({"profile": f"{v:g} m/s", "speed_m_s": v,
-                     **hoist_latch_cost(pair, setup, constant_speed_hoist(l0, v, hold_s))})
+                     **hoist_latch_cost(pair, setup, constant_speed_hoist(l0, v, hold_s), memo=memo)})
     if cfg["maneuver.hoist_profile"] and not run.quick:
         load = need("shapegen.dynamics.masoud", "load_hoist_profile")
         hoist = load(cfg.resolve_path(cfg["maneuver.hoist_profile"]), "[maneuver] hoist_profile")
         prof = replace(setup, crane=cfg.crane(float(hoist.length_m[0]), cfg["envelope.nominal_offset_m"]))
         rows.append({"profile": cfg["maneuver.hoist_profile"], "speed_m_s": None,
-                     **hoist_latch_cost(pair, prof, hoist)})
+                     **hoist_latch_cost(pair, prof, hoist, memo=memo)})
     return {"model": HOIST_MODEL, "offset_m": cfg["envelope.nominal_offset_m"], "rows": rows}
 
 
