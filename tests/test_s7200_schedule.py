@@ -309,7 +309,8 @@ def test_cli_render_and_emulate(schedule_doc, tmp_path):
     for args, option in ((("--hoist-input", "AIW1"), "--hoist-input"),
                          (("--hoist-input", "VW3002"), "--hoist-input"),
                          (("--hoist-raw", "6400:40000"), "--hoist-raw"),
-                         (("--hoist-mm", "0:200000"), "--hoist-mm")):
+                         (("--hoist-mm", "0:200000"), "--hoist-mm"),
+                         (("--tick-us", "2000"), "--tick-us")):
         proc = _cli("render", str(p), "--target", "s7-200", "--out", str(tmp_path / "bad"), *args)
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and option in proc.stderr, proc.stderr
         assert not (tmp_path / "bad").exists()

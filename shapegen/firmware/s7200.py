@@ -427,6 +427,7 @@ def schedule_layout(fallback_ticks, segments: list[dict], bounds_mm: list[int], 
     ``segments``: per segment ``{"toggle_ticks", "min_safe_hold_ticks"}``, in order. Returns what
     the templates see under ``sched`` and the manifest's ``s7200_schedule``."""
     hoist.validate()
+    check_representable([0], tick_us)      # the tick is every table's: named as itself, once
     tables = []
     base = TABLE_BASE_VB
     for i, (ticks, msh, name) in enumerate(
