@@ -78,3 +78,29 @@ def test_the_profiles_are_the_only_two_defaults():
     assert cfg["drive.relay_operate_ms"] == 10.0
     with pytest.raises(KeyError):
         schema.setting("disturbances.jitter_us").value("typical")
+
+
+
+@pytest.mark.parametrize("rig", sorted(schema.TEMPLATES))
+def test_the_init_templates_are_the_generated_ones(rig):
+    """The shipped template is the schema rendered (a key added to the schema, a changed default
+    or help fails here until the file is regenerated), it sets every key the rig uses, and it
+    parses to the rig's values: the built-in configuration for the crane."""
+    from shapegen.settings.config import key_lines, parse_config, template_text
+    from shapegen.settings.templates import RIGS, render_template
+    text = template_text(rig)
+    assert text == render_template(rig), "run `python -m shapegen.settings.docs` and commit the result"
+    r = RIGS[rig]
+    assert {".".join(k) for k in key_lines(text) if len(k) == 2} == {k.dotted for k in schema.SCHEMA} - r.omit
+    cfg = parse_config(text, schema.TEMPLATES[rig])
+    for k in schema.SCHEMA:
+        assert cfg[k.dotted] == r.values.get(k.dotted, k.value(schema.CONFIG_PROFILE)), k.dotted
+    if rig == "crane":
+        assert cfg.values == default_config().values
+
+
+def test_a_key_without_a_template_comment_gets_its_help():
+    from shapegen.settings.templates import render_template
+    lab = render_template("lab").splitlines()
+    for k in schema.SCHEMA_BY_SECTION["io_s7200"].values():
+        assert any(ln.startswith(f"{k.name} = ") and ln.endswith(f"# {k.help}") for ln in lab), k.name

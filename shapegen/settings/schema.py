@@ -9,7 +9,8 @@ configuration key and has no default of its own. Where two uses of a knob want d
 the schema names :data:`PROFILES` instead of keeping two defaults. Units and physical ranges come
 from :data:`shapegen.settings.ranges.RANGES` by name; units are part of every key's name.
 Generated from here: the emulator's defaults and ``emulator/default_params.toml``, the docs'
-key tables (:mod:`shapegen.settings.docs`); the ``init`` templates are tested equal to it.
+key tables (:mod:`shapegen.settings.docs`) and the ``init`` templates
+(:mod:`shapegen.settings.templates`).
 """
 
 from __future__ import annotations
