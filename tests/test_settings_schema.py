@@ -104,3 +104,24 @@ def test_a_key_without_a_template_comment_gets_its_help():
     lab = render_template("lab").splitlines()
     for k in schema.SCHEMA_BY_SECTION["io_s7200"].values():
         assert any(ln.startswith(f"{k.name} = ") and ln.endswith(f"# {k.help}") for ln in lab), k.name
+
+
+def test_every_numeric_key_has_its_range_in_the_one_table():
+    """One range check: a configuration key, an emulator parameter and an option all meet
+    ``RANGES`` (the schema holds no limits of its own)."""
+    from shapegen.settings.ranges import RANGES
+    for k in (*schema.SCHEMA, *schema.EMULATOR_SCHEMA):
+        if k.kind in ("float", "int", "range", "floats", "bands"):
+            assert k.name in RANGES, k.qualified
+            assert k.bounds, k.qualified
+
+
+def test_a_config_value_outside_its_range_is_refused_naming_the_key(tmp_path):
+    from shapegen.errors import UserError
+    from shapegen.settings.config import load_config
+    p = tmp_path / "c.toml"
+    p.write_text("[controller]\nmodbus_slave_address = 248\n")
+    with pytest.raises(UserError) as exc:
+        load_config(p)
+    assert "c.toml:2: [controller] modbus_slave_address" in str(exc.value)
+    assert "outside 1 to 247" in str(exc.value)

@@ -180,15 +180,9 @@ def _check_number(key: Key, v: Any, where: str, integer: bool = False) -> float 
             raise UserError(f"{where}: expected an integer, got {v!r}", param=lead(where))
     if not math.isfinite(v):
         raise UserError(f"{where}: must be finite, got {v!r}", param=lead(where))
-    if key.minimum is not None:
-        if key.strict and not v > key.minimum:
-            raise UserError(f"{where}: must be > {key.minimum:g}, got {v!r}", param=lead(where))
-        if not key.strict and not v >= key.minimum:
-            raise UserError(f"{where}: must be ≥ {key.minimum:g}, got {v!r}", param=lead(where))
-    if key.maximum is not None and not v < key.maximum:
-        raise UserError(f"{where}: must be < {key.maximum:g}, got {v!r}", param=lead(where))
-    if key.name in RANGES:
-        check_range(key.name, v, where)
+    # The one range check, for the options and the emulator's parameters too (every numeric key
+    # has its physical range there: tests/test_settings_schema.py).
+    check_range(key.name, v, where)
     return int(v) if integer else float(v)
 
 

@@ -54,10 +54,7 @@ class Key:
     kind: str
     default: Any
     doc: str
-    minimum: float | None = None      # inclusive unless ``strict``
-    strict: bool = True               # value must be > minimum (else ≥)
     choices: tuple[str, ...] | None = None
-    maximum: float | None = None      # exclusive
     realistic: Any = None
     #: the configuration key (``section.name``) this emulator parameter is the same knob as
     same_as: str | None = None
@@ -85,20 +82,15 @@ class Key:
 
     @property
     def bounds(self) -> str:
-        """The admitted values in words: choices, or the physical range (and the key's own limit)."""
+        """The admitted values in words: choices, or the physical range."""
         if self.choices:
             return " | ".join(self.choices)
         if self.name in CHOICES:
             return " | ".join(map(str, CHOICES[self.name]))
-        parts = []
-        if self.minimum is not None:
-            parts.append(f"{'>' if self.strict else '≥'} {self.minimum:g}")
-        if self.maximum is not None:
-            parts.append(f"< {self.maximum:g}")
         if self.name in RANGES:
             lo, hi = RANGES[self.name][:2]
-            parts.append(f"{lo:g} … {hi:g}")
-        return ", ".join(parts)
+            return f"{lo:g} … {hi:g}"
+        return ""
 
     def value(self, profile: str = "ideal") -> Any:
         """The key's value in ``profile`` (a fresh copy of lists)."""
@@ -144,93 +136,74 @@ SCHEMA: tuple[Key, ...] = (
         choices=RIG_KINDS),
     Key("rig", "name", "str", "Panamax quay crane (paper, Table 1)", "free text for the report"),
 
-    Key("payload", "container_mass_kg", "float", C.DEFAULT_CONTAINER_MASS_KG, "m, container mass", minimum=0.0),
-    Key("payload", "spreader_mass_kg", "float", C.DEFAULT_SPREADER_MASS_KG, "m_s, spreader mass", minimum=0.0),
-    Key("payload", "container_height_m", "float", C.DEFAULT_CONTAINER_HEIGHT_M, "a, container height", minimum=0.0),
-    Key("payload", "container_width_m", "float", C.DEFAULT_CONTAINER_WIDTH_M, "d, container dimension along the travel",
-        minimum=0.0),
-    Key("payload", "container_length_m", "float", 6.06, "b, out of the plane of motion (report only)",
-        minimum=0.0),
-    Key("payload", "g_m_s2", "float", C.DEFAULT_G, "gravitational acceleration", minimum=0.0),
+    Key("payload", "container_mass_kg", "float", C.DEFAULT_CONTAINER_MASS_KG, "m, container mass"),
+    Key("payload", "spreader_mass_kg", "float", C.DEFAULT_SPREADER_MASS_KG, "m_s, spreader mass"),
+    Key("payload", "container_height_m", "float", C.DEFAULT_CONTAINER_HEIGHT_M, "a, container height"),
+    Key("payload", "container_width_m", "float", C.DEFAULT_CONTAINER_WIDTH_M, "d, container dimension along the travel"),
+    Key("payload", "container_length_m", "float", 6.06, "b, out of the plane of motion (report only)"),
+    Key("payload", "g_m_s2", "float", C.DEFAULT_G, "gravitational acceleration"),
     Key("payload", "spreader_rope_spacing_m", "float", C.DEFAULT_ROPE_SPACING_M,
-        "w, between the rope attachments on the spreader bar (plane of motion)", minimum=0.0),
+        "w, between the rope attachments on the spreader bar (plane of motion)"),
     Key("payload", "trolley_rope_spacing_m", "float", C.DEFAULT_ROPE_SPACING_M,
-        "d, between the rope sheaves on the trolley (plane of motion)", minimum=0.0),
+        "d, between the rope sheaves on the trolley (plane of motion)"),
     Key("payload", "model", "str", "multibody",
         "multibody | masoud | masoud-articulated: the payload model of simulate and the emulated crane",
         choices=("multibody", "masoud", "masoud-articulated")),
 
-    Key("envelope", "hoisting_length_m", "range", list(C.DEFAULT_LENGTH_RANGE_M), "ℓ range [min, max]", minimum=0.0),
-    Key("envelope", "offset_m", "range", list(C.DEFAULT_OFFSET_RANGE_M), "R range [min, max] (R ≥ a/2)", minimum=0.0),
-    Key("envelope", "hoisting_length_points", "int", 5, "grid points over the ℓ range", minimum=1,
-        strict=False),
-    Key("envelope", "offset_points", "int", 5, "grid points over the R range", minimum=1, strict=False),
-    Key("envelope", "nominal_hoisting_length_m", "float", 30.0, "operating point for `modes`",
-        minimum=0.0),
-    Key("envelope", "nominal_offset_m", "float", 1.5, "operating point for `modes`", minimum=0.0),
+    Key("envelope", "hoisting_length_m", "range", list(C.DEFAULT_LENGTH_RANGE_M), "ℓ range [min, max]"),
+    Key("envelope", "offset_m", "range", list(C.DEFAULT_OFFSET_RANGE_M), "R range [min, max] (R ≥ a/2)"),
+    Key("envelope", "hoisting_length_points", "int", 5, "grid points over the ℓ range"),
+    Key("envelope", "offset_points", "int", 5, "grid points over the R range"),
+    Key("envelope", "nominal_hoisting_length_m", "float", 30.0, "operating point for `modes`"),
+    Key("envelope", "nominal_offset_m", "float", 1.5, "operating point for `modes`"),
 
-    Key("maneuver", "distance_m", "float", C.DEFAULT_DISTANCE_M, "trolley travel of the test maneuver", minimum=0.0),
-    Key("maneuver", "trolley_speed_m_s", "float", C.DEFAULT_TROLLEY_SPEED_M_S, "commanded trolley speed", minimum=0.0),
-    Key("maneuver", "settle_s", "float", 20.0, "observation time after the trolley stops",
-        minimum=0.0),
+    Key("maneuver", "distance_m", "float", C.DEFAULT_DISTANCE_M, "trolley travel of the test maneuver"),
+    Key("maneuver", "trolley_speed_m_s", "float", C.DEFAULT_TROLLEY_SPEED_M_S, "commanded trolley speed"),
+    Key("maneuver", "settle_s", "float", 20.0, "observation time after the trolley stops"),
     Key("maneuver", "max_hoist_speed_m_s", "float", 0.0,
-        "hoisting speed while the trolley travels (widens each hoist-schedule segment)", minimum=0.0,
-        strict=False),
+        "hoisting speed while the trolley travels (widens each hoist-schedule segment)"),
     Key("maneuver", "hoist_profile", "str", "",
         "CSV time_s,hoisting_length_m (time from the press; relative to this file); \"\" = none"),
 
     Key("shaper", "kind", "str", "band", "band | convolved | um-ei | um-zv | ... (see template)",
         choices=SHAPER_KINDS),
     Key("shaper", "design_frequencies_hz", "floats", PAPER_DESIGN_FREQUENCIES_HZ,
-        "one per mode, for per-mode shapers and their convolution", minimum=0.0),
+        "one per mode, for per-mode shapers and their convolution"),
     Key("shaper", "bands_hz", "bands", [],
-        "[[lo, hi], ...] for the band-guaranteed design; [] = the bands found over the envelope",
-        minimum=0.0),
+        "[[lo, hi], ...] for the band-guaranteed design; [] = the bands found over the envelope"),
     Key("shaper", "band_margin_pct", "float", DEFAULT_BAND_MARGIN_PCT,
-        "widening of the envelope's bands when bands_hz = []", minimum=0.0, strict=False),
-    Key("shaper", "vtol", "float", 0.05, "residual vibration tolerance (fraction)", minimum=0.0,
-        maximum=1.0),
-    Key("shaper", "damping", "float", 0.0, "damping ratio ζ assumed in the design", minimum=0.0,
-        strict=False, maximum=1.0),
-    Key("shaper", "min_interval_s", "float", 0.2, "no two toggles of the design closer than this",
-        minimum=0.0, strict=False),
-    Key("shaper", "max_impulses", "int", 0, "cap on the design's impulses; 0 = no cap", minimum=0,
-        strict=False),
+        "widening of the envelope's bands when bands_hz = []"),
+    Key("shaper", "vtol", "float", 0.05, "residual vibration tolerance (fraction)"),
+    Key("shaper", "damping", "float", 0.0, "damping ratio ζ assumed in the design"),
+    Key("shaper", "min_interval_s", "float", 0.2, "no two toggles of the design closer than this"),
+    Key("shaper", "max_impulses", "int", 0, "cap on the design's impulses; 0 = no cap"),
 
     Key("controller", "target", "str", "psoc5lp", "psoc5lp | s7-200", choices=TARGETS),
-    Key("controller", "tick_us", "int", 1000, "timer tick of the generated firmware", minimum=0),
+    Key("controller", "tick_us", "int", 1000, "timer tick of the generated firmware"),
     Key("controller", "s7_timing", "str", "interrupt", "S7-200 strategy: scan | interrupt",
         choices=S7_TIMINGS),
 
-    Key("drive", "relay_operate_ms", "float", 0.0, "relay operate time", minimum=0.0, strict=False,
+    Key("drive", "relay_operate_ms", "float", 0.0, "relay operate time",
         realistic=10.0),
-    Key("drive", "relay_release_ms", "float", 0.0, "relay release time", minimum=0.0, strict=False,
+    Key("drive", "relay_release_ms", "float", 0.0, "relay release time",
         realistic=5.0),
-    Key("drive", "relay_operate_spread_ms", "float", 0.0, "standard deviation of the operate time",
-        minimum=0.0, strict=False, realistic=1.0),
-    Key("drive", "relay_release_spread_ms", "float", 0.0, "standard deviation of the release time",
-        minimum=0.0, strict=False, realistic=0.5),
+    Key("drive", "relay_operate_spread_ms", "float", 0.0, "standard deviation of the operate time", realistic=1.0),
+    Key("drive", "relay_release_spread_ms", "float", 0.0, "standard deviation of the release time", realistic=0.5),
     Key("drive", "emulator_params_file", "str", "",
         "emulator parameter file (motor, drive, relays; relative to this file); \"\" = built-in"),
     Key("drive", "min_switching_interval_ms", "float", 80.0,
-        "shortest on/off interval the relay and drive reproduce", minimum=0.0, strict=False),
+        "shortest on/off interval the relay and drive reproduce"),
 
-    Key("disturbances", "jitter_us", "float", 0.0, "tick interrupt jitter (PSoC)", minimum=0.0,
-        strict=False, realistic=50.0),
-    Key("disturbances", "scan_ms", "range", [1.0, 1.0], "S7-200 scan time range [min, max]",
-        minimum=0.0, realistic=[8.0, 12.0]),
-    Key("disturbances", "monte_carlo_runs", "int", 50, "Monte Carlo runs per target", minimum=1,
-        strict=False),
-    Key("disturbances", "seed", "int", 20260514, "random seed (reproducible)", minimum=0,
-        strict=False),
+    Key("disturbances", "jitter_us", "float", 0.0, "tick interrupt jitter (PSoC)", realistic=50.0),
+    Key("disturbances", "scan_ms", "range", [1.0, 1.0], "S7-200 scan time range [min, max]", realistic=[8.0, 12.0]),
+    Key("disturbances", "monte_carlo_runs", "int", 50, "Monte Carlo runs per target"),
+    Key("disturbances", "seed", "int", 20260514, "random seed (reproducible)"),
 
     Key("controller", "dead_time_ms", "float", 200.0,
-        "direction-change dead time after standstill (interlock)", minimum=0.0, strict=False),
+        "direction-change dead time after standstill (interlock)"),
     Key("controller", "modbus_slave_address", "int", 1,
-        "the operator panel's Modbus RTU slave address (docs/modbus.md)", minimum=1, strict=False,
-        maximum=248),
-    Key("controller", "modbus_baud", "int", 115200, "Modbus RTU baud (1200 ... 115200)",
-        minimum=1200, strict=False),
+        "the operator panel's Modbus RTU slave address (docs/modbus.md)"),
+    Key("controller", "modbus_baud", "int", 115200, "Modbus RTU baud (1200 ... 115200)"),
 
     # The I/O map: S7-200 addresses, and the PSoC Creator pin instances of the same signals.
     *(Key("io_s7200", sig, "address", addr, doc) for sig, addr, doc in (
@@ -251,22 +224,19 @@ SCHEMA: tuple[Key, ...] = (
     Key("hoist_s7200", "input", "str", "AIW0",
         "AIW0..AIW62 (analog input word) or VWn (a V word a drive link writes)"),
     Key("hoist_s7200", "raw_min", "int", 6400,
-        "live range start, raw counts (6400 = 4 mA on an EM 231 4-20 mA input)", minimum=-32768),
-    Key("hoist_s7200", "raw_max", "int", 32000, "live range end, raw counts (32000 = 20 mA)",
-        minimum=-32768, maximum=32767),
-    Key("hoist_s7200", "length_at_raw_min_mm", "int", 0, "hoisting length at raw_min",
-        minimum=0, strict=False),
-    Key("hoist_s7200", "length_at_raw_max_mm", "int", 40000, "hoisting length at raw_max",
-        minimum=0, strict=False),
+        "live range start, raw counts (6400 = 4 mA on an EM 231 4-20 mA input)"),
+    Key("hoist_s7200", "raw_max", "int", 32000, "live range end, raw counts (32000 = 20 mA)"),
+    Key("hoist_s7200", "length_at_raw_min_mm", "int", 0, "hoisting length at raw_min"),
+    Key("hoist_s7200", "length_at_raw_max_mm", "int", 40000, "hoisting length at raw_max"),
     Key("hoist_s7200", "raw_step", "int", 8,
-        "the module's resolution, raw counts (8: 12 bits left-justified)", minimum=1, strict=False),
+        "the module's resolution, raw counts (8: 12 bits left-justified)"),
     Key("psoc5lp", "isr_name", "ident", "Tick", "interrupt component instance isr_NAME"),
     Key("psoc5lp", "timer_name", "ident", "Tick", "timer component instance Timer_NAME"),
     Key("psoc5lp", "modbus_uart", "ident", "UART_Modbus", "the Modbus slave's UART instance"),
-    Key("psoc5lp", "timer_width_bits", "int", 16, "8 | 16 | 24 | 32", minimum=8, strict=False),
-    Key("psoc5lp", "timer_clock_hz", "int", 1_000_000, "timer input clock", minimum=0),
+    Key("psoc5lp", "timer_width_bits", "int", 16, "8 | 16 | 24 | 32"),
+    Key("psoc5lp", "timer_clock_hz", "int", 1_000_000, "timer input clock"),
     Key("psoc5lp", "cpu_clock_hz", "float", 64e6,
-        "Cortex-M3 core clock of emulate --cpu cortex-m3", minimum=0.0),
+        "Cortex-M3 core clock of emulate --cpu cortex-m3"),
 )
 
 SCHEMA_BY_SECTION: dict[str, dict[str, Key]] = {}
