@@ -83,6 +83,14 @@ def _listing(tree, strategy):
     return (tree[0] / STRATEGY_FILES[strategy]).read_text()
 
 
+def _reg(v: bytes, name: str) -> int:
+    """A Modbus holding register of the listing's map, from V memory (big-endian words)."""
+    from shapegen.firmware.modbus_map import BY_NAME
+    from shapegen.firmware.s7200 import MODBUS_BASE_VB
+    a = MODBUS_BASE_VB + 2 * BY_NAME[name].address
+    return int.from_bytes(v[a:a + 2], "big")
+
+
 def _word(v: bytes, name: str, size: int = 2) -> int:
     a = int(SCHEDULE_WORDS[name][2:])
     return int.from_bytes(v[a:a + size], "big", signed=True)
@@ -137,6 +145,9 @@ def test_the_listing_selects_the_segment_for_every_raw_reading(tree, schedule_do
         seen[r] = (_word(v, "reading_segment"), _word(v, "status"))
         if seen[r][1] in (0, 3):
             assert _word(v, "mm", 4) == raw_to_mm(r)
+        # the Modbus registers (docs/modbus.md): the live reading in mm, the fallback flag
+        assert _reg(v, "hoist_mm") == (min(raw_to_mm(r), 65534) if seen[r][1] in (0, 3) else 0xFFFF), r
+        assert _reg(v, "fallback_in_use") == (1 if seen[r][0] == 0 else 0), r
     assert seen == {r: expected(schedule_doc, r) for r in raws}
     assert {s for s, _ in seen.values()} == {0, 1, 2, 3}
 
