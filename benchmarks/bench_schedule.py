@@ -49,14 +49,17 @@ def _criterion(doc, tick_us: int) -> list[tuple[str, bool, str]]:
     with render_pair(doc, tick_us) as pair:
         for name, drive in (("velocity-step actuator (the design's model)", SpeedDrive(2.0)),
                             ("emulator's default drive (10 m/s², 5 Hz)", P.speed_drive(prm, 2.0))):
+            cpu0 = time.process_time()
             r = compare(pair, configs, Setup(plant="crane", drive=drive, hold_s=8.0), as_pressed=False)
+            cpu = time.process_time() - cpu0     # 50 emulations, their plants in one batch
             sm = r["summary"]
             fails = ", ".join(f"ℓ {r['rows'][i]['length_m']:g} R {r['rows'][i]['offset_m']:g} "
                               f"({r['rows'][i]['scheduled_pp_m'] / r['rows'][i]['fixed_pp_m']:.2f}×)"
                               for i in sm["failing_rows"])
             out.append((f"criterion, {name}", sm["passes"],
                         f"{25 - sm['failures']}/25 points, mean {sm['mean_scheduled_pp_m']:.4f} m scheduled vs "
-                        f"{sm['mean_fixed_pp_m']:.4f} m fixed at a {r['hold_s']:g} s hold"
+                        f"{sm['mean_fixed_pp_m']:.4f} m fixed at a {r['hold_s']:g} s hold "
+                        f"({cpu:.2f} s CPU for the 50 emulations)"
                         + (f"; failing: {fails}" if fails else "")))
     return out
 
