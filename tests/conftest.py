@@ -48,6 +48,45 @@ def hoist_schedule():
     return schedule
 
 
+#: The demo's hoist schedule (``shapegen demo``, step 3c): the default crane over ℓ 10–30 m,
+#: R 1.295–3.295 m at 5 % and ≥ 0.2 s, 2 % band margin, widened for an 8 s maneuver, on the
+#: 1 ms tick, auto over ≤ 4 segments.
+DEMO_SCHEDULE = dict(envelope=((10.0, 30.0), (1.295, 3.295)), vtol=0.05, min_interval_s=0.2,
+                     max_segments=4, band_margin_pct=2.0, maneuver_time_s=8.0, tick_s=1e-3)
+
+
+@pytest.fixture(scope="session")
+def demo_hoist_schedule():
+    """``demo_hoist_schedule(segments="auto", **kw)``: the demo's schedule (:data:`DEMO_SCHEDULE`),
+    designed once per session for each set of arguments (a copy each call)."""
+    import copy
+
+    from shapegen.dynamics.crane import CraneParameters
+    from shapegen.shaping.schedule import design_schedule
+    designed = {}
+    d = DEMO_SCHEDULE
+
+    def schedule(segments="auto", **kw) -> dict:
+        key = (segments, tuple(sorted(kw.items())))
+        if key not in designed:
+            designed[key] = design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
+                                            segments=segments, max_segments=d["max_segments"],
+                                            band_margin_pct=d["band_margin_pct"],
+                                            maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"], **kw)
+        return copy.deepcopy(designed[key])
+    return schedule
+
+
+@pytest.fixture(scope="session")
+def demo_schedule_pair(demo_hoist_schedule):
+    """The demo schedule's two PSoC controllers (:func:`emulator.schedule_study.render_pair`:
+    the scheduled tree and the fixed fallback-only tree), rendered and built once per session.
+    A test that feeds the hoist input leaves it as it found it or sets it before each run."""
+    from emulator.schedule_study import render_pair
+    with render_pair(demo_hoist_schedule(), 1000) as pair:
+        yield pair
+
+
 #: pytest-timeout's per-test limit (pyproject) and the longest a test's own subprocess may run:
 #: a subprocess must time out (and be killed by subprocess.run) before pytest kills the test,
 #: or it outlives the test run.

@@ -22,7 +22,6 @@ from shapegen.dynamics.crane import CraneParameters
 from shapegen.dynamics.envelope import configurations
 from shapegen.firmware.build import host as hb
 from shapegen.firmware.schedule import segment_for_mm
-from shapegen.shaping.schedule import design_schedule
 
 from emulator.montecarlo import Envelope
 from emulator.plants.crane import SpeedDrive
@@ -30,19 +29,18 @@ from emulator.run import Setup
 from emulator.schedule_study import (compare, constant_speed_hoist, envelope_monte_carlo,
                                      hoist_latch_cost, render_pair)
 
+from conftest import DEMO_SCHEDULE
+
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")]
-ENV_L, ENV_R = (10.0, 30.0), (1.295, 3.295)
+ENV_L, ENV_R = DEMO_SCHEDULE["envelope"]
 
 
-def _demo_schedule(segments="auto", **kw):
-    return design_schedule(CraneParameters(), ENV_L, ENV_R, 0.05, 0.2, segments=segments, max_segments=4,
-                           band_margin_pct=2.0, maneuver_time_s=8.0, tick_s=1e-3, **kw)
-
-
-@pytest.fixture(scope="module")
-def pair():
-    with render_pair(_demo_schedule(), 1000) as p:
-        yield p
+@pytest.fixture
+def pair(demo_schedule_pair):
+    # the session's controllers (designed, rendered and built once); the hoist input as found
+    hoist = demo_schedule_pair.scheduled.hoist
+    yield demo_schedule_pair
+    demo_schedule_pair.scheduled.hoist = hoist
 
 
 def _setup(**kw) -> Setup:
@@ -65,10 +63,10 @@ def test_scheduled_is_no_worse_than_fixed_at_every_demo_configuration(pair):
     assert all(r["scheduled_release_s"] == r["fixed_release_s"] == out["hold_s"] > 8.0 for r in rows)
 
 
-def test_without_the_dominance_cap_the_criterion_fails_where_the_fixed_command_is_far_inside_5pct():
+def test_without_the_dominance_cap_the_criterion_fails_where_the_fixed_command_is_far_inside_5pct(demo_hoist_schedule):
     # The cause of the failures: a segment command that spends its whole 5 % where the fixed
     # command happens to sit far below it (ℓ = 25 m: the fixed command leaves ~0.6 % there).
-    doc = _demo_schedule(2, dominance=None)        # what auto chooses without the cap
+    doc = demo_hoist_schedule(2, dominance=None)   # what auto chooses without the cap
     with render_pair(doc, 1000) as p:
         out = compare(p, configurations(CraneParameters(), [25.0], [1.295, 3.295]), _setup(), as_pressed=False)
     assert all(r["scheduled_pp_m"] > 1.10 * r["fixed_pp_m"] for r in out["rows"]), out["rows"]
@@ -102,7 +100,8 @@ def test_envelope_monte_carlo_is_a_function_of_the_seed(pair):
 
 def test_hoisting_during_the_move_costs_the_latched_segment_more_the_faster_it_hoists(pair):
     setup = _setup(model="masoud-articulated", crane=replace(CraneParameters(), offset_m=1.5))
-    costs = [hoist_latch_cost(pair, setup, constant_speed_hoist(12.0, v, 8.0)) for v in (0.0, 0.25, 1.0)]
+    memo = {}                # as the demo: the rope-held reference is one run for all speeds
+    costs = [hoist_latch_cost(pair, setup, constant_speed_hoist(12.0, v, 8.0), memo=memo) for v in (0.0, 0.25, 1.0)]
     # at zero speed it is the static case exactly (same rope model, the rope held at 12 m)
     assert costs[0]["latched_pp_m"] == pytest.approx(costs[0]["static_latched_pp_m"], rel=1e-9)
     assert costs[0]["final_segment"] == costs[0]["latched_segment"]
