@@ -57,7 +57,7 @@ def test_a_hit_is_the_computed_design_bit_for_bit_and_skips_the_search(store, mo
     assert _exact(second) == _exact(computed)
     assert second[0].dtype == computed[0].dtype and second[1].dtype == computed[1].dtype
     # bad input is refused on the cached path too, before any lookup
-    with pytest.raises(UserError, match="--min-interval"):
+    with pytest.raises(UserError, match="min.interval"):
         design_band_command(CASE[0], 0.05, -1.0, cache=True)
 
 
