@@ -78,3 +78,50 @@ def test_the_profiles_are_the_only_two_defaults():
     assert cfg["drive.relay_operate_ms"] == 10.0
     with pytest.raises(KeyError):
         schema.setting("disturbances.jitter_us").value("typical")
+
+
+
+@pytest.mark.parametrize("rig", sorted(schema.TEMPLATES))
+def test_the_init_templates_are_the_generated_ones(rig):
+    """The shipped template is the schema rendered (a key added to the schema, a changed default
+    or help fails here until the file is regenerated), it sets every key the rig uses, and it
+    parses to the rig's values: the built-in configuration for the crane."""
+    from shapegen.settings.config import key_lines, parse_config, template_text
+    from shapegen.settings.templates import RIGS, render_template
+    text = template_text(rig)
+    assert text == render_template(rig), "run `python -m shapegen.settings.docs` and commit the result"
+    r = RIGS[rig]
+    assert {".".join(k) for k in key_lines(text) if len(k) == 2} == {k.dotted for k in schema.SCHEMA} - r.omit
+    cfg = parse_config(text, schema.TEMPLATES[rig])
+    for k in schema.SCHEMA:
+        assert cfg[k.dotted] == r.values.get(k.dotted, k.value(schema.CONFIG_PROFILE)), k.dotted
+    if rig == "crane":
+        assert cfg.values == default_config().values
+
+
+def test_a_key_without_a_template_comment_gets_its_help():
+    from shapegen.settings.templates import render_template
+    lab = render_template("lab").splitlines()
+    for k in schema.SCHEMA_BY_SECTION["io_s7200"].values():
+        assert any(ln.startswith(f"{k.name} = ") and ln.endswith(f"# {k.help}") for ln in lab), k.name
+
+
+def test_every_numeric_key_has_its_range_in_the_one_table():
+    """One range check: a configuration key, an emulator parameter and an option all meet
+    ``RANGES`` (the schema holds no limits of its own)."""
+    from shapegen.settings.ranges import RANGES
+    for k in (*schema.SCHEMA, *schema.EMULATOR_SCHEMA):
+        if k.kind in ("float", "int", "range", "floats", "bands"):
+            assert k.name in RANGES, k.qualified
+            assert k.bounds, k.qualified
+
+
+def test_a_config_value_outside_its_range_is_refused_naming_the_key(tmp_path):
+    from shapegen.errors import UserError
+    from shapegen.settings.config import load_config
+    p = tmp_path / "c.toml"
+    p.write_text("[controller]\nmodbus_slave_address = 248\n")
+    with pytest.raises(UserError) as exc:
+        load_config(p)
+    assert "c.toml:2: [controller] modbus_slave_address" in str(exc.value)
+    assert "outside 1 to 247" in str(exc.value)

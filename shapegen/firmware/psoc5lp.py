@@ -8,6 +8,8 @@ cannot count is a UserError, as is a table longer than the core's SG_TABLE_CAPAC
 
 from __future__ import annotations
 
+import functools
+
 import math
 import re
 import shutil
@@ -193,14 +195,20 @@ def modbus_context(opts: PsocOptions, tick_us: int) -> dict:
             "registers": [r.manifest() for r in modbus_map.REGISTERS],
             "states": modbus_map.STATES, "flag_bits": modbus_map.FLAG_BITS,
             "commands": modbus_map.COMMANDS, "mode_select": modbus_map.MODE_SELECT,
-            "no_segment": modbus_map.NO_SEGMENT}
+            "no_segment": modbus_map.NO_SEGMENT, "no_hoist_reading": modbus_map.NO_HOIST_READING}
 
 
 def render_template(rel: str, context: dict, root: Path | None = None) -> str:
     """Render one C template; strings are C-escaped unless a marker filter validated them
     (:mod:`shapegen.firmware.templating`)."""
-    root = root or template_dir()
-    return c_environment(root).get_template(rel).render(**context)
+    return _environment(Path(root or template_dir())).get_template(rel).render(**context)
+
+
+@functools.lru_cache(maxsize=8)
+def _environment(root: Path):
+    # one environment per template root: jinja2 then compiles each template once per process
+    # (a tree renders ~10 of them; it still reloads a template whose file changed)
+    return c_environment(root)
 
 
 def render_psoc5lp(out_dir: Path, table: ToggleTable, opts: PsocOptions,
