@@ -41,7 +41,7 @@ RANGES: dict[str, tuple[float, float, str, str]] = {
     "distance_m": (0.001, 5000.0, "m", "trolley travel"),
     "trolley_speed_m_s": (0.001, 20.0, "m/s", "trolley speed"),
     "speed_m_s": (0.001, 20.0, "m/s", "trolley speed"),
-    "settle_s": (0.0, 3600.0, "s", "observation time after the stop"),
+    "settle_s": (0.001, 3600.0, "s", "observation time after the stop"),
     "window_s": (0.0, 3600.0, "s", "observation time after the stop"),
     "press_hold_s": (0.0, 3600.0, "s", "joystick hold time"),
     # shaper design
