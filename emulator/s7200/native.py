@@ -16,6 +16,10 @@ host compiler, or a build failure; a run-time error in the native code (a pointe
 memory, subroutines nested too deep) makes the caller re-run the interpreter, which reports it.
 What the native engine does not keep is the interpreter's skipping of provably idle block
 executions: it executes them, which changes nothing observable.
+
+Size (≈ 600 lines): one emitter per instruction family sits beside the one runner that loads
+the library and drives the scan loop; split apart, each half would need the other's layout of
+the memory image and the edge slots.
 """
 
 from __future__ import annotations

@@ -5,7 +5,11 @@
  * the two scan by scan. Times are integer nanoseconds as in the interpreter.
  *
  * The translated listing defines S7_EDGE_SLOTS (its EU/ED count) before including this file
- * and provides s7_ob1() and s7_int(); everything else is here. */
+ * and provides s7_ob1() and s7_int(); everything else is here.
+ *
+ * Size (about 750 lines): it mirrors cpu.py, timers.py and memory.py rule for rule, in their
+ * order, so that a reviewer can hold the two side by side; one header keeps the static
+ * functions inlinable into the translated blocks. */
 #ifndef S7_NATIVE_RUNTIME_H
 #define S7_NATIVE_RUNTIME_H
 
