@@ -107,6 +107,9 @@ def _envelope_runs(controller, setup: Setup, seed: int, indices, envelope: Envel
             if getattr(controller, "schedule", None) is not None:
                 segment = controller.set_hoist(length, envelope.hoist_fault)
             em = emulate_controller(controller, s, np.random.default_rng([seed, int(i)]), monte_carlo=True)
+        if em.schedule is not None:
+            # what the controller latched (the core's or the listing's own report), not the rule's prediction
+            segment = int(em.schedule["segment"])
         attach_plant(s, [em], with_ideal=False)
         ems.append(em)
         draws.append({"length_m": length, "offset_m": offset, "segment": segment})

@@ -167,11 +167,14 @@ def _release_s(controller, hold_s: float) -> float:
 
 
 def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, envelope, seed: int = 0,
-                         executor=None, progress=None) -> dict:
+                         executor=None, progress=None, target: str = "psoc5lp") -> dict:
     """A Monte Carlo over ℓ and R (:class:`emulator.montecarlo.Envelope`) of the scheduled and
     the fixed controller: the same seed, so run i of both has the same (ℓ, R) and the same
     disturbances; residual percentiles of each, of their ratio, and the criterion run by run.
 
+    ``target``: both directories are rendered for it (``psoc5lp``: the host-built core, its
+    hoist-encoder input; ``s7-200``: the listing of ``setup.s7_strategy``, its analog hoist
+    input). A run's segment is the one the controller itself latched at the press.
     ``progress(done, total)`` counts the runs of both studies (2 × runs).
     """
     from emulator.montecarlo import ControllerSpec, percentiles, run_monte_carlo
@@ -185,7 +188,7 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
         return cb
     res = {}
     for which, directory in (("scheduled", scheduled_dir), ("fixed", fixed_dir)):
-        res[which] = run_monte_carlo(ControllerSpec("psoc5lp", str(directory)), setup, runs, seed,
+        res[which] = run_monte_carlo(ControllerSpec(target, str(directory)), setup, runs, seed,
                                      executor=executor, progress=step(which), envelope=envelope)
     rs, rf = res["scheduled"].runs, res["fixed"].runs
     ratio = [s["residual_pp_m"] / f["residual_pp_m"] for s, f in zip(rs, rf) if f["residual_pp_m"] > 0]
@@ -197,8 +200,8 @@ def envelope_monte_carlo(scheduled_dir, fixed_dir, setup: Setup, runs: int, enve
         g["runs"] += 1
         g["scheduled"].append(s["residual_pp_m"])
         g["fixed"].append(f["residual_pp_m"])
-    fixed = ControllerSpec("psoc5lp", str(fixed_dir)).load()
-    sched = ControllerSpec("psoc5lp", str(scheduled_dir)).load()
+    fixed = ControllerSpec(target, str(fixed_dir)).load()
+    sched = ControllerSpec(target, str(scheduled_dir)).load()
     common_s = max([int(fixed.min_safe_hold_ticks)]
                    + [int(g["min_safe_hold_ticks"]) for g in sched.schedule["segments"]]) * fixed.tick_s
     return {"runs": runs, "seed": seed,

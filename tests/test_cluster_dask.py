@@ -92,15 +92,15 @@ def test_local_means_no_cluster():
     assert parse_executor("dask://127.0.0.2:8786") == ("dask", "tcp://127.0.0.2:8786")
 
 
-def test_schedule_monte_carlo_over_the_envelope(dask_address, tmp_path_factory):
-    from shapegen.dynamics.crane import CraneParameters
+@pytest.mark.parametrize("target", [("--target", "psoc5lp"),
+                                    ("--target", "s7-200", "--s7-timing", "interrupt", "--scan-ms", "0.5:1.5")],
+                         ids=["psoc5lp", "s7-200"])
+def test_schedule_monte_carlo_over_the_envelope(dask_address, tmp_path_factory, hoist_schedule, target):
     from shapegen.fileio import write_json_atomic
-    from shapegen.shaping.schedule import design_schedule
-    doc = design_schedule(CraneParameters(), (10.0, 30.0), (1.295, 3.295), 0.05, 0.2, segments=2)
     p = tmp_path_factory.mktemp("schedule") / "schedule.json"
-    write_json_atomic(p, doc)
-    out = same_on_both("emulate", "--schedule", str(p), "--plant", "crane", "--length", "20", "--runs", "8",
-                       "--seed", "4", "--json", address=dask_address)
+    write_json_atomic(p, hoist_schedule(2))
+    out = same_on_both("emulate", "--schedule", str(p), *target, "--plant", "crane", "--length", "20",
+                       "--runs", "8", "--seed", "4", "--json", address=dask_address)
     smc = out["schedule_monte_carlo"]
     assert smc["runs"] == 8 and len(smc["draws"]) == 8
     assert {d["segment"] for d in smc["draws"]} <= {1, 2}

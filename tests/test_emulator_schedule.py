@@ -84,7 +84,6 @@ def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_
     for args, option in ((("--schedule", str(p), "--hoist-fault", "bogus"), "--hoist-fault"),
                          (("--schedule", str(p), "--runs", "3", "--model", "masoud",
                            "--hoist-profile", "20:25"), "--hoist-profile"),
-                         (("--schedule", str(p), "--target", "s7-200", "--runs", "3"), "--runs"),
                          (("--schedule", str(p), "--target", "s7-200", "--cpu", "cortex-m3"), "--cpu")):
         proc = _cli(*args)
         assert proc.returncode == 2, (args, proc.stderr)

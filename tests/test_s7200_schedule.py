@@ -329,6 +329,32 @@ def test_cli_render_and_emulate(schedule_doc, tmp_path):
     assert proc.returncode == 2 and "--hoist-fault" in proc.stderr
 
 
+@pytest.mark.parametrize("strategy", ["scan", "interrupt"])
+def test_cli_monte_carlo_over_the_envelope_on_the_listing(schedule_doc, tmp_path, strategy):
+    """The schedule Monte Carlo over ℓ and R on the rendered listing (its analog hoist input fed
+    each run's ℓ): a function of the seed, each run latching the segment its AIW0 reading belongs
+    to (from the document's metres and the module's scaling here), and the scheduled command no
+    worse than the fixed one on average. At a hold past both minimum safe holds (9.443 s) the two
+    release at one instant and make the same move."""
+    p = tmp_path / "s.json"
+    p.write_text(json.dumps(schedule_doc))
+    args = ("--schedule", str(p), "--target", "s7-200", "--s7-timing", strategy, "--plant", "crane",
+            "--runs", "6", "--seed", "2", "--hold", "9.5", "--scan-ms", "0.5:1.5", "--json")
+    first, again = _cli("emulate", *args), _cli("emulate", *args)
+    assert first.returncode == 0, first.stderr
+    assert again.stdout == first.stdout
+    smc = json.loads(first.stdout)["schedule_monte_carlo"]
+    assert smc["runs"] == 6 and len(smc["draws"]) == 6 and smc["hold_s"] >= smc["common_hold_s"]
+    for d in smc["draws"]:
+        assert d["segment"] == expected(schedule_doc, mm_to_raw(d["length_m"] * 1000))[0] >= 1, d
+    assert len({d["segment"] for d in smc["draws"]}) >= 2      # the draws span segments
+    sched = np.mean([d["scheduled_pp_m"] for d in smc["draws"]])
+    fixed = np.mean([d["fixed_pp_m"] for d in smc["draws"]])
+    assert sched <= 1.1 * fixed, (sched, fixed)
+    assert smc["scheduled"]["residual_pp_m"]["mean"] == pytest.approx(sched, rel=1e-12)
+    assert sum(g["runs"] for g in smc["by_segment"].values()) == 6
+
+
 def _contiguous(doc, n, entry):
     edges = np.geomspace(10, 30, n + 1)
     segs = [{**entry, "hoisting_length_m": [float(a), float(b)]} for a, b in zip(edges[:-1], edges[1:])]

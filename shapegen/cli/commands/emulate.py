@@ -254,9 +254,6 @@ def run(args) -> int:
             if cfg["cpu"] != "host":
                 raise UserError("--cpu: the hoist-encoder input is emulated on the host build "
                                 "(--cpu host) only")
-            if cfg["runs"] > 1 and target == "s7-200":
-                raise UserError("--runs: the Monte Carlo over a schedule runs the psoc5lp build; "
-                                "with --target s7-200 use --runs 1")
             if cfg["runs"] > 1 and args.hoist_profile:
                 raise UserError("--hoist-profile: the Monte Carlo over a schedule draws the hoisting "
                                 "length per run (constant during the move); drop --hoist-profile or use --runs 1")
@@ -281,11 +278,13 @@ def run(args) -> int:
             directory = rendered.directory
             if cfg["runs"] > 1 or args.hoist_profile:
                 # the fixed full-envelope command alone (the schedule's fallback table), for
-                # the scheduled-vs-fixed comparisons (over the envelope; while hoisting)
+                # the scheduled-vs-fixed comparisons (over the envelope; while hoisting), on the
+                # same target so that both make their moves through the same controller timing
                 fb = doc["fallback"]
                 rendered_fixed = RenderedShaper([i["time_s"] for i in fb["impulses"]],
                                                 [i["amplitude"] for i in fb["impulses"]],
-                                                {"bands_hz": fb["bands_hz"]}, "psoc5lp", tick_us, opts,
+                                                {"bands_hz": fb["bands_hz"]}, target, tick_us,
+                                                opts if target == "psoc5lp" else None,
                                                 where=f"--schedule {args.schedule}: fallback",
                                                 source=str(args.schedule))
                 schedule_study = {"doc": doc, "fixed_dir": rendered_fixed.directory}
@@ -362,9 +361,8 @@ def _emulate(controller, setup, cfg, directory, target, args, schedule_study=Non
     result = {"target": target, **em.summary()}
     if schedule_study is not None and setup.hoist is not None:
         from emulator.schedule_study import Controllers, hoist_latch_cost
-        from emulator.targets.psoc5lp import PsocTarget
-        result["hoist_latch"] = hoist_latch_cost(
-            Controllers(controller, PsocTarget(schedule_study["fixed_dir"])), setup, setup.hoist)
+        fixed = ControllerSpec(target, str(schedule_study["fixed_dir"])).load()
+        result["hoist_latch"] = hoist_latch_cost(Controllers(controller, fixed), setup, setup.hoist)
     if cfg["runs"] > 1 and schedule_study is not None:
         from shapegen.executors import open_executor
         from shapegen.progress import Counter
@@ -376,7 +374,7 @@ def _emulate(controller, setup, cfg, directory, target, args, schedule_study=Non
         with open_executor(args.executor, "--executor") as ex:
             result["schedule_monte_carlo"] = envelope_monte_carlo(
                 directory, schedule_study["fixed_dir"], setup, cfg["runs"], envelope, cfg["seed"],
-                executor=ex, progress=lambda done, _total: progress(done))
+                executor=ex, progress=lambda done, _total: progress(done), target=target)
     elif cfg["runs"] > 1:
         from shapegen.progress import Counter
         progress = Counter("emulate: Monte Carlo", cfg["runs"]).update
