@@ -51,3 +51,126 @@ def test_a_configured_value_the_library_refuses_is_named_by_its_line(tmp_path):
     p = _render("--target", "psoc5lp", "--tick-us", "1", "--out", str(tmp_path / "o"), cwd=ROOT)
     assert p.returncode == 2
     assert p.stderr == "shapegen render: error: --tick-us: 1 us is below two counts of the 1000000 Hz timer clock\n"
+
+
+# --- argparse defaults come from the settings schema -----------------------------------------
+
+#: Options whose default comes from a schema key but that no ``CLI_MAP`` row maps (it applies
+#: ``--config`` values; these commands read no configuration for them).
+EXTRA_KEYS = {
+    ("hmi", "--address"): "controller.modbus_slave_address",
+    ("hmi", "--baud"): "controller.modbus_baud",
+    ("convolve", "--damping"): "shaper.damping",
+    ("emulate", "--runs"): "disturbances.monte_carlo_runs",
+}
+
+#: Intentional differences from the schema's default (docs/../shared interfaces.md faces).
+DIFFERENT_ON_PURPOSE = {
+    # `emulate --seed 0` is a documented face; [disturbances] seed is the demo's Monte Carlo seed.
+    ("emulate", "--seed"),
+    # one deterministic run unless asked; [disturbances] monte_carlo_runs is the demo's count.
+    ("emulate", "--runs"),
+    # without --plant the emulator drives no plant; [rig] kind says which plant a file describes.
+    ("emulate", "--plant"),
+}
+
+#: Options mapped to a parameter (for its range) that have no schema key: real settings, but no
+#: configuration key yet, so nothing to take a default from.
+NO_KEY = {
+    ("modes", "--amplitude"), ("design", "--segments"), ("design", "--max-segments"),
+    ("design", "--hold"), ("bench", "--baud"), ("bench", "--timeout"), ("bench", "--retries"),
+    ("identify", "--amplitude"), ("calibrate", "--amplitude"),
+}
+
+#: The profile each command's defaults are taken from: emulate's zero-disturbance defaults are the
+#: ``ideal`` profile (interfaces.md); everything else the built-in configuration's.
+def _profile(command: str) -> str:
+    from shapegen.settings.schema import CONFIG_PROFILE
+    return "ideal" if command == "emulate" else CONFIG_PROFILE
+
+
+def _subcommands():
+    import argparse
+    from shapegen.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices.items()
+
+
+def _same(a, b) -> bool:
+    try:
+        return float(a) == float(b)
+    except (TypeError, ValueError):
+        return str(a) == str(b)
+
+
+def _schema_defaults(schema_override=None):
+    """(command, option) -> the schema's default text, for every option the schema gives one."""
+    from shapegen.cli.parameters import default
+    from shapegen.settings.climap import CLI_MAP
+    from shapegen.settings.config import Config
+    from shapegen.settings.schema import SCHEMA
+    out = {}
+    for command, sp in _subcommands():
+        cfg = Config({(k.section, k.name): k.value(_profile(command)) for k in SCHEMA})
+        options = {o for a in sp._actions for o in a.option_strings}
+        for m in CLI_MAP:
+            if m.option in options and (m.commands is None or command in m.commands):
+                v = m.value(cfg)
+                if isinstance(v, str):     # lists (--pin, --io, --freq) and None set nothing
+                    out[(command, m.option)] = v
+        for (c, option), key in EXTRA_KEYS.items():
+            if c == command:
+                out[(command, option)] = default(key)
+    return out
+
+
+def test_every_argparse_default_is_the_schemas():
+    import re
+    from shapegen.cli.parameters import parameter_of
+    expected = _schema_defaults()
+    checked, wrong, uncovered = 0, [], []
+    for command, sp in _subcommands():
+        for a in sp._actions:
+            if not a.option_strings:
+                continue
+            option = a.option_strings[0]
+            key = (command, option)
+            if key not in expected:
+                if parameter_of(command, option) and key not in NO_KEY and a.default is not None:
+                    uncovered.append(key)
+                continue
+            want = expected[key]
+            shown = re.search(r"\(default ([^\s;)]+?):?(?:[\s;)]|$)", a.help or "")
+            if key in DIFFERENT_ON_PURPOSE:
+                assert not _same(a.default, want), f"{key} now equals the schema: drop it from the list"
+                continue
+            # None: resolved at run time (from --config, --params or the schema); the help says which
+            if a.default is not None and not _same(a.default, want):
+                wrong.append(f"{command} {option}: argparse {a.default!r}, schema {want!r}")
+            if shown and not _same(shown.group(1), want):
+                wrong.append(f"{command} {option}: help says {shown.group(1)!r}, schema {want!r}")
+            checked += 1
+    assert not wrong, wrong
+    assert not uncovered, f"options mapped to a parameter with a literal default and no schema key: {uncovered}"
+    assert checked >= 40, checked
+
+
+#: The command-line face: these defaults are generated from the schema, so a schema change moves
+#: them silently; the CLI (scripts, docs/cli.md) depends on them, so such a change must be deliberate
+#: (edit this table with the docs).
+CLI_FACE = {
+    ("simulate", "--distance"): "16", ("simulate", "--speed"): "2", ("simulate", "--hold"): "20",
+    ("simulate", "--model"): "multibody", ("emulate", "--hold"): "8", ("emulate", "--seed"): "0",
+    ("emulate", "--runs"): "1", ("render", "--tick-us"): "1000", ("render", "--dead-time-ms"): "200",
+    ("render", "--isr-name"): "Tick", ("render", "--timer-name"): "Tick", ("render", "--timer-width"): 16,
+    ("render", "--timer-clock-hz"): 1_000_000, ("render", "--modbus-address"): "1",
+    ("render", "--modbus-baud"): "115200", ("render", "--modbus-uart"): "UART_Modbus",
+    ("hmi", "--address"): "1", ("hmi", "--baud"): "115200", ("convolve", "--damping"): 0.0,
+}
+
+
+def test_the_generated_defaults_keep_the_command_line_face():
+    seen = {(command, a.option_strings[0]): a.default
+            for command, sp in _subcommands() for a in sp._actions if a.option_strings}
+    assert {k: seen[k] for k in CLI_FACE} == CLI_FACE

@@ -51,12 +51,20 @@ def parameter_of(command: str | None, option: str) -> str | None:
     return OPTION_PARAMETERS.get((command, option), OPTION_PARAMETERS.get(option))
 
 
+#: Defaults the schema derives from its keys instead of holding (a :class:`~shapegen.settings.config.Config`
+#: property of that name): one source, so the derived option cannot drift from its keys.
+DERIVED = {"maneuver.press_hold_s": ("maneuver.distance_m", "maneuver.trolley_speed_m_s")}
+
+
 def default(key: str) -> str:
     """The schema's default of a configuration key (``section.name``, its built-in value) or of an
     emulator parameter (``emulator:section.name``), as the text an option would take: the one
     place an option's default comes from."""
     from shapegen.settings.climap import _g
     from shapegen.settings.schema import CONFIG_PROFILE, EMULATOR_SCHEMA, setting
+    if key in DERIVED:
+        from shapegen.settings.config import default_config
+        return _g(getattr(default_config(), key.split(".", 1)[1]))
     if key.startswith("emulator:"):
         section, name = key[len("emulator:"):].rsplit(".", 1)
         k = next(k for k in EMULATOR_SCHEMA if (k.section, k.name) == (section, name))

@@ -44,7 +44,8 @@ def register(subparsers) -> None:
     p.add_argument("--target", metavar="|".join(TARGETS), help="controller (default: DIR's, else psoc5lp)")
     p.add_argument("--tick-us", default=None, metavar="US",
                    help=f"timer tick when rendering SHAPER (default {default('controller.tick_us')})")
-    p.add_argument("--hold", default="8", metavar="S", help="joystick hold time (default 8)")
+    p.add_argument("--hold", default=default("maneuver.press_hold_s"), metavar="S",
+                   help=f"joystick hold time (default {default('maneuver.press_hold_s')}: distance / speed)")
     p.add_argument("--unshaped", action="store_true", help="mode input off: the unshaped (direct) command")
     p.add_argument("--cpu", default="host", metavar="|".join(CPUS),
                    help="psoc5lp: run the generated core built for the host (default) or the linked "

@@ -37,20 +37,25 @@ def register(subparsers) -> None:
                    help=f"timer tick period (default {default('controller.tick_us')})")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (replaced atomically)")
     g = p.add_argument_group("psoc5lp schematic")
-    g.add_argument("--isr-name", default="Tick", help="interrupt instance isr_NAME (default Tick)")
-    g.add_argument("--timer-name", default="Tick", help="timer instance Timer_NAME (default Tick)")
-    g.add_argument("--timer-width", type=int, default=16, metavar="BITS", help="8, 16, 24 or 32 (default 16)")
-    g.add_argument("--timer-clock-hz", type=int, default=1_000_000, metavar="HZ",
-                   help="timer clock (default 1000000)")
-    g.add_argument("--dead-time-ms", default="200", metavar="MS",
-                   help="direction-change dead time after standstill (default 200)")
+    g.add_argument("--isr-name", default=default("psoc5lp.isr_name"),
+                   help=f"interrupt instance isr_NAME (default {default('psoc5lp.isr_name')})")
+    g.add_argument("--timer-name", default=default("psoc5lp.timer_name"),
+                   help=f"timer instance Timer_NAME (default {default('psoc5lp.timer_name')})")
+    g.add_argument("--timer-width", type=int, default=int(default("psoc5lp.timer_width_bits")), metavar="BITS",
+                   help=f"8, 16, 24 or 32 (default {default('psoc5lp.timer_width_bits')})")
+    g.add_argument("--timer-clock-hz", type=int, default=int(default("psoc5lp.timer_clock_hz")), metavar="HZ",
+                   help=f"timer clock (default {default('psoc5lp.timer_clock_hz')})")
+    g.add_argument("--dead-time-ms", default=default("controller.dead_time_ms"), metavar="MS",
+                   help=f"direction-change dead time after standstill (default {default('controller.dead_time_ms')})")
     g.add_argument("--pin", action="append", type=_pin, default=[], metavar="ROLE=INSTANCE",
                    help=f"pin instance per role ({', '.join(psoc5lp.DEFAULT_PINS)})")
     m = p.add_argument_group("Modbus RTU slave (both targets; docs/modbus.md)")
-    m.add_argument("--modbus-address", default="1", metavar="N", help="slave address 1..247 (default 1)")
-    m.add_argument("--modbus-baud", default="115200", metavar="BAUD", help="baud (default 115200)")
-    m.add_argument("--modbus-uart", default="UART_Modbus", metavar="INSTANCE",
-                   help="psoc5lp: the second UART's instance name (default UART_Modbus)")
+    m.add_argument("--modbus-address", default=default("controller.modbus_slave_address"), metavar="N",
+                   help=f"slave address 1..247 (default {default('controller.modbus_slave_address')})")
+    m.add_argument("--modbus-baud", default=default("controller.modbus_baud"), metavar="BAUD",
+                   help=f"baud (default {default('controller.modbus_baud')})")
+    m.add_argument("--modbus-uart", default=default("psoc5lp.modbus_uart"), metavar="INSTANCE",
+                   help=f"psoc5lp: the second UART's instance name (default {default('psoc5lp.modbus_uart')})")
     h = p.add_argument_group("hoist-length schedule (psoc5lp)")
     h.add_argument("--hoist-encoder", default="HoistEnc", metavar="INSTANCE",
                    help="hoist encoder component instance (SPI Master reading an SSI absolute "

@@ -4,6 +4,7 @@ on the nonlinear multibody model, unshaped and shaped."""
 from __future__ import annotations
 
 from shapegen.errors import UserError
+from shapegen.cli.parameters import default
 from shapegen.cli.commands._common import (add_force_option, add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       hoist_profile_option, positive_float)
 from shapegen.cli.commands.sweep import grid_from_args
@@ -18,11 +19,13 @@ def register(subparsers) -> None:
                    help="shaper document (JSON) or CSV amplitude,time_s; omitted: unshaped only")
     p.add_argument("--length", metavar="L1,L2,...", help="hoisting lengths ℓ (m), comma-separated")
     p.add_argument("--offset", metavar="R1,R2,...", help="offsets R (m), comma-separated")
-    p.add_argument("--distance", default="16", metavar="M", help="travel distance (default 16 m)")
-    p.add_argument("--speed", default="2", metavar="M/S", help="trolley speed (default 2 m/s)")
-    p.add_argument("--hold", default="20", metavar="S",
-                   help="observation window after the trolley stops (default 20 s)")
-    p.add_argument("--model", default="multibody", metavar="MODEL",
+    p.add_argument("--distance", default=default("maneuver.distance_m"), metavar="M",
+                   help=f"travel distance (default {default('maneuver.distance_m')} m)")
+    p.add_argument("--speed", default=default("maneuver.trolley_speed_m_s"), metavar="M/S",
+                   help=f"trolley speed (default {default('maneuver.trolley_speed_m_s')} m/s)")
+    p.add_argument("--hold", default=default("maneuver.settle_s"), metavar="S",
+                   help=f"observation window after the trolley stops (default {default('maneuver.settle_s')} s)")
+    p.add_argument("--model", default=default("payload.model"), metavar="MODEL",
                    help="multibody (double pendulum, default) | masoud | masoud-articulated "
                         "(the rope-pair models of §2.4)")
     p.add_argument("--hoist-profile", default=None, metavar="CSV",
