@@ -174,3 +174,22 @@ def test_the_generated_defaults_keep_the_command_line_face():
     seen = {(command, a.option_strings[0]): a.default
             for command, sp in _subcommands() for a in sp._actions if a.option_strings}
     assert {k: seen[k] for k in CLI_FACE} == CLI_FACE
+
+
+def test_emulate_without_options_runs_the_ideal_profile():
+    """emulate's disturbance options default to None and resolve through the emulator parameter
+    file: every one must land on the schema's ``ideal`` value (interfaces.md: all zero by default)."""
+    from shapegen.cli import build_parser
+    from shapegen.cli.commands.emulate import build
+    from shapegen.settings.schema import EMULATOR_SCHEMA, setting
+    r = build(build_parser("emulate").parse_args(["emulate", "unused-dir"]))
+    ideal = {k.dotted: k.value("ideal") for k in EMULATOR_SCHEMA}
+    prm, s = r["params"], r["settings"]
+    assert prm["timer"]["jitter_us"] == ideal["timer.jitter_us"] == setting("disturbances.jitter_us").value("ideal")
+    assert prm["relay"]["run"]["operate_ms"] == ideal["relay.run.operate_ms"] == 0.0
+    assert list(s.scan_ms) == ideal["s7.scan_ms"] == setting("disturbances.scan_ms").value("ideal")
+    assert (s.crane.hoisting_length_m, s.crane.offset_m, s.speed_m_s) == \
+        (ideal["crane.hoisting_length_m"], ideal["crane.offset_m"], ideal["crane.speed_m_s"])
+    assert r["cpu_clock_hz"] == setting("psoc5lp.cpu_clock_hz").value("ideal")
+    # the realistic profile really differs, so the check above tells the two apart
+    assert setting("disturbances.jitter_us").value("realistic") != ideal["timer.jitter_us"]
