@@ -79,7 +79,6 @@ DIFFERENT_ON_PURPOSE = {
 NO_KEY = {
     ("modes", "--amplitude"), ("design", "--segments"), ("design", "--max-segments"),
     ("design", "--hold"), ("bench", "--baud"), ("bench", "--timeout"), ("bench", "--retries"),
-    ("identify", "--amplitude"), ("calibrate", "--amplitude"),
 }
 
 #: The profile each command's defaults are taken from: emulate's zero-disturbance defaults are the
@@ -154,6 +153,8 @@ def test_every_argparse_default_is_the_schemas():
     assert not wrong, wrong
     assert not uncovered, f"options mapped to a parameter with a literal default and no schema key: {uncovered}"
     assert checked >= 40, checked
+    options = {(c, a.option_strings[0]) for c, sp in _subcommands() for a in sp._actions if a.option_strings}
+    assert NO_KEY | DIFFERENT_ON_PURPOSE | set(EXTRA_KEYS) <= options, "a listed option no longer exists"
 
 
 #: The command-line face: these defaults are generated from the schema, so a schema change moves
