@@ -222,6 +222,27 @@ void bench_store_schedule(const bench_sched_t *b)
 }
 #endif
 
+/* Reads `words` little-endian tick words of slot `slot` from byte `from` into `ticks`, carrying
+ * the image CRC `image_crc` over them; true when it then equals the CRC stored right after
+ * them. One reader for table and schedule images, so both are held to the same rule. */
+static bool read_slot_ticks(uint8_t slot, uint16_t from, uint16_t words, uint32_t *ticks,
+                            uint16_t image_crc)
+{
+    const uint16_t body = (uint16_t)(from + 4u * words);
+    uint16_t i;
+    for (i = from; i < body; i++) {
+        uint8_t v = slot_byte(slot, i);
+        uint16_t k = (uint16_t)(i - from);
+        image_crc = sg_crc16_update(image_crc, v);
+        if ((k & 3u) == 0u) {
+            ticks[k >> 2] = 0u;
+        }
+        ticks[k >> 2] |= (uint32_t)v << (8u * (k & 3u));
+    }
+    return image_crc == (uint16_t)((uint16_t)slot_byte(slot, body)
+                                   | (uint16_t)((uint16_t)slot_byte(slot, (uint16_t)(body + 1u)) << 8));
+}
+
 /* What one slot holds, judged at start-up. */
 enum { SLOT_INVALID = 0, SLOT_TABLE, SLOT_SCHEDULE };
 
@@ -229,24 +250,12 @@ enum { SLOT_INVALID = 0, SLOT_TABLE, SLOT_SCHEDULE };
 static bool read_table_slot(uint8_t slot, const uint8_t *head, uint16_t image_crc)
 {
     const uint16_t count = bench_get_u16(&head[8]);
-    uint16_t i, body;
     uint32_t hold = 0u;
     uint32_t *ticks = bench_table_ticks[slot];
     if ((count == 0u) || (count > SG_TABLE_CAPACITY)) {
         return false;
     }
-    body = (uint16_t)(IMAGE_HEAD + 4u * count);
-    for (i = IMAGE_HEAD; i < body; i++) {
-        uint8_t b = slot_byte(slot, i);
-        uint16_t k = (uint16_t)(i - IMAGE_HEAD);
-        image_crc = sg_crc16_update(image_crc, b);
-        if ((k & 3u) == 0u) {
-            ticks[k >> 2] = 0u;
-        }
-        ticks[k >> 2] |= (uint32_t)b << (8u * (k & 3u));
-    }
-    if (image_crc != (uint16_t)((uint16_t)slot_byte(slot, body)
-                                | (uint16_t)((uint16_t)slot_byte(slot, (uint16_t)(body + 1u)) << 8))) {
+    if (!read_slot_ticks(slot, IMAGE_HEAD, count, ticks, image_crc)) {
         return false;
     }
     /* Checked before anything is computed from the instants: the image is data from
@@ -269,7 +278,7 @@ static bool read_sched_slot(uint8_t slot, const uint8_t *head, uint16_t image_cr
     bench_sched_t *b = &bench_sched_buf[slot];
     uint32_t lo[SG_SCHEDULE_MAX_TABLES];
     uint32_t hi[SG_SCHEDULE_MAX_TABLES];
-    uint16_t i, records, body, used = 0u;
+    uint16_t i, records, used = 0u;
     uint8_t t, bad;
     b->n_tables = head[8];
     if ((bench_schedule == 0) || (b->n_tables < 2u) || (b->n_tables > SG_SCHEDULE_MAX_TABLES)) {
@@ -294,18 +303,7 @@ static bool read_sched_slot(uint8_t slot, const uint8_t *head, uint16_t image_cr
         }
         used = (uint16_t)(used + b->tables[t].count);
     }
-    body = (uint16_t)(records + 4u * used);
-    for (i = records; i < body; i++) {
-        uint8_t v = slot_byte(slot, i);
-        uint16_t k = (uint16_t)(i - records);
-        image_crc = sg_crc16_update(image_crc, v);
-        if ((k & 3u) == 0u) {
-            b->ticks[k >> 2] = 0u;
-        }
-        b->ticks[k >> 2] |= (uint32_t)v << (8u * (k & 3u));
-    }
-    if (image_crc != (uint16_t)((uint16_t)slot_byte(slot, body)
-                                | (uint16_t)((uint16_t)slot_byte(slot, (uint16_t)(body + 1u)) << 8))) {
+    if (!read_slot_ticks(slot, records, used, b->ticks, image_crc)) {
         return false;
     }
     if (bench_sched_check(b, lo, hi, &bad) != R_OK) {
