@@ -139,3 +139,75 @@ def test_a_failing_step_is_kept_to_itself_and_the_next_steps_see_it(tmp_path, mo
     html = (tmp_path / "report.html").read_text()
     assert 'data-json="/steps/first/value"' in html and "it failed — RuntimeError: a bug" in html
     assert any("Broken: failed" in m for m in messages)
+
+
+def test_work_started_ahead_is_joined_by_its_step_and_fails_there(tmp_path, monkeypatch):
+    """Work a step starts for a later one (demo.AHEAD) runs on another thread; the later step
+    gets its result, or its exception as its own failure (traceback of the work in logs/); work
+    no step took is still waited for before run_steps returns (nothing writes into the output
+    directory afterwards)."""
+    import threading
+    import time
+
+    from shapegen.pipeline import demo
+    from shapegen.settings.config import default_config
+
+    threads = {}
+
+    def produce(tag):
+        threads[tag] = threading.current_thread().name
+        if tag == "bad":
+            raise ValueError("early work broke")
+        if tag == "late":
+            time.sleep(0.3)
+            (tmp_path / "late.txt").write_text("written by the background")
+        return tag * 2
+
+    def first(run, section, out):
+        out["main"] = threading.current_thread().name
+
+    def start(run):
+        for tag in ("good", "bad", "late"):
+            run.ahead(tag, produce, tag)
+
+    def uses_good(run, section, out):
+        out["got"] = run.take("good")
+
+    def uses_bad(run, section, out):
+        out["got"] = run.take("bad")
+
+    def never_takes_late(run, section, out):
+        raise RuntimeError("a bug before the take")
+
+    monkeypatch.setattr(demo, "STEPS", (("first", "First", first), ("good", "Good", uses_good),
+                                        ("bad", "Bad", uses_bad), ("late", "Late", never_takes_late)))
+    monkeypatch.setattr(demo, "AHEAD", {"first": (start,)})
+    demo.run_steps(default_config(), tmp_path)
+    steps = json.loads((tmp_path / "results.json").read_text())["steps"]
+    assert steps["good"] == {"status": "ok", "got": "goodgood"}
+    assert threads["good"] != steps["first"]["main"]          # it did run elsewhere
+    assert steps["bad"]["status"] == "failed" and "ValueError: early work broke" in steps["bad"]["reason"]
+    log = (tmp_path / "logs" / "step3_bad.txt").read_text()
+    assert "in produce" in log and "early work broke" in log   # the work's own frames
+    assert steps["late"]["status"] == "failed"
+    assert (tmp_path / "late.txt").read_text() == "written by the background"
+
+
+def test_firmware_outcomes_computed_early_are_met_in_the_steps_order():
+    """The firmware step's early calls: each value or exception once, at the step's call;
+    a call not made early is made in line; other commands than the early ones are not used."""
+    import pytest
+
+    from shapegen.pipeline.steps.firmware import Early
+
+    cmd = (np.zeros(1), np.ones(1), "x")
+    early = Early({"a": cmd})
+    assert early.compute("one", lambda v: v + 1, 1)
+    assert not early.compute("two", lambda: 1 / 0)
+    assert early.call("one", lambda v: -1, 0) == 2
+    with pytest.raises(ZeroDivisionError):
+        early.call("two", lambda: 0)
+    assert early.call("one", lambda v: v * 10, 3) == 30         # taken once; again in line
+    assert early.matches({"a": cmd})
+    assert not early.matches({"a": (np.zeros(1), np.ones(1), "x")})   # a new command object
+    assert not early.matches({"a": cmd, "b": cmd})

@@ -10,6 +10,7 @@ instead of computing on a stand-in.
 from __future__ import annotations
 
 import importlib
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -55,6 +56,21 @@ class Run:
     bands_hz: list = field(default_factory=list)      # the design bands, from step 1
     # The name the reader will see: ``out`` is the temporary directory that becomes it.
     out_name: str = ""
+    # The thread that runs a later step's work early (demo.AHEAD), None: every step in line.
+    background: Executor | None = None
+    started: dict[str, Future] = field(default_factory=dict)
+
+    def ahead(self, name: str, fn: Callable, *args) -> None:
+        """Start ``fn(*args)`` on the background thread for the step that will ask for
+        ``name`` (:meth:`take`); without one, nothing starts and that step computes in line."""
+        if self.background is not None:
+            self.started[name] = self.background.submit(fn, *args)
+
+    def take(self, name: str):
+        """What :meth:`ahead` started as ``name``, waited for; None when nothing was started.
+        Its exception, if any, is raised here, in the step that needs the result."""
+        fut = self.started.pop(name, None)
+        return None if fut is None else fut.result()
 
     @property
     def lengths_m(self) -> np.ndarray:

@@ -29,6 +29,7 @@ import os
 import re
 import time
 import traceback
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -59,6 +60,13 @@ STEPS = (
     ("emulation", "Emulated controllers with realistic disturbances", emulation.run),
 )
 _TOTAL = len(STEPS) + 1        # the steps, then writing the report
+#: Work of later steps started on a background thread as soon as the step named here is ok:
+#: the firmware builds, their Cortex-M3 measurement and the emulators' compiled controllers
+#: need only step 2's commands, and they are compilers and C (no interpreter time), so on a
+#: first run they take the second core while step 3 integrates. The steps join them where
+#: they ran before (same order of report, results and errors); a warm run finds them in the
+#: build cache and starts no process.
+AHEAD = {"shapers": (firmware.start, emulation.start)}
 
 
 def _config_hint(cfg: Config, message: str) -> str:
@@ -114,8 +122,20 @@ def run_steps(cfg: Config, out: Path, quick: bool = False,
                        "config_file": str(cfg.path) if cfg.path else None, "config": cfg.as_dict()})
     run = Run(cfg, out, quick, results, report, progress, out_name=out_name)
     machine.run(run)
-    for i, (key, title, step) in enumerate(STEPS, start=1):
-        _run_step(run, i, key, title, step)
+    # Leaving the block waits for work still running (a step that failed never took it, or
+    # the run stops on bad input): nothing writes into ``out`` after this returns.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="shapegen-ahead") as background:
+        run.background = background
+        try:
+            for i, (key, title, step) in enumerate(STEPS, start=1):
+                _run_step(run, i, key, title, step)
+                if run.results.status(key) == "ok":
+                    for start in AHEAD.get(key, ()):
+                        start(run)
+        finally:
+            run.background = None
+            for fut in run.started.values():
+                fut.cancel()
     progress(f"[{_TOTAL}/{_TOTAL}] writing report.html, results.json ...")
     write_report.run(run)
     return results.doc

@@ -18,8 +18,44 @@ def emulation_setup(run: Run, strategy: str | None = None):
     return need("emulator.setup", "setup_from_config")(run.cfg, run.tick_s, strategy)
 
 
+def _cases(run: Run) -> list[tuple[str, str | None]]:
+    """(target, S7-200 strategy) of each emulated maneuver: --quick the configured S7-200
+    strategy only, the full demo the other one too."""
+    s7_main = run.cfg["controller.s7_timing"]
+    s7_other = "scan" if s7_main == "interrupt" else "interrupt"
+    return [("psoc5lp", None), ("s7-200", s7_main)] + ([] if run.quick else [("s7-200", s7_other)])
+
+
+def _compile_controllers(run: Run, names: list[str]) -> None:
+    """Compile what this step's controllers load, into the build cache and this process: the
+    PSoC core for the host and the S7-200 listings for the native engine. Runs on the
+    background thread after step 4's renders; it decides nothing and reports nothing (a
+    controller that does not build fails where the step loads it, as before)."""
+    from emulator.s7200 import native
+    from emulator.s7200.run import resolve_engine
+    from emulator.targets.psoc5lp import PsocTarget
+    from emulator.targets.s7200 import S7Target
+    for name in names:
+        for target, strategy in _cases(run):
+            d = run.out / "firmware" / name / target
+            try:
+                if target == "psoc5lp":
+                    PsocTarget(d)
+                elif resolve_engine("auto") in ("native", "auto"):
+                    native.program(S7Target(d).listing(strategy))
+            except Exception:  # noqa: BLE001 - met again, and reported, by the step
+                pass
+
+
+def start(run: Run) -> None:
+    """After step 2 (queued behind step 4's builds): the controllers compiled early."""
+    if run.commands:
+        run.ahead("emulation", _compile_controllers, run, list(run.commands))
+
+
 def run(run: Run, s: Section, out: View) -> None:
     cfg = run.cfg
+    run.take("emulation")
     if run.results.status("firmware") != "ok":
         raise StepUnavailable("no rendered firmware (step 4 did not run)")
     emulate = need("emulator.run", "emulate")
@@ -33,7 +69,7 @@ def run(run: Run, s: Section, out: View) -> None:
     seed = cfg["disturbances.seed"]
     s7_main = cfg["controller.s7_timing"]
     s7_other = "scan" if s7_main == "interrupt" else "interrupt"
-    cases = [("psoc5lp", None), ("s7-200", s7_main)] + ([] if run.quick else [("s7-200", s7_other)])
+    cases = _cases(run)
     mc_commands = ["shapegen"] if run.quick and "shapegen" in run.commands else list(run.commands)
     out.data.update({"seed": seed, "runs": runs, "single": {}, "monte_carlo": {},
                      "disturbances": {"jitter_us": cfg["disturbances.jitter_us"],

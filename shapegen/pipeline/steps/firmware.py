@@ -1,5 +1,11 @@
 """Step 4: both commands rendered for both targets, the PSoC trees built (host + Cortex-M3) and
-the tick ISR measured against an FIR shaper at the same tick."""
+the tick ISR measured against an FIR shaper at the same tick.
+
+The rendering and the builds need only step 2's commands: :func:`start` runs them on the
+demo's background thread while step 3 integrates (gcc, arm-none-eabi-gcc and unicorn leave
+the interpreter free), and the step takes their outcomes in the order it would have computed
+them, an exception raised where the call would have raised it.
+"""
 
 from __future__ import annotations
 
@@ -19,15 +25,105 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
+TARGETS = ("psoc5lp", "s7-200")
+
+
+class Early:
+    """Outcomes of this step's calls made before the step ran, by call: each is the value, or
+    the exception, that the step gets when it makes that call (once)."""
+
+    def __init__(self, commands: dict):
+        self.commands = commands
+        self.done: dict = {}
+
+    def compute(self, key, fn, *args) -> bool:
+        try:
+            self.done[key] = (True, fn(*args))
+        except Exception as exc:  # the step raises it when it makes this call
+            self.done[key] = (False, exc)
+            return False
+        return True
+
+    def call(self, key, fn, *args):
+        if key not in self.done:
+            return fn(*args)
+        ok, value = self.done.pop(key)
+        if ok:
+            return value
+        raise value
+
+    def matches(self, commands: dict) -> bool:
+        """Computed from these very commands (step 3 leaves them as step 2 made them)."""
+        return list(commands) == list(self.commands) and all(
+            commands[k] is v for k, v in self.commands.items())
+
+
+def _options(cfg):
+    from shapegen.firmware.psoc5lp import options_from_config
+    opts = options_from_config(cfg)
+    opts.validate()
+    return opts
+
+
+def _render(run: Run, render_tree, opts, name: str, command, target: str) -> dict:
+    t, a, label = command
+    cfg = run.cfg
+    meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": run.bands_hz,
+            "damping": cfg["shaper.damping"], "io_map": cfg.s7_io_map()}
+    dest = run.path("firmware", name, target)
+    return render_tree(t, a, meta, target, cfg["controller.tick_us"], dest, opts)  # opts: dead time for both
+
+
+def to_build(run: Run, commands) -> list[str]:
+    """The commands whose PSoC trees are built: --quick builds shapegen's only (each build
+    compiles two images and executes them)."""
+    return ["shapegen"] if run.quick and "shapegen" in commands else list(commands)
+
+
+def _prepare(run: Run, commands: dict) -> Early:
+    """This step's renders and builds, in its order, up to the first that raises."""
+    from shapegen.shaping.document import is_unity_magnitude
+    early = Early(commands)
+    try:
+        render_tree = need("shapegen.firmware.render", "render_tree")
+        opts = _options(run.cfg)
+    except Exception:   # noqa: BLE001 - the step meets it again, in line
+        return early
+    unity = [name for name, (_, a, _) in commands.items() if is_unity_magnitude(a)]
+    for name in unity:
+        for target in TARGETS:
+            if not early.compute(("render", name, target), _render, run, render_tree, opts, name,
+                                 commands[name], target):
+                return early
+    try:
+        build = need("shapegen.firmware.build", "build")
+    except StepUnavailable:
+        return early
+    for name in to_build(run, unity):
+        if not early.compute(("build", name), build, run.out / "firmware" / name / "psoc5lp"):
+            return early
+    return early
+
+
+def start(run: Run) -> None:
+    """After step 2: this step's renders and builds on the background thread."""
+    if run.commands:
+        run.ahead("firmware", _prepare, run, dict(run.commands))
+
+
+def _early(run: Run) -> Early:
+    early = run.take("firmware")
+    return early if early is not None and early.matches(run.commands) else Early({})
+
+
 def run(run: Run, s: Section, out: View) -> None:
     cfg = run.cfg
+    early = _early(run)
     if not run.commands:
         raise StepUnavailable("no commands (step 2 did not run)")
     render_tree = need("shapegen.firmware.render", "render_tree")
     tick_us = cfg["controller.tick_us"]
-    from shapegen.firmware.psoc5lp import options_from_config
-    opts = options_from_config(cfg)
-    opts.validate()
+    opts = _options(cfg)
     out.data.update({"tick_us": tick_us, "trees": {}, "builds": {}})
     rows = []
     ignored: set[str] = set()
@@ -39,12 +135,11 @@ def run(run: Run, s: Section, out: View) -> None:
                           "the generated controllers switch the drive on and off only")
             del run.commands[name]
             continue
-        for target in ("psoc5lp", "s7-200"):
+        for target in TARGETS:
             rel = f"firmware/{name}/{target}"
-            meta = {"kind": label, "source": f"shapers/{name}.json", "bands_hz": run.bands_hz,
-                    "damping": cfg["shaper.damping"], "io_map": cfg.s7_io_map()}
             dest = run.path(*rel.split("/"))
-            manifest = render_tree(t, a, meta, target, tick_us, dest, opts)  # opts: dead time for both
+            manifest = early.call(("render", name, target), _render, run, render_tree, opts, name,
+                                  (t, a, label), target)
             files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
             q = read_json(dest / "quantization_report.json")
             tree = out["trees"][f"{name}/{target}"] = {
@@ -77,10 +172,10 @@ def run(run: Run, s: Section, out: View) -> None:
     for msg in sorted(ignored):
         s.unavailable("Part of the configuration", msg)
     out["configuration_not_applied"] = sorted(ignored)
-    _build(run, s, out, len(rows))
+    _build(run, s, out, len(rows), early)
 
 
-def _build(run: Run, s: Section, out: View, rendered: int) -> None:
+def _build(run: Run, s: Section, out: View, rendered: int, early: Early) -> None:
     """Build the PSoC trees (host + Cortex-M3) and measure the tick ISR against an FIR."""
     try:
         build = need("shapegen.firmware.build", "build")
@@ -90,11 +185,9 @@ def _build(run: Run, s: Section, out: View, rendered: int) -> None:
         out["summary_lines"] = [f"rendered {rendered} trees; build unavailable: {exc}"]
         return
     brow = []
-    # --quick builds shapegen's command only (each build compiles two images and executes them).
-    to_build = ["shapegen"] if run.quick and "shapegen" in run.commands else list(run.commands)
-    for name in to_build:
+    for name in to_build(run, run.commands):
         rel = f"firmware/{name}/psoc5lp"
-        result, details = build(run.out / rel)
+        result, details = early.call(("build", name), build, run.out / rel)
         m = details.get("measurement") or {}
         b = out["builds"][name] = jsonable({**result, **{k: m.get(k) for k in (
             "handler_mean", "fir_handler_mean", "isr_worst", "fir_isr_worst")}})
