@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -95,11 +96,30 @@ SUBPROCESS_TIMEOUT_S = 300
 
 
 def run_cli(*args: str, cwd=None, timeout=SUBPROCESS_TIMEOUT_S) -> subprocess.CompletedProcess:
-    """Run ``python -m shapegen ARGS`` and capture its output."""
+    """Run ``python -m shapegen ARGS`` in a real interpreter and capture its output: for tests
+    about the process itself (exit status of the interpreter, signals, import-time environment,
+    a hang cut by the timeout). The tree under test is first on the path whatever ``cwd`` is
+    (``-m`` alone would find an installed shapegen from another directory)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     return subprocess.run([sys.executable, "-m", "shapegen", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
+                          cwd=cwd, timeout=timeout, env=env)
+
+
+def run_cli_inprocess(*args: str, cwd=None, timeout=SUBPROCESS_TIMEOUT_S) -> subprocess.CompletedProcess:
+    """``shapegen ARGS`` through :func:`shapegen.cli.main` in this process, with what
+    :func:`run_cli` would return (tests/inprocess_cli.py: fd-level capture, exit codes, state
+    restored after the run)."""
+    from inprocess_cli import run
+    return run(*args, cwd=cwd, timeout=timeout)
 
 
 @pytest.fixture
-def cli():
-    return run_cli
+def cli(request):
+    """The CLI runner for tests of what a command does: in-process (about 1 s CPU less per
+    command than an interpreter loading numpy, scipy and matplotlib). A test about the process
+    itself is marked ``@pytest.mark.process`` (or calls :func:`run_cli`) and gets real
+    interpreters; so does every test under ``SHAPEGEN_TEST_CLI=subprocess``, to check that both
+    runners give the same results."""
+    if request.node.get_closest_marker("process") or os.environ.get("SHAPEGEN_TEST_CLI") == "subprocess":
+        return run_cli
+    return run_cli_inprocess

@@ -37,6 +37,7 @@ def logs(tmp_path_factory):
     return d, paths, cfg
 
 
+@pytest.mark.process
 def test_calibrate_recovers_r_and_the_length_offset_within_its_intervals(logs, cli):
     d, paths, cfg = logs
     out = d / "corrected.toml"
@@ -94,6 +95,7 @@ def _paper_command(tmp_path):
     return p, np.asarray(t), np.asarray(a)
 
 
+@pytest.mark.process
 def test_check_bands_pass_and_fail(tmp_path, cli):
     """The paper's command holds V ≤ 5 % at ℓ = 20 m, R = 2.295 m but not at the envelope's
     corner ℓ = 10 m, R = 1.295 m, whose f1 (0.149 Hz) lies above the paper's band."""

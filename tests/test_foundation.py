@@ -133,6 +133,7 @@ def test_atomic_write_into_missing_directory_is_user_error(tmp_path):
         write_text_atomic(tmp_path / "no" / "f.json", "{}", "--out")
 
 
+@pytest.mark.process
 def test_cli_usage_error_is_one_line(cli):
     r = cli("no-such-command")
     assert r.returncode == 2

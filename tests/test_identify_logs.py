@@ -98,6 +98,7 @@ def test_saturated_samples_are_dropped_not_fitted():
         assert m.ci_hz[0] <= f <= m.ci_hz[1]
 
 
+@pytest.mark.process
 def test_cli_identify_json_and_plot(tmp_path, cli):
     p = CraneParameters(25.0, 1.8)
     rng = np.random.default_rng(11)
