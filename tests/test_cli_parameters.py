@@ -77,7 +77,7 @@ DIFFERENT_ON_PURPOSE = {
 #: Options mapped to a parameter (for its range) that have no schema key: real settings, but no
 #: configuration key yet, so nothing to take a default from.
 NO_KEY = {
-    ("modes", "--amplitude"), ("design", "--segments"), ("design", "--max-segments"),
+    ("modes", "--amplitude"), ("design", "--segments"),
     ("design", "--hold"), ("bench", "--baud"), ("bench", "--timeout"), ("bench", "--retries"),
 }
 
@@ -168,6 +168,8 @@ CLI_FACE = {
     ("render", "--timer-clock-hz"): 1_000_000, ("render", "--modbus-address"): "1",
     ("render", "--modbus-baud"): "115200", ("render", "--modbus-uart"): "UART_Modbus",
     ("hmi", "--address"): "1", ("hmi", "--baud"): "115200", ("convolve", "--damping"): 0.0,
+    ("render", "--hoist-encoder"): "HoistEnc", ("render", "--hoist-max-age-ms"): "20",
+    ("render", "--hoist-read"): None, ("design", "--max-segments"): "6",
 }
 
 
@@ -194,3 +196,33 @@ def test_emulate_without_options_runs_the_ideal_profile():
     assert r["cpu_clock_hz"] == setting("psoc5lp.cpu_clock_hz").value("ideal")
     # the realistic profile really differs, so the check above tells the two apart
     assert setting("disturbances.jitter_us").value("realistic") != ideal["timer.jitter_us"]
+
+
+def test_the_schedule_keys_reach_design_and_render_and_are_checked_with_their_line(tmp_path):
+    """[schedule] max_segments is design's --max-segments default, [hoist_psoc5lp] render's
+    encoder options; a value outside its range is one line naming file:line: [section] key."""
+    from shapegen.cli import build_parser
+    from shapegen.cli.config_options import apply_config
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("[schedule]\nmax_segments = 3\n[hoist_psoc5lp]\nmax_age_ms = 12.5\n")
+    argv = ["design", "--schedule", "hoist", "--config", str(cfg)]
+    args = apply_config(build_parser("design"), argv, build_parser("design").parse_args(argv))
+    assert args.max_segments == "3"
+    assert args.config_where["--max-segments"] == f"{cfg}:2: [schedule] max_segments"
+    argv = ["design", "--schedule", "hoist", "--max-segments", "2", "--config", str(cfg)]
+    assert apply_config(build_parser("design"), argv, build_parser("design").parse_args(argv)).max_segments == "2"
+    argv = ["render", "s.json", "--out", "o", "--config", str(cfg)]
+    args = apply_config(build_parser("render"), argv, build_parser("render").parse_args(argv))
+    assert (args.hoist_max_age_ms, args.hoist_encoder, args.hoist_read) == ("12.5", "HoistEnc", None)
+    for text, words in (("max_segments = 33", "33 is outside 1 to 32"), ("max_segments = 2.5", "expected an integer")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(f"# a rig\n[schedule]\n{text}\n")
+        p = subprocess.run([sys.executable, "-m", "shapegen", "design", "--schedule", "hoist", "--config", str(bad),
+                            "--out", str(tmp_path / "s.json")], cwd=ROOT, capture_output=True, text=True)
+        assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+        assert p.stderr.startswith(f"shapegen design: error: {bad}:3: [schedule] max_segments: ") and words in p.stderr
+        assert not (tmp_path / "s.json").exists()
+    p = subprocess.run([sys.executable, "-m", "shapegen", "design", "--schedule", "hoist", "--max-segments", "33"],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr == ("shapegen design: error: --max-segments: 33 is outside 1 to 32 "
+                                              "(upper bound of a hoist schedule's automatic segment count)\n")

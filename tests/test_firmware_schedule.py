@@ -272,3 +272,60 @@ def test_build_refuses_a_segment_table_with_a_stale_crc(tree, tmp_path):
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1
     assert "segment 2: SG_SEGMENT_2_CRC" in proc.stderr and f"0x{crc:04X}" in proc.stderr
+
+
+def test_the_hoist_encoder_comes_from_the_config_file_and_a_bad_key_is_named_by_its_line(schedule_doc, tmp_path):
+    """[hoist_psoc5lp] encoder / read_function / max_age_ms reach the rendered tree (the staleness
+    limit in ticks, the encoder's calls in main.c); the command line overrides the file; a value
+    outside its range is refused naming file:line: [section] key, with nothing written."""
+    repo = Path(__file__).resolve().parents[1]
+    p = tmp_path / "s.json"
+    p.write_text(json.dumps(schedule_doc))
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[controller]\ntarget = "psoc5lp"\n[hoist_psoc5lp]\nencoder = "SSI_Hoist"\n'
+                   'read_function = "SSI_Hoist_ReadFrame"\nmax_age_ms = 35.5\n')
+
+    def render(*extra, out):
+        return subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--config", str(cfg),
+                               "--out", str(tmp_path / out), "--json", *extra],
+                              capture_output=True, text=True, cwd=str(repo))
+    proc = render(out="fw")
+    assert proc.returncode == 0, proc.stderr
+    sched = json.loads(proc.stdout)["schedule"]
+    # 35.5 ms at 1 ms: a reading 36 ticks old is stale (ticks_to_cover rounds up)
+    assert sched["max_age_ticks"] == 36
+    assert sched["hoist_encoder"] == {"instance": "SSI_Hoist", "read": "SSI_Hoist_ReadFrame", "max_age_ms": 35.5}
+    main_c = (tmp_path / "fw" / "main.c").read_text()
+    assert "SSI_Hoist_GetRxBufferSize()" in main_c and "SSI_Hoist_ReadFrame()" in main_c
+    assert "#define SG_SCHEDULE_MAX_AGE_TICKS 36u" in (tmp_path / "fw" / "shaper_schedule_table.h").read_text()
+    # typed options win over the file
+    proc = render("--hoist-max-age-ms", "5", out="fw2")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["schedule"]["max_age_ticks"] == 5
+    for line, text, words in ((6, "max_age_ms = 0.0", "outside 0.001 to 60000 ms"),
+                              (6, "max_age_ms = 61000", "outside 0.001 to 60000 ms"),
+                              (4, 'encoder = "2Hoist"', "not a C identifier")):
+        body = cfg.read_text().splitlines()
+        key = text.split(" =")[0]
+        body = [text if ln.startswith(key + " =") else ln for ln in body]
+        bad = tmp_path / f"bad{line}.toml"
+        bad.write_text("\n".join(body) + "\n")
+        proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--config", str(bad),
+                               "--out", str(tmp_path / "no")], capture_output=True, text=True, cwd=str(repo))
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+        assert proc.stderr.startswith(f"shapegen render: error: {bad}:{line}: [hoist_psoc5lp] {key}: "), proc.stderr
+        assert words in proc.stderr and "Traceback" not in proc.stderr
+        assert not (tmp_path / "no").exists()
+    # on the command line the same range names the option
+    proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--target", "psoc5lp",
+                           "--hoist-max-age-ms", "0", "--out", str(tmp_path / "no")],
+                          capture_output=True, text=True, cwd=str(repo))
+    assert proc.returncode == 2 and proc.stderr.startswith("shapegen render: error: --hoist-max-age-ms: ")
+    assert not (tmp_path / "no").exists()
+
+
+def test_a_library_caller_gets_the_schemas_max_age_range():
+    from shapegen.errors import UserError
+    with pytest.raises(UserError) as err:
+        HoistEncoder(max_age_ms=1e6).validate()
+    assert err.value.param == "hoist_max_age_ms" and "60000 ms" in str(err.value)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from shapegen.errors import UserError, lead
 from shapegen.firmware.table import ToggleTable, build_table
+from shapegen.settings.ranges import check_range
 from shapegen.shaping.grid import ticks_to_cover
 
 SCHEDULE_FORMAT = "shapegen.schedule/1"
@@ -57,6 +58,8 @@ class HoistEncoder:
         if not (isinstance(self.max_age_ms, (int, float)) and math.isfinite(self.max_age_ms)
                 and self.max_age_ms > 0):
             raise UserError(f"hoist_max_age_ms: must be a positive number, got {self.max_age_ms!r}", param="hoist_max_age_ms")
+        # the schema's range ([hoist_psoc5lp] max_age_ms), also for a library caller
+        check_range("max_age_ms", self.max_age_ms, "hoist_max_age_ms")
 
 
 def is_schedule(doc) -> bool:

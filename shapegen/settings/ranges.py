@@ -71,8 +71,12 @@ RANGES: dict[str, tuple[float, float, str, str]] = {
     "raw_step": (1, 32767, "", "raw counts per step of the module"),
     "length_at_raw_min_mm": (0, 200_000, "mm", "hoisting length at raw_min"),
     "length_at_raw_max_mm": (0, 200_000, "mm", "hoisting length at raw_max"),
+    # the PSoC 5LP's hoist encoder: at least one tick, at most a minute (the staleness test
+    # compares u32 tick differences, so the limit must stay far below 2^31 ticks at 1 µs)
+    "max_age_ms": (0.001, 60_000.0, "ms", "age of the last hoist reading that still counts"),
     "workers": (1, 256, "", "worker processes"),
     "schedule_segments": (1, 50, "", "segments of a hoist schedule"),
+    "max_segments": (1, 32, "", "upper bound of a hoist schedule's automatic segment count"),
     "reply_timeout_s": (0.001, 60.0, "s", "wait for a controller reply"),
     "retries": (0, 100, "", "retries of a frame"),
     # drive, relays and disturbances

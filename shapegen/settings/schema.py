@@ -230,6 +230,16 @@ SCHEMA: tuple[Key, ...] = (
     Key("hoist_s7200", "length_at_raw_max_mm", "int", 40000, "hoisting length at raw_max"),
     Key("hoist_s7200", "raw_step", "int", 8,
         "the module's resolution, raw counts (8: 12 bits left-justified)"),
+    # The PSoC 5LP's hoist encoder for a hoist-length schedule (render SCHEDULE --target psoc5lp).
+    Key("hoist_psoc5lp", "encoder", "ident", "HoistEnc",
+        "hoist encoder component instance (an SPI Master reading an SSI absolute encoder)"),
+    Key("hoist_psoc5lp", "read_function", "str", "",
+        "the call returning one frame (bits 0-23 mm, bit 31 error); \"\" = ENCODER_ReadRxData"),
+    Key("hoist_psoc5lp", "max_age_ms", "float", 20.0,
+        "a hoist reading older than this selects the fallback table (the encoder stopped delivering)"),
+    # The schedule design (design --schedule hoist).
+    Key("schedule", "max_segments", "int", 6,
+        "upper bound of design --schedule hoist --segments auto"),
     Key("psoc5lp", "isr_name", "ident", "Tick", "interrupt component instance isr_NAME"),
     Key("psoc5lp", "timer_name", "ident", "Tick", "timer component instance Timer_NAME"),
     Key("psoc5lp", "modbus_uart", "ident", "UART_Modbus", "the Modbus slave's UART instance"),

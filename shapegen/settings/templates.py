@@ -35,6 +35,18 @@ _HOIST_S7200_COMMENTS = {
     "hoist_s7200.raw_step": "12 bits left-justified in the 16-bit word",
 }
 
+_HOIST_PSOC5LP = (
+    "The PSoC 5LP's hoist encoder for a hoist-length schedule (render SCHEDULE --target psoc5lp):\n"
+    "an SSI absolute encoder read through an SPI Master, one 32-bit frame per reading. A reading\n"
+    "flagged by the encoder, or older than max_age_ms, selects the fallback table.")
+_HOIST_PSOC5LP_COMMENTS = {
+    "hoist_psoc5lp.encoder": "SPI Master instance: HoistEnc_GetRxBufferSize() ...",
+    "hoist_psoc5lp.read_function": "\"\" = HoistEnc_ReadRxData (bits 0-23 mm, bit 31 error)",
+    "hoist_psoc5lp.max_age_ms": "staleness limit: the encoder stopped delivering",
+}
+_SCHEDULE = "The hoist-length schedule design (design --schedule hoist): one command per ℓ segment."
+_SCHEDULE_COMMENTS = {"schedule.max_segments": "--segments auto designs 1 ... this many segments"}
+
 
 class Rig:
     """What one template says beyond the schema.
@@ -72,6 +84,8 @@ CRANE = Rig(
         "disturbances": "What the emulator adds to the ideal timing (`emulate`, demo step 5).",
         "io_s7200": "I/O map of the generated S7-200 listing (bit addresses; also its symbol table).",
         "hoist_s7200": _HOIST_S7200,
+        "hoist_psoc5lp": _HOIST_PSOC5LP,
+        "schedule": _SCHEDULE,
         "io_psoc5lp": "The same signals on the PSoC 5LP: PSoC Creator pin component instances (Pin_Run_Write() ...).",
         "psoc5lp": "PSoC Creator schematic: the tick interrupt and timer instances.",
     },
@@ -128,6 +142,8 @@ CRANE = Rig(
         "io_s7200.run_output": "drive run: the shaped bang-off-bang command",
         "io_s7200.direction_forward": "", "io_s7200.direction_reverse": "",
         **_HOIST_S7200_COMMENTS,
+        **_HOIST_PSOC5LP_COMMENTS,
+        **_SCHEDULE_COMMENTS,
         **{f"io_psoc5lp.{sig}": "" for sig in SCHEMA_BY_SECTION["io_psoc5lp"]},
         "psoc5lp.isr_name": "isr_Tick_StartEx(...)",
         "psoc5lp.timer_name": "Timer_Tick_Start()",
@@ -155,6 +171,8 @@ LAB = Rig(
         "envelope": "Rope length ℓ and hook-to-centre-of-mass R as mounted (ℓ + R ≈ 0.967 m: f ≈ 0.507 Hz).",
         "shaper": "The lab shaper targets the pendulum mode; the hook's ringing (several Hz) is barely excited.",
         "hoist_s7200": _HOIST_S7200,
+        "hoist_psoc5lp": _HOIST_PSOC5LP,
+        "schedule": _SCHEDULE,
     },
     comments={
         "rig.kind": "the emulator's lab plant: DC motor + trolley + pendulum",
@@ -175,6 +193,8 @@ LAB = Rig(
         "drive.emulator_params_file": "motor/drive/relay details for the emulator; \"\" = built-in",
         "disturbances.scan_ms": "a small OB1 on a CPU-214",
         **_HOIST_S7200_COMMENTS,
+        **_HOIST_PSOC5LP_COMMENTS,
+        **_SCHEDULE_COMMENTS,
         "psoc5lp.modbus_uart": "the second UART: the Modbus slave",
         "psoc5lp.cpu_clock_hz": "Cortex-M3 core clock (emulate --cpu cortex-m3)",
     },

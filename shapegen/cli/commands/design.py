@@ -54,7 +54,8 @@ def register(subparsers) -> None:
     g.add_argument("--schedule", metavar="hoist", help="design a schedule over the configured envelope")
     g.add_argument("--segments", default="auto", metavar="N|auto",
                    help="number of ℓ segments, or auto (the count with the shortest worst duration)")
-    g.add_argument("--max-segments", default="6", metavar="N", help="upper bound of --segments auto (default 6)")
+    g.add_argument("--max-segments", default=default("schedule.max_segments"), metavar="N",
+                   help=f"upper bound of --segments auto (default {default('schedule.max_segments')})")
     g.add_argument("--target", default=None, metavar="psoc5lp|s7-200",
                    help="cap the schedule's toggles (all segments + fallback) by this target's table capacity")
     add_force_option(p)

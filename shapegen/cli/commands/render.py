@@ -57,14 +57,15 @@ def register(subparsers) -> None:
     m.add_argument("--modbus-uart", default=default("psoc5lp.modbus_uart"), metavar="INSTANCE",
                    help=f"psoc5lp: the second UART's instance name (default {default('psoc5lp.modbus_uart')})")
     h = p.add_argument_group("hoist-length schedule (psoc5lp)")
-    h.add_argument("--hoist-encoder", default="HoistEnc", metavar="INSTANCE",
+    h.add_argument("--hoist-encoder", default=default("hoist_psoc5lp.encoder"), metavar="INSTANCE",
                    help="hoist encoder component instance (SPI Master reading an SSI absolute "
-                        "encoder; default HoistEnc)")
+                        f"encoder; default {default('hoist_psoc5lp.encoder')})")
     h.add_argument("--hoist-read", default=None, metavar="FUNCTION",
-                   help="call returning one frame: bits 0-23 mm, bit 31 error (default "
+                   help="call returning one frame: bits 0-23 mm, bit 31 error (default: "
                         "INSTANCE_ReadRxData)")
-    h.add_argument("--hoist-max-age-ms", default="20", metavar="MS",
-                   help="a hoist reading older than this selects the fallback table (default 20)")
+    h.add_argument("--hoist-max-age-ms", default=default("hoist_psoc5lp.max_age_ms"), metavar="MS",
+                   help="a hoist reading older than this selects the fallback table "
+                        f"(default {default('hoist_psoc5lp.max_age_ms')})")
     add_s7_hoist_options(p)
     add_standard_options(p)
     p.set_defaults(func=run)
