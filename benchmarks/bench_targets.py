@@ -125,9 +125,14 @@ def bench_demo(quick: bool, fresh: bool = False):
             cache = Path(tmp) / "cache"
             cache.mkdir(mode=0o700)
             env["SHAPEGEN_CACHE_DIR"] = str(cache)
+        def demo(out):
+            return shapegen("demo", "--out", Path(tmp) / out, "--json", *(["--quick"] if quick else []))
+        if not fresh:
+            # "Warm" must mean warm for this variant: the test suite or the other variant may have
+            # evicted or never stored this one's builds, designs and measurements.
+            child_cpu(demo("warm-up"), env=env)
         w0 = time.perf_counter()
-        cpu, r = child_cpu(shapegen("demo", "--out", Path(tmp) / "out", "--json",
-                                    *(["--quick"] if quick else [])), env=env)
+        cpu, r = child_cpu(demo("out"), env=env)
         wall = time.perf_counter() - w0
         timing = json.loads((Path(tmp) / "out" / "results.json").read_text())["timing_s"]
     name = f"demo {'--quick' if quick else '(full)'}, {'empty' if fresh else 'warm'} cache"
