@@ -329,3 +329,29 @@ def test_a_library_caller_gets_the_schemas_max_age_range():
     with pytest.raises(UserError) as err:
         HoistEncoder(max_age_ms=1e6).validate()
     assert err.value.param == "hoist_max_age_ms" and "60000 ms" in str(err.value)
+
+
+@pytest.mark.parametrize("target", ["psoc5lp", "s7-200"])
+def test_an_envelope_beyond_the_hoist_register_renders_with_one_warning_line(schedule_doc, tmp_path, target):
+    """The Modbus hoist_mm register is a 16-bit word: an envelope reaching 65.534 m still renders
+    (the controller selects by the full reading), with one stderr line naming the first segment
+    the panel cannot show; an envelope inside the register's range renders silently."""
+    repo = Path(__file__).resolve().parents[1]
+    long = json.loads(json.dumps(schedule_doc))
+    long["segments"][-1]["hoisting_length_m"][1] = 70.0
+    long["envelope"]["hoisting_length_m"][1] = 70.0
+    for doc, name in ((schedule_doc, "s.json"), (long, "long.json")):
+        (tmp_path / name).write_text(json.dumps(doc))
+    extra = ["--hoist-mm", "0:80000"] if target == "s7-200" else []
+    runs = {}
+    for name in ("s.json", "long.json"):
+        runs[name] = subprocess.run([sys.executable, "-m", "shapegen", "render", str(tmp_path / name),
+                                     "--target", target, "--out", str(tmp_path / f"fw-{name}"), *extra],
+                                    capture_output=True, text=True, cwd=str(repo))
+        assert runs[name].returncode == 0, runs[name].stderr
+    assert "hoist_mm" not in runs["s.json"].stderr
+    warn = [ln for ln in runs["long.json"].stderr.splitlines() if "hoist_mm" in ln]
+    n = len(long["segments"])
+    assert warn == [f"render: warning: SCHEDULE {tmp_path / 'long.json'}: the envelope reaches 70.000 m; "
+                    f"from 65.534 m (segment {n}) the Modbus hoist_mm register reads 65534 (out of range), "
+                    f"the segment and fallback registers stay exact"]

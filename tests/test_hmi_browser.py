@@ -206,5 +206,20 @@ def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, 
         v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))
         assert (v["segment"], v["hoist_length_m"], v["fallback_in_use"]) == (0, None, True), v
         assert b.eval("document.getElementById('hoist').textContent") == "--"
+        # beyond the 16-bit register (65534 = 65.534 m or longer): "out of range", no length
+        rig.serve.stdin.write("hoist_mm 70000\n")
+        rig.serve.stdin.flush()
+        b.wait_for("window.__hmi.last.hoist_out_of_range === true", timeout_s=5)
+        v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))
+        assert (v["segment"], v["hoist_length_m"], v["hoist_out_of_range"], v["fallback_in_use"]) == \
+            (0, None, True, True), v
+        b.wait_for("document.getElementById('hoist').textContent.startsWith('out of range')", timeout_s=5)
+        assert b.eval("document.getElementById('hoist').textContent") == "out of range (\u2265 65.534 m)"
+        assert b.eval("document.getElementById('hoist-unit').hidden") is True
+        rig.serve.stdin.write(f"hoist_mm {mm}\n")                     # back in range: the figure again
+        rig.serve.stdin.flush()
+        b.wait_for("document.getElementById('segment').textContent === '2'", timeout_s=5)
+        assert b.eval("document.getElementById('hoist').textContent") == f"{mm / 1000:.3f}"
+        assert b.eval("document.getElementById('hoist-unit').hidden") is False
     finally:
         rig.close()

@@ -314,8 +314,32 @@ def test_a_scheduled_controller_reports_segment_hoist_length_and_fallback(sched_
         lp.call(lambda: vc.set_hoist(out_of_envelope))       # valid, but outside: the fallback
         regs = settled((0, out_of_envelope, 1))
         assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, out_of_envelope, 1)
+        # the 16-bit register's end (the S7-200 listing agrees: test_s7200_schedule.py): 65533 mm
+        # is shown, 65534 mm and every longer reading up to the encoder's 24 bits read 65534
+        for mm, reg in ((65533, 65533), (65534, 65534), (65535, 65534), (70000, 65534), (0xFFFFFF, 65534)):
+            lp.call(lambda mm=mm: vc.set_hoist(mm))
+            regs = settled((0, reg, 1))
+            assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, reg, 1), (mm, regs)
+        assert M.hoist_length_m(65533) == (65.533, False) and M.hoist_length_m(65534) == (None, True)
         assert M.decode(regs)["map_version"] == M.MAP_VERSION == 2
     finally:
         client.close()
         lp.close()
         vc.close()
+
+
+def test_the_hmi_shows_the_saturation_code_as_out_of_range_and_the_bench_links_full_reading():
+    """hoist_mm 65534 (65.534 m or longer) is no length on the page; the bench link's status
+    carries the encoder's 24 bits, so over it a 70 m reading is shown as it is."""
+    from types import SimpleNamespace
+
+    from shapegen.bench import protocol as P
+    from shapegen.hmi.sources import BenchSource
+    assert [M.hoist_length_m(r) for r in (0, 65533, 65534, 65535)] == \
+        [(0.0, False), (65.533, False), (None, True), (None, False)]
+    fresh = P.HOIST_VALID | P.HOIST_FRESH
+    st = SimpleNamespace(tables=4, segment=0, hoist_mm=70000, hoist_flags=fresh)
+    assert BenchSource._schedule(st) == {"segment": 0, "hoist_length_m": 70.0, "hoist_out_of_range": False,
+                                         "fallback_in_use": True}
+    st = SimpleNamespace(tables=4, segment=2, hoist_mm=70000, hoist_flags=P.HOIST_VALID)   # stale
+    assert BenchSource._schedule(st)["hoist_length_m"] is None

@@ -463,3 +463,35 @@ def test_the_emulated_hoist_moving_during_the_move_keeps_the_latched_table(contr
     np.testing.assert_allclose(em.controller_edges["run"][0],
                                ideal_edges(doc_ticks(schedule_doc["segments"][0]), 0.0, 8.0)[0], atol=1e-9)
     scheduled.set_hoist(12.0)
+
+
+@pytest.mark.parametrize("strategy", ["interrupt", "scan"])
+def test_the_hoist_register_saturates_at_65534_as_on_the_psoc(schedule_doc, tmp_path, strategy):
+    """A transmitter spanning 0..80 m: every live reading below 65 534 mm is the register's
+    value, 65 534 mm and longer read 65534 (the code the PSoC slave uses for the same lengths,
+    test_modbus_psoc.py; the HMI's "out of range"); the length itself still selects the
+    segment (here: outside the envelope, the fallback)."""
+    from shapegen.firmware.modbus_map import HOIST_MM_OUT_OF_RANGE, hoist_length_m
+    span = 80000
+    out = tmp_path / "fw"
+    render_schedule_tree(schedule_doc, "s7-200", 1000, out, source="sched.json",
+                         hoist_input=HoistAnalog(mm_at_raw_max=span))
+
+    def mm_of(raw):
+        return int((raw - RAW_MIN) * span / (RAW_MAX - RAW_MIN))
+    first = next(r for r in range(RAW_MIN, RAW_MAX + 1) if mm_of(r) >= 65534)
+    raws = [first - 2, first - 1, first, first + 1, RAW_MAX]
+    assert mm_of(first - 1) < 65534 <= mm_of(first) and mm_of(RAW_MAX) == span
+    period = 5_000_000
+    ev = [(k * period, ("AI", 0), 0, r) for k, r in enumerate(raws)]
+    cpu = CPU(parse((out / STRATEGY_FILES[strategy]).read_text()), input_events=ev)
+    got = []
+    for k, r in enumerate(raws):
+        while cpu.t < k * period + 2_000_000:
+            cpu.scan(1_000_000)
+        v = bytes(cpu.mem["V"])
+        assert (_word(v, "status"), _word(v, "mm", 4)) == (3, mm_of(r))      # live, outside the envelope
+        assert _reg(v, "fallback_in_use") == 1
+        got.append(_reg(v, "hoist_mm"))
+    assert got == [mm_of(first - 2), mm_of(first - 1), 65534, 65534, 65534] and HOIST_MM_OUT_OF_RANGE == 65534
+    assert [hoist_length_m(g)[1] for g in got] == [False, False, True, True, True]

@@ -39,9 +39,22 @@ MODE_SELECT = {"mode_input": 0, "shaped": 1, "unshaped": 2}
 
 #: segment register when the controller runs one table (no hoist schedule)
 NO_SEGMENT = 0xFFFF
-#: hoist_mm register without a valid, fresh reading (or without a hoist schedule); readings
-#: of 65534 mm and more read 65534
+#: hoist_mm register without a valid, fresh reading (or without a hoist schedule)
 NO_HOIST_READING = 0xFFFF
+#: hoist_mm register of a valid, fresh reading of 65534 mm or more: the 16-bit word cannot show
+#: it, so both targets saturate here and an HMI shows "out of range" (65.534 m itself included:
+#: one code for "at least", never a length that looks exact)
+HOIST_MM_OUT_OF_RANGE = 0xFFFE
+
+
+def hoist_length_m(register: int) -> tuple[float | None, bool]:
+    """The hoist_mm register as ``(length in m or None, out of range)``: None without a reading,
+    and None with ``True`` at the saturation code (65.534 m or longer)."""
+    if register == NO_HOIST_READING:
+        return None, False
+    if register >= HOIST_MM_OUT_OF_RANGE:
+        return None, True
+    return register / 1000.0, False
 
 #: Modbus exception codes the slaves answer
 EXC_ILLEGAL_FUNCTION = 1
@@ -85,8 +98,9 @@ REGISTERS = tuple(Register(n, a, u, s, w, d) for a, (n, (u, s), w, d) in enumera
     ("table_count", ("", 1), False, "toggles of the active table"),
     ("segment", ("", 1), False, "hoist-schedule segment in force (0 fallback, 1..n, 255 "
                                 "suspended); 65535 = no schedule"),
-    ("hoist_mm", ("mm", 1), False, "the hoist encoder's reading, valid and fresh (saturates at "
-                                   "65534); 65535 = no such reading or no schedule"),
+    ("hoist_mm", ("mm", 1), False, "the hoist encoder's reading, valid and fresh; 65534 = "
+                                   "65534 mm or longer (out of the register's range); 65535 = no "
+                                   "such reading or no schedule"),
     ("fallback_in_use", ("", 1), False, "1 while the fallback (full-envelope) command is the one "
                                         "a press takes: the reading is invalid, stale or outside "
                                         "the envelope; 0 otherwise or without a schedule"),

@@ -195,6 +195,20 @@ def vtol_warning(doc: dict, manifest: dict, where: str) -> str | None:
             f"the grid with shapegen design --schedule hoist ... --tick-us {manifest['tick_us']}")
 
 
+def hoist_register_warning(manifest: dict, where: str) -> str | None:
+    """One line when the schedule's envelope reaches lengths the Modbus ``hoist_mm`` register
+    cannot show (65 534 mm and longer read the saturation code, the HMI's "out of range"): the
+    controller selects its segments there all the same, only the panel loses the figure."""
+    from shapegen.firmware.modbus_map import HOIST_MM_OUT_OF_RANGE
+    top = manifest["schedule"]["envelope_mm"][1]
+    if top < HOIST_MM_OUT_OF_RANGE:
+        return None
+    segs = [s["index"] for s in manifest["schedule"]["segments"] if s["hi_mm"] >= HOIST_MM_OUT_OF_RANGE]
+    return (f"{where}: the envelope reaches {top / 1000:.3f} m; from {HOIST_MM_OUT_OF_RANGE / 1000:.3f} m "
+            f"(segment {segs[0]}{'' if len(segs) == 1 else f'-{segs[-1]}'}) the Modbus hoist_mm register "
+            f"reads {HOIST_MM_OUT_OF_RANGE} (out of range), the segment and fallback registers stay exact")
+
+
 def manifest_section(ctx: dict) -> dict:
     """The manifest's ``schedule``: everything a consumer of the tree needs, no template text."""
     return {

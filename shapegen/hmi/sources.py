@@ -92,7 +92,8 @@ class ModbusSource:
                 "last_hold_s": v["last_hold_s"], "safety_ok": "safety_ok" in flags,
                 "run": "run" in flags, "maneuvers": v["maneuvers"], "estops": v["estops"],
                 "table_crc": v["table_crc"], "shaped": "maneuver_shaped" in flags,
-                **_schedule_view(v.get("segment", M.NO_SEGMENT), v.get("hoist_mm", M.NO_HOIST_READING),
+                **_schedule_view(v.get("segment", M.NO_SEGMENT),
+                                 *M.hoist_length_m(v.get("hoist_mm", M.NO_HOIST_READING)),
                                  bool(v.get("fallback_in_use", 0))),
                 "edges": self.edges.update(v["state_name"], t, v["last_hold_s"])}
 
@@ -100,13 +101,15 @@ class ModbusSource:
         self.client.close()
 
 
-def _schedule_view(segment: int, hoist_mm: int, fallback: bool) -> dict:
-    """The page's hoist-schedule fields from the register values: ``segment`` (0 the fallback,
-    1..n; None without a schedule), ``hoist_length_m`` (None without a valid, fresh reading)
-    and ``fallback_in_use``."""
+def _schedule_view(segment: int, length_m: float | None, out_of_range: bool, fallback: bool) -> dict:
+    """The page's hoist-schedule fields: ``segment`` (0 the fallback, 1..n; None without a
+    schedule), ``hoist_length_m`` (None without a valid, fresh reading, and when the Modbus
+    register cannot show it), ``hoist_out_of_range`` (the register's saturation code: 65.534 m
+    or longer) and ``fallback_in_use``."""
     scheduled = segment != M.NO_SEGMENT
     return {"segment": segment if scheduled else None,
-            "hoist_length_m": None if hoist_mm == M.NO_HOIST_READING else hoist_mm / 1000.0,
+            "hoist_length_m": length_m if scheduled else None,
+            "hoist_out_of_range": bool(out_of_range) if scheduled else None,
             "fallback_in_use": bool(fallback) if scheduled else None}
 
 
@@ -149,10 +152,10 @@ class BenchSource:
     def _schedule(st) -> dict:
         from shapegen.bench import protocol as P
         if not st.tables or st.segment is None or st.segment == P.SEGMENT_NONE:
-            return _schedule_view(M.NO_SEGMENT, M.NO_HOIST_READING, False)
+            return _schedule_view(M.NO_SEGMENT, None, False, False)
         fresh = (st.hoist_flags or 0) & (P.HOIST_VALID | P.HOIST_FRESH) == P.HOIST_VALID | P.HOIST_FRESH
-        return _schedule_view(st.segment, min(st.hoist_mm, M.NO_HOIST_READING - 1) if fresh
-                              else M.NO_HOIST_READING, st.segment == 0)
+        # the bench link carries the encoder's 24 bits: every length is shown, none saturates
+        return _schedule_view(st.segment, st.hoist_mm / 1000.0 if fresh else None, False, st.segment == 0)
 
     def close(self) -> None:
         self.client.close()

@@ -11,7 +11,7 @@ import sys
 from shapegen.errors import UserError
 from shapegen.firmware import psoc5lp
 from shapegen.firmware.render import TARGETS, check_target, render_schedule_tree, render_tree
-from shapegen.firmware.schedule import HoistEncoder, peek_schedule, vtol_warning
+from shapegen.firmware.schedule import HoistEncoder, hoist_register_warning, peek_schedule, vtol_warning
 from shapegen.shaping.grid import parse_tick_us
 from shapegen.shaping.document import load_shaper
 from shapegen.cli.commands._common import (add_s7_hoist_options, add_standard_options, positive_float,
@@ -124,9 +124,10 @@ def _render_schedule(args, doc: dict, target: str, tick_us: int, opts) -> int:
                                     where=f"SCHEDULE {args.shaper}", source=str(args.shaper),
                                     hoist_input=hoist_input)
     sched = manifest["schedule"]
-    warning = vtol_warning(doc, manifest, f"SCHEDULE {args.shaper}")
-    if warning:
-        sys.stderr.write(f"render: warning: {warning}\n")
+    for warning in (vtol_warning(doc, manifest, f"SCHEDULE {args.shaper}"),
+                    hoist_register_warning(manifest, f"SCHEDULE {args.shaper}")):
+        if warning:
+            sys.stderr.write(f"render: warning: {warning}\n")
     if args.json:
         emit_json({"out": str(args.out), **manifest})
         return 0
