@@ -11,7 +11,7 @@ import sys
 from shapegen.errors import UserError
 from shapegen.firmware import psoc5lp
 from shapegen.firmware.render import TARGETS, check_target, render_schedule_tree, render_tree
-from shapegen.firmware.schedule import HoistEncoder, peek_schedule, vtol_warning
+from shapegen.firmware.schedule import HoistEncoder, hoist_register_warning, peek_schedule, vtol_warning
 from shapegen.shaping.grid import parse_tick_us
 from shapegen.shaping.document import load_shaper
 from shapegen.cli.commands._common import (add_s7_hoist_options, add_standard_options, positive_float,
@@ -57,14 +57,15 @@ def register(subparsers) -> None:
     m.add_argument("--modbus-uart", default=default("psoc5lp.modbus_uart"), metavar="INSTANCE",
                    help=f"psoc5lp: the second UART's instance name (default {default('psoc5lp.modbus_uart')})")
     h = p.add_argument_group("hoist-length schedule (psoc5lp)")
-    h.add_argument("--hoist-encoder", default="HoistEnc", metavar="INSTANCE",
+    h.add_argument("--hoist-encoder", default=default("hoist_psoc5lp.encoder"), metavar="INSTANCE",
                    help="hoist encoder component instance (SPI Master reading an SSI absolute "
-                        "encoder; default HoistEnc)")
+                        f"encoder; default {default('hoist_psoc5lp.encoder')})")
     h.add_argument("--hoist-read", default=None, metavar="FUNCTION",
-                   help="call returning one frame: bits 0-23 mm, bit 31 error (default "
+                   help="call returning one frame: bits 0-23 mm, bit 31 error (default: "
                         "INSTANCE_ReadRxData)")
-    h.add_argument("--hoist-max-age-ms", default="20", metavar="MS",
-                   help="a hoist reading older than this selects the fallback table (default 20)")
+    h.add_argument("--hoist-max-age-ms", default=default("hoist_psoc5lp.max_age_ms"), metavar="MS",
+                   help="a hoist reading older than this selects the fallback table "
+                        f"(default {default('hoist_psoc5lp.max_age_ms')})")
     add_s7_hoist_options(p)
     add_standard_options(p)
     p.set_defaults(func=run)
@@ -123,9 +124,10 @@ def _render_schedule(args, doc: dict, target: str, tick_us: int, opts) -> int:
                                     where=f"SCHEDULE {args.shaper}", source=str(args.shaper),
                                     hoist_input=hoist_input)
     sched = manifest["schedule"]
-    warning = vtol_warning(doc, manifest, f"SCHEDULE {args.shaper}")
-    if warning:
-        sys.stderr.write(f"render: warning: {warning}\n")
+    for warning in (vtol_warning(doc, manifest, f"SCHEDULE {args.shaper}"),
+                    hoist_register_warning(manifest, f"SCHEDULE {args.shaper}")):
+        if warning:
+            sys.stderr.write(f"render: warning: {warning}\n")
     if args.json:
         emit_json({"out": str(args.out), **manifest})
         return 0
