@@ -25,6 +25,20 @@ def reference_ticks(shaper_csv, tick_us: int = 1000) -> list[int]:
     return list(build_table(t, a, m, tick_us).toggle_ticks)
 
 
+def time_compressed_shaper(shaper_csv, factor: int, out_csv, tick_us: int = 1000):
+    """``shaper_csv`` with every toggle time divided by ``factor`` (on the ``tick_us`` grid):
+    the same number of toggles and amplitudes, a maneuver ``factor`` times shorter. The
+    real-time bench tests run a maneuver on the wall clock; the link, the commit, the release
+    and the trace behave the same for any table, so they need not wait out the paper's 7.8 s
+    Table 4 command twice (press and release copies)."""
+    t, a, _ = load_shaper(shaper_csv)
+    ticks = np.round(np.asarray(t) / (tick_us * 1e-6) / factor).astype(int)
+    assert np.all(np.diff(ticks) > 0), "toggles merge at this factor"
+    rows = "".join(f"{amp:g},{k * tick_us * 1e-6:.6f}\n" for amp, k in zip(a, ticks))
+    Path(out_csv).write_text("amplitude,time_s\n" + rows)
+    return Path(out_csv)
+
+
 def render(shaper_csv, out_dir, tick_us: int = 1000):
     times, amps, meta = load_shaper(shaper_csv)
     render_tree(times, amps, meta, "psoc5lp", tick_us, out_dir)

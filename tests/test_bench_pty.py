@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bench_support import ideal_run_edges, reference_ticks, render
+from bench_support import ideal_run_edges, reference_ticks, render, time_compressed_shaper
 from proc_support import stop_process
 from shapegen.bench import protocol as P
 from shapegen.shaping.grid import min_safe_hold
@@ -98,7 +98,9 @@ def fw_umei(tmp_path_factory, reference_dir):
 
 
 def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path, reference_dir):
-    t4 = reference_dir / "table_4_convolved_command.csv"
+    # Table 4's 25 toggles at a quarter of their times: the same two upload chunks and edge
+    # pattern, a 1.95 s safe hold instead of 7.8 s of wall clock each way.
+    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 4, tmp_path / "t4q.csv")
     ticks = reference_ticks(t4)
     srv = Server(fw_umei, tmp_path / "ee.bin")
     try:
@@ -113,14 +115,14 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
         assert bench(srv.port, "arm")["armed"]
         pressed = bench(srv.port, "press")
         assert pressed["outputs"]["dir_fwd"] and pressed["state"] == "pressed"
-        time.sleep(8.0)                                     # beyond the 7.802 s safe hold
+        time.sleep(2.25)                                    # beyond the 1.950 s safe hold
         bench(srv.port, "release")
         st = wait_state(srv.port, {"idle", "dead_time"}, 20)
         tr = bench(srv.port, "trace", "--vcd", str(tmp_path / "t.vcd"), "--plot", str(tmp_path / "t.png"))
         hold = round(tr["hold_s"] / 1e-3)
-        # released after the 8 s sleep; the controller's clock may lag the wall clock a
+        # released after the 2.25 s sleep; the controller's clock may lag the wall clock a
         # little on a loaded machine (it catches up, but host events land late)
-        assert min_safe_hold(ticks) <= hold < 12000
+        assert min_safe_hold(ticks) == 1950 <= hold < 6250
         got = [(e["tick"], e["level"]) for i, e in enumerate(tr["edges"])
                if e["level"] != (tr["edges"][i - 1]["level"] if i else 0)]
         assert got == ideal_run_edges(ticks, hold)

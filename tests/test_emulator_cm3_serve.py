@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from bench_support import ideal_run_edges, reference_ticks, render
+from bench_support import ideal_run_edges, reference_ticks, render, time_compressed_shaper
 from shapegen.firmware.build import cortexm3
 from shapegen.shaping.grid import min_safe_hold
 from test_bench_pty import Server, bench, wait_state
@@ -32,7 +32,9 @@ def fw_umei(tmp_path_factory, reference_dir):
 
 def test_bench_upload_verify_press_release_trace_and_eeprom_against_the_arm_image(
         fw_umei, tmp_path, reference_dir):
-    t4 = reference_dir / "table_4_convolved_command.csv"
+    # Table 4's 25 toggles at a quarter of their times (bench_support.time_compressed_shaper):
+    # the same chunks and edge pattern, 2 s of wall clock each way instead of 7.8 s.
+    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 4, tmp_path / "t4q.csv")
     ticks = reference_ticks(t4)
     ee = tmp_path / "ee.bin"
     srv = arm_server(fw_umei, ee)
@@ -44,12 +46,12 @@ def test_bench_upload_verify_press_release_trace_and_eeprom_against_the_arm_imag
         assert bench(srv.port, "verify", str(t4))["ok"]
         assert bench(srv.port, "arm")["armed"]
         assert bench(srv.port, "press")["state"] == "pressed"
-        time.sleep(8.0)                                     # beyond the 7.802 s safe hold
+        time.sleep(2.25)                                    # beyond the 1.950 s safe hold
         bench(srv.port, "release")
         wait_state(srv.port, {"idle", "dead_time"}, 30)
         tr = bench(srv.port, "trace")
         hold = round(tr["hold_s"] / 1e-3)
-        assert min_safe_hold(ticks) <= hold < 14000
+        assert min_safe_hold(ticks) == 1950 <= hold < 8250
         got = [(e["tick"], e["level"]) for i, e in enumerate(tr["edges"])
                if e["level"] != (tr["edges"][i - 1]["level"] if i else 0)]
         assert got == ideal_run_edges(ticks, hold)
@@ -74,15 +76,17 @@ def test_a_main_loop_without_bench_link_poll_is_a_bench_timeout(fw_umei, tmp_pat
     host = Server(None, None, [sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(fw),
                                "--eeprom", str(tmp_path / "h.bin"), "--plant", "none"])
     try:
-        # the host build runs main.c's main-loop pass (sg_app_poll) too, so it sees it as well
-        r = bench(host.port, "identify", check=False)
+        # the host build runs main.c's main-loop pass (sg_app_poll) too, so it sees it as well;
+        # a controller that never polls never answers, so one retransmission proves it as
+        # well as the default four
+        r = bench(host.port, "--retries", "1", "identify", check=False)
         assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1
         assert re.search(r"no (answer|reply|response)|timed? ?out", r.stderr, re.I), r.stderr
     finally:
         host.stop()
     srv = arm_server(fw, tmp_path / "a.bin")
     try:
-        r = bench(srv.port, "identify", check=False)
+        r = bench(srv.port, "--retries", "1", "identify", check=False)
         assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1
         assert re.search(r"no (answer|reply|response)|timed? ?out", r.stderr, re.I), r.stderr
     finally:
