@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from shapegen.errors import UserError, lead
 from shapegen.firmware.table import ToggleTable, build_table
+from shapegen.settings.ranges import check_range
 from shapegen.shaping.grid import ticks_to_cover
 
 SCHEDULE_FORMAT = "shapegen.schedule/1"
@@ -57,6 +58,8 @@ class HoistEncoder:
         if not (isinstance(self.max_age_ms, (int, float)) and math.isfinite(self.max_age_ms)
                 and self.max_age_ms > 0):
             raise UserError(f"hoist_max_age_ms: must be a positive number, got {self.max_age_ms!r}", param="hoist_max_age_ms")
+        # the schema's range ([hoist_psoc5lp] max_age_ms), also for a library caller
+        check_range("max_age_ms", self.max_age_ms, "hoist_max_age_ms")
 
 
 def is_schedule(doc) -> bool:
@@ -190,6 +193,20 @@ def vtol_warning(doc: dict, manifest: dict, where: str) -> str | None:
     return (f"{where}: V max after quantisation to {manifest['tick_us']} us is {v:.4f} for {name} "
             f"({len(over)} of {len(named)} tables above the design tolerance {vtol:g}); redesign on "
             f"the grid with shapegen design --schedule hoist ... --tick-us {manifest['tick_us']}")
+
+
+def hoist_register_warning(manifest: dict, where: str) -> str | None:
+    """One line when the schedule's envelope reaches lengths the Modbus ``hoist_mm`` register
+    cannot show (65 534 mm and longer read the saturation code, the HMI's "out of range"): the
+    controller selects its segments there all the same, only the panel loses the figure."""
+    from shapegen.firmware.modbus_map import HOIST_MM_OUT_OF_RANGE
+    top = manifest["schedule"]["envelope_mm"][1]
+    if top < HOIST_MM_OUT_OF_RANGE:
+        return None
+    segs = [s["index"] for s in manifest["schedule"]["segments"] if s["hi_mm"] >= HOIST_MM_OUT_OF_RANGE]
+    return (f"{where}: the envelope reaches {top / 1000:.3f} m; from {HOIST_MM_OUT_OF_RANGE / 1000:.3f} m "
+            f"(segment {segs[0]}{'' if len(segs) == 1 else f'-{segs[-1]}'}) the Modbus hoist_mm register "
+            f"reads {HOIST_MM_OUT_OF_RANGE} (out of range), the segment and fallback registers stay exact")
 
 
 def manifest_section(ctx: dict) -> dict:
