@@ -25,6 +25,7 @@ fixed command.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -76,7 +77,13 @@ def render_pair(doc: dict, tick_us: int = 1000, psoc_options=None) -> Controller
         sched.cleanup()
         raise
     try:
-        return Controllers(PsocTarget(sched.directory), PsocTarget(fixed.directory), (sched, fixed))
+        # The two compilers at once (a first run builds both libraries; gcc is a subprocess):
+        # the fixed tree's on a thread while this one loads the schedule's.
+        with ThreadPoolExecutor(max_workers=1) as other:
+            fixed_target = other.submit(PsocTarget, fixed.directory)
+            scheduled = PsocTarget(sched.directory)    # its error first; the block waits for the other
+            fixed_ctl = fixed_target.result()
+        return Controllers(scheduled, fixed_ctl, (sched, fixed))
     except BaseException:
         sched.cleanup()
         fixed.cleanup()

@@ -211,3 +211,24 @@ def test_firmware_outcomes_computed_early_are_met_in_the_steps_order():
     assert early.matches({"a": cmd})
     assert not early.matches({"a": (np.zeros(1), np.ones(1), "x")})   # a new command object
     assert not early.matches({"a": cmd, "b": cmd})
+
+
+def test_work_started_in_a_process_is_taken_by_its_step(tmp_path, monkeypatch):
+    """run.ahead_in_process: the work runs in another process; the step taking it gets its
+    result, and a process no step took does not keep run_steps from returning."""
+    import os
+
+    from shapegen.pipeline import demo
+    from shapegen.settings.config import default_config
+
+    def first(run, section, out):
+        run.ahead_in_process("pid", os.getpid)
+        run.ahead_in_process("untaken", os.getpid)
+
+    def second(run, section, out):
+        out["pid"] = run.take("pid")
+
+    monkeypatch.setattr(demo, "STEPS", (("first", "First", first), ("second", "Second", second)))
+    demo.run_steps(default_config(), tmp_path)
+    steps = json.loads((tmp_path / "results.json").read_text())["steps"]
+    assert steps["second"]["status"] == "ok" and steps["second"]["pid"] != os.getpid()

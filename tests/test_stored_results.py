@@ -73,6 +73,17 @@ def test_another_input_or_other_code_is_a_miss(store, monkeypatch):
     assert cachedir.code_hash(*banddesign.DESIGN_CODE) != cachedir.code_hash("shapegen.shaping.banddesign")
 
 
+def test_stored_says_whether_the_cached_design_would_be_a_lookup(store, monkeypatch):
+    """The demo forks a design process only when band_command_stored says no."""
+    assert not banddesign.band_command_stored(*CASE, tick_s=1e-3)
+    design_band_command(*CASE, tick_s=1e-3, cache=True)
+    assert banddesign.band_command_stored(*CASE, tick_s=1e-3)
+    assert not banddesign.band_command_stored(*CASE)                    # off the grid: another key
+    assert not banddesign.band_command_stored(CASE[0], 0.05, -1.0)      # refused input: never stored
+    monkeypatch.setenv(cachedir.ENV_RESULTS, "0")
+    assert not banddesign.band_command_stored(*CASE, tick_s=1e-3)       # store off: a computation
+
+
 @pytest.mark.parametrize("damage", ["truncate", "payload", "garbage"])
 def test_a_corrupt_entry_is_recomputed_never_used(store, monkeypatch, damage):
     good = design_band_command(*CASE, cache=True)

@@ -59,6 +59,7 @@ class Run:
     # The thread that runs a later step's work early (demo.AHEAD), None: every step in line.
     background: Executor | None = None
     started: dict[str, Future] = field(default_factory=dict)
+    pools: dict[str, Executor] = field(default_factory=dict)
 
     def ahead(self, name: str, fn: Callable, *args) -> None:
         """Start ``fn(*args)`` on the background thread for the step that will ask for
@@ -66,11 +67,31 @@ class Run:
         if self.background is not None:
             self.started[name] = self.background.submit(fn, *args)
 
+    def ahead_in_process(self, name: str, fn: Callable, *args) -> None:
+        """Like :meth:`ahead`, in a process of its own (forked now, from this thread): for
+        Python-bound work that would share the interpreter with the step running meanwhile.
+        ``fn``, its arguments and its result must pickle."""
+        if self.background is not None:
+            from concurrent.futures import ProcessPoolExecutor
+            pool = ProcessPoolExecutor(max_workers=1)
+            self.pools[name] = pool
+            self.started[name] = pool.submit(fn, *args)
+
     def take(self, name: str):
         """What :meth:`ahead` started as ``name``, waited for; None when nothing was started.
         Its exception, if any, is raised here, in the step that needs the result."""
         fut = self.started.pop(name, None)
-        return None if fut is None else fut.result()
+        try:
+            return None if fut is None else fut.result()
+        finally:
+            self.close(name)
+
+    def close(self, name: str | None = None) -> None:
+        """Shut the process of ``name`` (every one: None) down, waiting only for one that is idle."""
+        for key in [name] if name is not None else list(self.pools):
+            pool = self.pools.pop(key, None)
+            if pool is not None:
+                pool.shutdown(wait=name is not None, cancel_futures=True)
 
     @property
     def lengths_m(self) -> np.ndarray:

@@ -136,6 +136,7 @@ def run_steps(cfg: Config, out: Path, quick: bool = False,
             run.background = None
             for fut in run.started.values():
                 fut.cancel()
+            run.close()         # a process no step took finishes on its own (it writes no output)
     progress(f"[{_TOTAL}/{_TOTAL}] writing report.html, results.json ...")
     write_report.run(run)
     return results.doc

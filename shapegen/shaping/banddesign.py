@@ -303,15 +303,9 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
             reference)
     if not cache:
         return _design_band_command(*args)
-    from dataclasses import asdict
-
     from shapegen import cachedir
     t0 = time.monotonic()
-    inputs = {"bands_hz": [list(b) for b in bands], "vtol": v, "min_interval_s": d_min,
-              "max_impulses": max_imp, "damping": zeta,
-              "tick_s": None if tick_s is None else float(tick_s), "max_seeds": int(max_seeds),
-              "reference": None if reference is None else cachedir.plain(asdict(reference))}
-    key = cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
+    key = _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference)
     hit = cachedir.load_result(key)
     if hit is None:
         t, a, report = _design_band_command(*args)
@@ -321,6 +315,35 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
         hit["report"]["design_time_s"] = time.monotonic() - t0
     return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
             hit["report"])
+
+
+def _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference) -> str:
+    """The result store's key of a design with these validated inputs."""
+    from dataclasses import asdict
+
+    from shapegen import cachedir
+    inputs = {"bands_hz": [list(b) for b in bands], "vtol": v, "min_interval_s": d_min,
+              "max_impulses": max_imp, "damping": zeta,
+              "tick_s": None if tick_s is None else float(tick_s), "max_seeds": int(max_seeds),
+              "reference": None if reference is None else cachedir.plain(asdict(reference))}
+    return cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
+
+
+def band_command_stored(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
+                        tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
+                        reference: ReferenceCap | None = None) -> bool:
+    """Whether :func:`design_band_command` ``(cache=True)`` with these inputs is a lookup (its
+    result is in the user's store); False for inputs it refuses, or with the store off."""
+    from shapegen import cachedir
+    try:
+        bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
+                                                   damping, tick_s)
+    except UserError:
+        return False
+    if not cachedir.results_enabled() or int(max_seeds) != max_seeds or max_seeds < 1:
+        return False
+    key = _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference)
+    return cachedir.load_result(key) is not None
 
 
 @single_threaded("scipy.optimize")

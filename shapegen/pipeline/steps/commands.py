@@ -144,6 +144,35 @@ def _report(run: Run, s: Section, out: View, freqs, vtol: float, zeta: float) ->
              "tolerance dashed; below: the bang–off–bang velocity commands")
 
 
+def _band_design_inputs(run: Run) -> tuple:
+    """design_band_command's arguments for shapegen's command: (positional, keywords)."""
+    cfg = run.cfg
+    return ((run.bands_hz, cfg["shaper.vtol"], cfg["shaper.min_interval_s"]),
+            {"max_impulses": cfg["shaper.max_impulses"] or None, "damping": cfg["shaper.damping"],
+             "tick_s": run.tick_s})
+
+
+def _design_in_store(args: tuple, kw: dict) -> tuple:
+    """((args, kw), the design): what it was computed from, with it."""
+    from shapegen.shaping.banddesign import design_band_command
+    return (args, kw), design_band_command(*args, **kw, cache=True)
+
+
+def start_design(run: Run) -> None:
+    """Step 1 has the bands: shapegen's band design starts in a process of its own while step 1
+    draws its figures; step 2 takes it. Only on a first run: a design already in the result
+    store is a lookup, and a warm run forks nothing."""
+    if run.cfg["shaper.kind"] != "band" or not run.bands_hz:
+        return
+    try:
+        from shapegen.shaping.banddesign import band_command_stored
+    except ImportError:
+        return
+    args, kw = _band_design_inputs(run)
+    if not band_command_stored(*args, **kw):
+        run.ahead_in_process("band_design", _design_in_store, args, kw)
+
+
 def configured_command(run: Run, paper, convolve):
     """The command ``[shaper] kind`` asks for: (times, amps, label, design report)."""
     cfg = run.cfg
@@ -151,10 +180,15 @@ def configured_command(run: Run, paper, convolve):
     vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
     if kind == "band":
         design_band_command = need("shapegen.shaping.banddesign", "design_band_command")
-        t, a, rep = design_band_command(
-            run.bands_hz, vtol, cfg["shaper.min_interval_s"],
-            max_impulses=cfg["shaper.max_impulses"] or None, damping=zeta, tick_s=run.tick_s,
-            cache=True)
+        args, kw = _band_design_inputs(run)
+        try:
+            early = run.take("band_design")
+        except Exception:  # noqa: BLE001 - computed again below: its error, if any, raised in line
+            early = None
+        if early is not None and early[0] == (args, kw):
+            t, a, rep = early[1]     # the very result design_band_command returns (cache=True)
+        else:
+            t, a, rep = design_band_command(*args, **kw, cache=True)
         return t, a, "band-guaranteed (shapegen)", rep
     if kind == "convolved":
         return paper[0], paper[1], "convolved UM-EI (as configured)", {}

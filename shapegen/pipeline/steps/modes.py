@@ -32,6 +32,10 @@ def run(run: Run, s: Section, out: View) -> None:
     found = out["multibody"]["bands"]
     from shapegen.settings.config import design_bands_hz
     run.bands_hz = design_bands_hz(cfg, found)
+    # shapegen's design needs only the bands: on a first run it computes in a second process
+    # while this step draws its figures.
+    from shapegen.pipeline.steps.commands import start_design
+    start_design(run)
     margin = cfg["shaper.band_margin_pct"]
     if cfg["shaper.bands_hz"]:
         source = "configuration [shaper] bands_hz"
