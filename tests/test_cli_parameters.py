@@ -1,11 +1,11 @@
 """Library errors name parameters; the CLI names options or configuration lines, in one place
 (shapegen.cli.parameters.describe over shapegen.settings.climap.PARAM_OPTIONS)."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from conftest import run_cli_inprocess
 
 from shapegen.cli.parameters import describe
 from shapegen.errors import UserError
@@ -36,8 +36,7 @@ def test_several_parameters_and_command_specific_names():
 
 
 def _render(*argv, cwd):
-    return subprocess.run([sys.executable, "-m", "shapegen", "render", str(SHAPER), *argv],
-                          cwd=cwd, capture_output=True, text=True)
+    return run_cli_inprocess("render", str(SHAPER), *argv, cwd=cwd)
 
 
 def test_a_configured_value_the_library_refuses_is_named_by_its_line(tmp_path):
@@ -217,12 +216,11 @@ def test_the_schedule_keys_reach_design_and_render_and_are_checked_with_their_li
     for text, words in (("max_segments = 33", "33 is outside 1 to 32"), ("max_segments = 2.5", "expected an integer")):
         bad = tmp_path / "bad.toml"
         bad.write_text(f"# a rig\n[schedule]\n{text}\n")
-        p = subprocess.run([sys.executable, "-m", "shapegen", "design", "--schedule", "hoist", "--config", str(bad),
-                            "--out", str(tmp_path / "s.json")], cwd=ROOT, capture_output=True, text=True)
+        p = run_cli_inprocess("design", "--schedule", "hoist", "--config", str(bad),
+                              "--out", str(tmp_path / "s.json"), cwd=ROOT)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
         assert p.stderr.startswith(f"shapegen design: error: {bad}:3: [schedule] max_segments: ") and words in p.stderr
         assert not (tmp_path / "s.json").exists()
-    p = subprocess.run([sys.executable, "-m", "shapegen", "design", "--schedule", "hoist", "--max-segments", "33"],
-                       cwd=ROOT, capture_output=True, text=True)
+    p = run_cli_inprocess("design", "--schedule", "hoist", "--max-segments", "33", cwd=ROOT)
     assert p.returncode == 2 and p.stderr == ("shapegen design: error: --max-segments: 33 is outside 1 to 32 "
                                               "(upper bound of a hoist schedule's automatic segment count)\n")

@@ -19,6 +19,7 @@ from shapegen.firmware.build import host as hb
 from shapegen.firmware.render import render_schedule_tree
 from shapegen.firmware.schedule import HoistEncoder, segment_for_mm
 
+from conftest import run_cli_inprocess
 from tests._firmware_shared import ideal_run
 
 pytestmark = pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")
@@ -216,10 +217,8 @@ def test_cli_renders_a_schedule_and_refuses_too_many_tables(schedule_doc, tmp_pa
     repo = Path(__file__).resolve().parents[1]
     p = tmp_path / "s.json"
     p.write_text(json.dumps(schedule_doc))
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--target", "psoc5lp",
-                           "--out", str(tmp_path / "fw"), "--hoist-encoder", "SSI_Hoist",
-                           "--hoist-read", "SSI_Hoist_ReadFrame"], capture_output=True, text=True,
-                          cwd=str(repo))
+    proc = run_cli_inprocess("render", str(p), "--target", "psoc5lp", "--out", str(tmp_path / "fw"),
+                             "--hoist-encoder", "SSI_Hoist", "--hoist-read", "SSI_Hoist_ReadFrame", cwd=str(repo))
     assert proc.returncode == 0, proc.stderr
     main_c = (tmp_path / "fw" / "main.c").read_text()
     assert "SSI_Hoist_GetRxBufferSize()" in main_c and "SSI_Hoist_ReadFrame()" in main_c
@@ -233,8 +232,8 @@ def test_cli_renders_a_schedule_and_refuses_too_many_tables(schedule_doc, tmp_pa
     big["segments"][-1]["hoisting_length_m"][1] = 30.0
     q = tmp_path / "big.json"
     q.write_text(json.dumps(big))
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(q), "--target", "psoc5lp",
-                           "--out", str(tmp_path / "fw2")], capture_output=True, text=True, cwd=str(repo))
+    proc = run_cli_inprocess("render", str(q), "--target", "psoc5lp", "--out", str(tmp_path / "fw2"),
+                             cwd=str(repo))
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and str(q) in proc.stderr and f"segment {n}" in proc.stderr
     assert not (tmp_path / "fw2").exists()
@@ -267,8 +266,7 @@ def test_build_refuses_a_segment_table_with_a_stale_crc(tree, tmp_path):
     assert f"SG_SEGMENT_2_CRC            0x{crc:04X}u" in text
     h.write_text(text.replace(f"SG_SEGMENT_2_CRC            0x{crc:04X}u",
                               f"SG_SEGMENT_2_CRC            0x{crc ^ 0x1234:04X}u"))
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "build", str(bad)], capture_output=True,
-                          text=True, cwd=str(Path(__file__).resolve().parents[1]))
+    proc = run_cli_inprocess("build", str(bad), cwd=str(Path(__file__).resolve().parents[1]))
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1
     assert "segment 2: SG_SEGMENT_2_CRC" in proc.stderr and f"0x{crc:04X}" in proc.stderr
@@ -286,9 +284,8 @@ def test_the_hoist_encoder_comes_from_the_config_file_and_a_bad_key_is_named_by_
                    'read_function = "SSI_Hoist_ReadFrame"\nmax_age_ms = 35.5\n')
 
     def render(*extra, out):
-        return subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--config", str(cfg),
-                               "--out", str(tmp_path / out), "--json", *extra],
-                              capture_output=True, text=True, cwd=str(repo))
+        return run_cli_inprocess("render", str(p), "--config", str(cfg), "--out", str(tmp_path / out),
+                                 "--json", *extra, cwd=str(repo))
     proc = render(out="fw")
     assert proc.returncode == 0, proc.stderr
     sched = json.loads(proc.stdout)["schedule"]
@@ -310,16 +307,15 @@ def test_the_hoist_encoder_comes_from_the_config_file_and_a_bad_key_is_named_by_
         body = [text if ln.startswith(key + " =") else ln for ln in body]
         bad = tmp_path / f"bad{line}.toml"
         bad.write_text("\n".join(body) + "\n")
-        proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--config", str(bad),
-                               "--out", str(tmp_path / "no")], capture_output=True, text=True, cwd=str(repo))
+        proc = run_cli_inprocess("render", str(p), "--config", str(bad), "--out", str(tmp_path / "no"),
+                                 cwd=str(repo))
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
         assert proc.stderr.startswith(f"shapegen render: error: {bad}:{line}: [hoist_psoc5lp] {key}: "), proc.stderr
         assert words in proc.stderr and "Traceback" not in proc.stderr
         assert not (tmp_path / "no").exists()
     # on the command line the same range names the option
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "render", str(p), "--target", "psoc5lp",
-                           "--hoist-max-age-ms", "0", "--out", str(tmp_path / "no")],
-                          capture_output=True, text=True, cwd=str(repo))
+    proc = run_cli_inprocess("render", str(p), "--target", "psoc5lp", "--hoist-max-age-ms", "0",
+                             "--out", str(tmp_path / "no"), cwd=str(repo))
     assert proc.returncode == 2 and proc.stderr.startswith("shapegen render: error: --hoist-max-age-ms: ")
     assert not (tmp_path / "no").exists()
 
@@ -345,9 +341,8 @@ def test_an_envelope_beyond_the_hoist_register_renders_with_one_warning_line(sch
     extra = ["--hoist-mm", "0:80000"] if target == "s7-200" else []
     runs = {}
     for name in ("s.json", "long.json"):
-        runs[name] = subprocess.run([sys.executable, "-m", "shapegen", "render", str(tmp_path / name),
-                                     "--target", target, "--out", str(tmp_path / f"fw-{name}"), *extra],
-                                    capture_output=True, text=True, cwd=str(repo))
+        runs[name] = run_cli_inprocess("render", str(tmp_path / name), "--target", target,
+                                       "--out", str(tmp_path / f"fw-{name}"), *extra, cwd=str(repo))
         assert runs[name].returncode == 0, runs[name].stderr
     assert "hoist_mm" not in runs["s.json"].stderr
     warn = [ln for ln in runs["long.json"].stderr.splitlines() if "hoist_mm" in ln]
