@@ -173,6 +173,56 @@ def test_upload_commits_every_table_and_status_selects_the_segment_of_each_lengt
     assert (s.segment, s.hoist_flags) == (0, P.HOIST_VALID)
 
 
+@pytest.fixture(scope="module")
+def tree_35ms(docs, tmp_path_factory):
+    """The same schedule rendered with the hoist reading's staleness limit at 35 ms."""
+    out = tmp_path_factory.mktemp("sched35") / "fw"
+    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=35.0),
+                         source="sched3.json")
+    return out
+
+
+def _stale_after(vc, client, mm) -> int:
+    """The fewest ticks without a frame after which status calls the last reading of ``mm``
+    stale (each trial feeds a fresh reading first; the status request's own ticks are the same
+    in every trial, so two limits differ by exactly their difference)."""
+    for k in range(0, 200):
+        vc.set_hoist(mm)
+        vc.tick(2)
+        assert client.status().hoist_flags == P.HOIST_VALID | P.HOIST_FRESH
+        vc.set_hoist(None)
+        vc.tick(k)
+        if client.status().hoist_flags == P.HOIST_VALID:
+            return k
+    raise AssertionError("never stale")
+
+
+def test_an_uploaded_schedule_keeps_the_compiled_in_max_age_and_sched_info_reports_it(tree_35ms, tree, docs, tmp_path):
+    """The staleness limit belongs to the encoder's wiring (render --hoist-max-age-ms): a
+    schedule uploaded over the bench link replaces the tables and keeps it, also once reloaded
+    from the EEPROM at start-up; sched_info reports the one in force, and the controller's
+    behaviour is that number (measured: the reading turns stale one tick after it)."""
+    for fw, ticks in ((tree_35ms, 35), (tree, MAX_AGE_TICKS)):
+        c = VirtualController(fw, eeprom_path=tmp_path / f"ee{ticks}.bin")
+        try:
+            client = session(c)
+            assert client.sched_info()["max_age_ticks"] == ticks
+            # k ticks without a frame, then the status request's own tick: k + 1 > max age
+            assert _stale_after(c, client, 15000) == ticks
+            new = wire_tables(docs[2][0])
+            client.upload_schedule(new)
+            info = client.sched_info()
+            assert (info["tables"], info["source"], info["max_age_ticks"]) == (3, "eeprom", ticks)
+            assert _stale_after(c, client, 15000) == ticks            # the uploaded tables, the same limit
+            c.reset()                                                  # start-up: the stored schedule
+            client = session(c)
+            info = client.sched_info()
+            assert (info["crc"], info["source"], info["max_age_ticks"]) == (ref_schedule_crc(new), "eeprom", ticks)
+            assert _stale_after(c, client, 15000) == ticks
+        finally:
+            c.close()
+
+
 def test_a_maneuver_runs_the_segment_latched_at_the_press_of_the_uploaded_schedule(vc, docs):
     new = wire_tables(docs[2][0])
     b = bounds_of(new)
@@ -623,17 +673,30 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
         ident = bench(srv.port, "identify")["schedule"]
         assert (ident["max_tables"], ident["pool"], ident["segments"], ident["source"]) == (16, 204, 3, "compiled-in")
         assert ident["crc"] == ref_schedule_crc(wire_tables(docs[3][0]))
+        assert (ident["max_age_ticks"], ident["hoist_max_age_s"]) == (MAX_AGE_TICKS, MAX_AGE_TICKS * 1e-3)
         up = bench(srv.port, "upload", str(path2))
         assert up["schedule"] and up["verified"] and (up["tables"], up["segments"]) == (3, 2)
+        assert up["max_age_ticks"] == MAX_AGE_TICKS            # the compiled-in limit stays in force
         assert up["crc"] == ref_schedule_crc(wire_tables(doc2)) and up["schedule_source"] == "eeprom"
         assert [r["hoisting_length_m"] for r in up["segment_tables"]] == \
             [None] + [[b2[i] / 1000, b2[i + 1] / 1000] for i in range(2)]
         st = bench(srv.port, "status")
         assert (st["segment"], st["hoisting_length_m"]) == (segment_for_mm(b2, 12000), 12.0)
         assert st["schedule"]["segments"] == 2 and not st["schedule"]["fallback_in_use"]
-        assert bench(srv.port, "verify", str(path2))["ok"]
+        assert st["schedule"]["max_age_ticks"] == MAX_AGE_TICKS
+        ver = bench(srv.port, "verify", str(path2))
+        assert ver["ok"] and ver["schedule"]["max_age_ticks"] == MAX_AGE_TICKS
         plain = bench(srv.port, "verify")
         assert plain["ok"] and plain["schedule"]["crc"] == up["crc"]
+        assert plain["schedule"]["hoist_max_age_s"] == MAX_AGE_TICKS * 1e-3
+        for action in ("status", "verify", "identify"):       # the text says it too
+            import contextlib
+            import io
+            from shapegen.cli import main
+            out = io.StringIO()
+            with contextlib.redirect_stdout(out):
+                assert main(["bench", "--port", srv.port, action]) == 0
+            assert f"hoist reading max age {MAX_AGE_TICKS} ticks (20.000 ms, compiled in)" in out.getvalue(), action
         r = bench(srv.port, "verify", str(path3), check=False)
         assert r.returncode == 2 and "is not SCHEDULE" in r.stderr and r.stderr.count("\n") == 1
         # bad files: exit 2, one line naming the file and the segment, nothing sent

@@ -161,3 +161,41 @@ def test_a_hoist_encoder_fault_on_the_arm_image_runs_the_fallback(fw_sched, tmp_
         assert st["schedule"]["fallback_reason"] == reason and st["hoisting_length_m"] is None
     finally:
         srv.stop()
+
+
+def test_the_arm_image_reports_its_compiled_in_max_age_before_and_after_a_schedule_upload(
+        hoist_schedule, tmp_path):
+    """The same C on the ARM image: identify, status and verify report the staleness limit the
+    tree was rendered with (35 ms = 35 ticks); a schedule uploaded over the link keeps it; the
+    encoder's silence turns the reading stale and the fallback takes over."""
+    import json
+    import subprocess
+    doc3 = hoist_schedule(3)
+    sched3 = tmp_path / "s3.json"
+    sched3.write_text(json.dumps(doc3))
+    sched2 = tmp_path / "s2.json"
+    sched2.write_text(json.dumps(hoist_schedule(2)))
+    fw = tmp_path / "fw"
+    r = subprocess.run([sys.executable, "-m", "shapegen", "render", str(sched3), "--target", "psoc5lp",
+                        "--out", str(fw), "--hoist-max-age-ms", "35"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    length = _mid_lengths(doc3)[1]
+    srv = Server(None, None, stdin=subprocess.PIPE,
+                 argv=[sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(fw),
+                       "--eeprom", str(tmp_path / "ee.bin"), "--cpu", "cortex-m3", "--plant", "none",
+                       "--length", str(length)])
+    try:
+        assert bench(srv.port, "identify")["schedule"]["max_age_ticks"] == 35
+        st = bench(srv.port, "status")
+        assert (st["segment"], st["schedule"]["max_age_ticks"], st["schedule"]["hoist_max_age_s"]) == (2, 35, 0.035)
+        up = bench(srv.port, "upload", str(sched2))
+        assert up["verified"] and up["segments"] == 2 and up["max_age_ticks"] == 35
+        ver = bench(srv.port, "verify", str(sched2))
+        assert ver["ok"] and ver["schedule"]["max_age_ticks"] == 35
+        srv.proc.stdin.write("hoist_off\n")
+        srv.proc.stdin.flush()
+        st = _status_until(srv.port, lambda s: s["segment"] == 0)
+        assert st["schedule"]["fallback_reason"] == "stale reading" and st["schedule"]["max_age_ticks"] == 35
+    finally:
+        log = srv.stop()
+    assert "CPU PROBLEM" not in log

@@ -193,6 +193,18 @@ def _check_readback(what: str, tables, back, info) -> None:
                         f"{len(tables)} tables, CRC 0x{expected:04X}")
 
 
+def _max_age(info: dict, tick_s: float) -> dict:
+    """The staleness limit of the hoist reading in force. It is compiled into the firmware
+    (``render --hoist-max-age-ms``: it belongs to the encoder's wiring and frame rate, not to
+    the tables), so an uploaded schedule keeps it; the controller reports it in sched_info."""
+    return {"max_age_ticks": info["max_age_ticks"], "hoist_max_age_s": info["max_age_ticks"] * tick_s}
+
+
+def _max_age_text(info: dict, tick_s: float) -> str:
+    return (f"hoist reading max age {info['max_age_ticks']} ticks "
+            f"({info['max_age_ticks'] * tick_s * 1e3:.3f} ms, compiled in)")
+
+
 def _table(shaper, ident):
     from shapegen.firmware.table import build_table
     times, amps, meta, path = shaper
@@ -223,11 +235,11 @@ def _do_identify(client, ident, tick_s, shaper, args, P):
         res["schedule"] = None if info["max_tables"] == 0 else {
             "max_tables": info["max_tables"], "pool": info["pool"], "tables": info["tables"],
             "segments": info["tables"] - 1, "crc": info["crc"], "crc_hex": f"0x{info['crc']:04X}",
-            "source": info["source"], "suspended": info["suspended"]}
+            "source": info["source"], "suspended": info["suspended"], **_max_age(info, tick_s)}
         if res["schedule"] is not None:
             text += (f"; schedule of {info['tables'] - 1} segments + the fallback, CRC "
                      f"0x{info['crc']:04X} ({info['source']}{', suspended' if info['suspended'] else ''}), "
-                     f"holds {info['max_tables']} tables / {info['pool']} toggles")
+                     f"holds {info['max_tables']} tables / {info['pool']} toggles, {_max_age_text(info, tick_s)}")
     if res["stored_table_corrupt"]:
         text += "; WARNING: the stored table was corrupt, the compiled-in table is active"
     return res, text
@@ -271,7 +283,8 @@ def _do_verify(client, ident, tick_s, shaper, args, P):
             res["schedule"] = sched
             text += (f"; schedule of {sched['tables'] - 1} segments + the fallback, CRC "
                      f"{sched['crc_hex']} verified"
-                     + (" (suspended: this table is active at every length)" if sched["suspended"] else ""))
+                     + (" (suspended: this table is active at every length)" if sched["suspended"] else "")
+                     + f", {_max_age_text(sched, tick_s)}")
     if shaper is not None:
         table = _table(shaper, ident)
         res["expected_crc"] = table.crc
@@ -297,11 +310,11 @@ def _do_upload_schedule(client, ident, tick_s, doc, args, P):
            "instants": up["instants"], "crc": up["crc"], "crc_hex": f"0x{up['crc']:04X}",
            "tick_us": ident.tick_us, "upload_and_verify_s": round(elapsed, 6),
            "bytes_sent": client.stats.bytes_sent - sent0, "retransmissions": client.stats.retransmissions,
-           "verified": True, "schedule_source": info["source"],
+           "verified": True, "schedule_source": info["source"], **_max_age(info, tick_s),
            "segment_tables": _segments_json(tables, tick_s, back)}
     text = (f"uploaded a schedule of {len(tables) - 1} segments + the fallback ({up['instants']} "
             f"toggles at {ident.tick_us} us), CRC 0x{up['crc']:04X}, every table verified, committed "
-            f"({info['source']}); {elapsed * 1e3:.1f} ms")
+            f"({info['source']}); {_max_age_text(info, tick_s)}; {elapsed * 1e3:.1f} ms")
     for row in res["segment_tables"][1:]:
         lo, hi = row["hoisting_length_m"]
         text += f"\n  segment {row['table']}: {lo:.3f}-{hi:.3f} m, {row['count']} toggles, CRC {row['crc_hex']}"
@@ -318,7 +331,8 @@ def _verify_schedule(client, tick_s: float) -> tuple[dict | None, list]:
     _check_readback("verify", tables, back, info)
     return {"tables": info["tables"], "crc": info["crc"], "crc_hex": f"0x{info['crc']:04X}",
             "computed_crc": info["computed_crc"], "source": info["source"],
-            "suspended": info["suspended"], "segment_tables": _segments_json(tables, tick_s, back)}, tables
+            "suspended": info["suspended"], **_max_age(info, tick_s),
+            "segment_tables": _segments_json(tables, tick_s, back)}, tables
 
 
 def _do_verify_schedule(client, ident, tick_s, doc, args, P):
@@ -332,7 +346,7 @@ def _do_verify_schedule(client, ident, tick_s, doc, args, P):
                         f"{ident.tick_us} us ({len(expected)} tables, CRC 0x{want:04X})")
     res = {"schedule": sched, "expected_crc": want, "ok": True}
     text = (f"schedule of {sched['tables'] - 1} segments + the fallback, CRC {sched['crc_hex']} verified "
-            f"(memory and read-back, every table), equal to SCHEDULE {doc.path}"
+            f"(memory and read-back, every table), equal to SCHEDULE {doc.path}; {_max_age_text(sched, tick_s)}"
             + ("; SUSPENDED: a single table committed over it is active" if sched["suspended"] else ""))
     return res, text
 
@@ -367,7 +381,14 @@ def _do_status(client, ident, tick_s, shaper, args, P):
     st = client.status()
     res = _status_dict(P, st, tick_s)
     res["round_trip_s"] = round(time.perf_counter() - t0, 6)
-    return res, _status_text(P, st, tick_s)
+    text = _status_text(P, st, tick_s)
+    if res["schedule"] is not None:
+        # what "fresh" means in this status: one more request (status itself is unchanged, so a
+        # 1.2 controller answers it as before)
+        info = client.sched_info()
+        res["schedule"].update(_max_age(info, tick_s))
+        text += f" ({_max_age_text(info, tick_s)})"
+    return res, text
 
 
 def _status_dict(P, st, tick_s: float) -> dict:
