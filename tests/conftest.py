@@ -30,8 +30,42 @@ def table4(reference_dir):
     return data[:, 1], data[:, 0]
 
 
+def shared_across_workers(tmp_path_factory, key: str, compute):
+    """``compute()`` once per test session, even across xdist workers: the first worker to ask
+    stores the result as JSON next to the session's base temp dir (under an flock, so the
+    others wait for it instead of computing it again) and every later ask reads it. Only a
+    value JSON gives back exactly is shared (a tuple, a NaN or an array is computed per worker);
+    the designs shared this way are deterministic, so which worker computed one cannot matter."""
+    import fcntl
+    import hashlib
+    import json
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shared-fixtures"
+    shared.mkdir(exist_ok=True)
+    path = shared / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            return json.loads(path.read_text())
+        value = compute()
+        text = json.dumps(value, allow_nan=False) if _json_exact(value) else None
+        if text is not None:
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(text)
+            tmp.replace(path)
+        return value
+
+
+def _json_exact(value) -> bool:
+    import json
+    try:
+        return json.loads(json.dumps(value, allow_nan=False)) == value
+    except (TypeError, ValueError):
+        return False
+
+
 @pytest.fixture(scope="session")
-def hoist_schedule():
+def hoist_schedule(tmp_path_factory):
     """``hoist_schedule(segments)``: the default crane's hoist-length schedule over ℓ 10–30 m,
     R 1.295–3.295 m at 5 % and ≥ 0.2 s, designed once per session for each segment count (a
     copy each call: a test may change its own)."""
@@ -43,8 +77,9 @@ def hoist_schedule():
 
     def schedule(segments: int = 3) -> dict:
         if segments not in designed:
-            designed[segments] = design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2,
-                                                 segments=segments)
+            designed[segments] = shared_across_workers(
+                tmp_path_factory, f"hoist_schedule:{segments}",
+                lambda: design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=segments))
         return copy.deepcopy(designed[segments])
     return schedule
 
@@ -57,7 +92,7 @@ DEMO_SCHEDULE = dict(envelope=((10.0, 30.0), (1.295, 3.295)), vtol=0.05, min_int
 
 
 @pytest.fixture(scope="session")
-def demo_hoist_schedule():
+def demo_hoist_schedule(tmp_path_factory):
     """``demo_hoist_schedule(segments="auto", **kw)``: the demo's schedule (:data:`DEMO_SCHEDULE`),
     designed once per session for each set of arguments (a copy each call)."""
     import copy
@@ -70,10 +105,12 @@ def demo_hoist_schedule():
     def schedule(segments="auto", **kw) -> dict:
         key = (segments, tuple(sorted(kw.items())))
         if key not in designed:
-            designed[key] = design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
-                                            segments=segments, max_segments=d["max_segments"],
-                                            band_margin_pct=d["band_margin_pct"],
-                                            maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"], **kw)
+            designed[key] = shared_across_workers(
+                tmp_path_factory, f"demo_hoist_schedule:{key!r}",
+                lambda: design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
+                                        segments=segments, max_segments=d["max_segments"],
+                                        band_margin_pct=d["band_margin_pct"],
+                                        maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"], **kw))
         return copy.deepcopy(designed[key])
     return schedule
 

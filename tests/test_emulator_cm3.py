@@ -37,7 +37,7 @@ def table4_tree(tmp_path_factory, table4):
 
 @pytest.fixture(scope="module")
 def band_tree(tmp_path_factory):
-    from conftest import run_cli as cli
+    from conftest import run_cli_inprocess as cli
     d = tmp_path_factory.mktemp("band")
     r = cli("design", "--band", "0.45:0.56", "--vtol", "0.08", "--min-interval", "0.05", "--out",
             str(d / "band.json"))
