@@ -309,3 +309,58 @@ def drive_residual_vibration(times_s, amplitudes, freqs_hz, drive, tail_s: float
         decay = np.exp(-(t1 - t0) * prof.inv_tau)
         z += (prof.B * (decay * e1 - e0) / (-(prof.inv_tau + 1j * w))).sum(axis=1)
     return np.abs(z) / drive.speed_m_s
+
+
+#: Frequencies per band at which :func:`machine_check` evaluates V (the demo's table uses the same).
+MACHINE_CHECK_POINTS = 41
+
+
+def relay_shifted_times(times_s, amplitudes, operate_s: float = 0.0, release_s: float = 0.0) -> np.ndarray:
+    """The command's edges as the drive's run input sees them: every switch-on ``operate_s``
+    later, every switch-off ``release_s`` later (the relays' mean delays; a UM command's
+    amplitudes are +1 on and -1 off). An interval the delays would close keeps 1 µs, so the
+    edge order, and with it the levels, stay the command's."""
+    t = np.asarray(times_s, float) + np.where(np.asarray(amplitudes, float) > 0, operate_s, release_s)
+    for i in range(1, t.size):
+        t[i] = max(t[i], t[i - 1] + 1e-6)
+    return t
+
+
+def machine_check(doc: dict, drive, vtol: float, operate_s: float = 0.0, release_s: float = 0.0,
+                  points: int = MACHINE_CHECK_POINTS) -> dict:
+    """Every table of a schedule (fallback first) as the payload receives it through the relays'
+    mean delays and the speed drive: the worst V over each of its design bands
+    (:func:`drive_residual_vibration` at ``points`` frequencies per band, undamped) and whether
+    it keeps ``vtol``. The band design assumes velocity steps at the toggles; this says what a
+    given machine makes of the result, without changing it."""
+    def one(name: str, entry: dict) -> dict:
+        t = [float(i["time_s"]) for i in entry["impulses"]]
+        a = [float(i["amplitude"]) for i in entry["impulses"]]
+        ts = relay_shifted_times(t, a, operate_s, release_s)
+        worst = [float(np.max(drive_residual_vibration(ts, a, np.linspace(lo, hi, points), drive)))
+                 for lo, hi in entry["bands_hz"]]
+        ideal = [float(np.max(drive_residual_vibration(t, a, np.linspace(lo, hi, points), _IDEAL_DRIVE)))
+                 for lo, hi in entry["bands_hz"]]
+        iv = np.diff(t)
+        return {"table": name, "hoisting_length_m": entry.get("hoisting_length_m"),
+                "shortest_interval_s": float(iv.min()) if iv.size else None,
+                "worst_v_per_band": worst, "velocity_step_v_per_band": ideal,
+                "pass": bool(max(worst) <= vtol)}
+    tables = [one("fallback", doc["fallback"])]
+    tables += [one(f"segment {i}", s) for i, s in enumerate(doc["segments"], 1)]
+    ramp_s = drive.speed_m_s / drive.accel_limit_m_s2 if np.isfinite(drive.accel_limit_m_s2) else 0.0
+    def limit(v):       # JSON has no infinity: null = not limiting
+        return float(v) if np.isfinite(v) else None
+    return {"drive": {"speed_m_s": drive.speed_m_s, "accel_limit_m_s2": limit(drive.accel_limit_m_s2),
+                      "bandwidth_hz": limit(drive.bandwidth_hz), "ramp_s": ramp_s, "settle_s": drive.settle_s()},
+            "relay_operate_ms": 1e3 * operate_s, "relay_release_ms": 1e3 * release_s,
+            "vtol": vtol, "points_per_band": points, "tables": tables,
+            "failures": sum(not t["pass"] for t in tables)}
+
+
+def _ideal_drive():
+    from emulator.plants.crane import SpeedDrive
+    return SpeedDrive(speed_m_s=1.0)
+
+
+_IDEAL_DRIVE = _ideal_drive()

@@ -45,3 +45,50 @@ def test_the_closed_form_is_the_sampled_integral_of_the_drive_velocity():
     dv = np.diff(v, prepend=0.0)
     sampled = np.abs(np.exp(-2j * np.pi * np.outer(f, g)) @ dv) / 2.0
     np.testing.assert_allclose(drive_residual_vibration(t, a, f, drive), sampled, rtol=2e-3)
+
+
+# ---- machine_check: every table of a schedule through relays and drive ----------------------
+
+def test_machine_check_on_the_ideal_actuator_is_each_tables_own_v_and_relays_shift_its_edges(hoist_schedule):
+    """Independent references: on velocity steps with no relay delay a table's V is the
+    impulse model's (residual_vibration); equal operate and release delays only shift the
+    command in time (|V| unchanged); unequal ones change the pulse widths, which is the impulse
+    model of the shifted instants."""
+    from emulator.schedule_study import machine_check
+    doc = hoist_schedule(3)
+    entries = [doc["fallback"]] + doc["segments"]
+
+    def own_v(entry, shift_on=0.0, shift_off=0.0):
+        t = np.array([i["time_s"] for i in entry["impulses"]])
+        a = np.array([i["amplitude"] for i in entry["impulses"]])
+        t = t + np.where(a > 0, shift_on, shift_off)
+        return [float(np.max(residual_vibration(t, a, np.linspace(lo, hi, 41)))) for lo, hi in entry["bands_hz"]]
+    ideal = machine_check(doc, SpeedDrive(2.0), 0.05)
+    assert [t["table"] for t in ideal["tables"]] == ["fallback", "segment 1", "segment 2", "segment 3"]
+    for row, entry in zip(ideal["tables"], entries):
+        np.testing.assert_allclose(row["worst_v_per_band"], own_v(entry), atol=1e-9)
+        np.testing.assert_allclose(row["velocity_step_v_per_band"], own_v(entry), atol=1e-9)
+        assert row["pass"] == (max(own_v(entry)) <= 0.05)
+    same = machine_check(doc, SpeedDrive(2.0), 0.05, 0.010, 0.010)
+    for a, b in zip(same["tables"], ideal["tables"]):
+        np.testing.assert_allclose(a["worst_v_per_band"], b["worst_v_per_band"], atol=1e-9)
+    skew = machine_check(doc, SpeedDrive(2.0), 0.05, 0.010, 0.005)
+    for row, entry in zip(skew["tables"], entries):
+        np.testing.assert_allclose(row["worst_v_per_band"], own_v(entry, 0.010, 0.005), atol=1e-9)
+    assert ideal["drive"] == {"speed_m_s": 2.0, "accel_limit_m_s2": None, "bandwidth_hz": None,
+                              "ramp_s": 0.0, "settle_s": 0.0}
+
+
+def test_the_default_drive_lifts_the_schedules_v_and_a_faster_ramp_gives_it_back(hoist_schedule):
+    """The emulator's default drive (10 m/s² ramp: 0.2 s to 2 m/s, the design's shortest
+    interval; 5 Hz loop) makes a 0.2 s pulse end before the trolley reaches speed: V rises
+    above the 5 % the design guarantees on velocity steps; at 40 m/s² and 20 Hz (50 ms ramp,
+    8 ms lag) every table is within 0.3 % (absolute) of its velocity-step V."""
+    from emulator.schedule_study import machine_check
+    doc = hoist_schedule(3)
+    slow = machine_check(doc, SpeedDrive(2.0, 10.0, 5.0), 0.05)
+    assert slow["failures"] >= 1 and slow["drive"]["ramp_s"] == pytest.approx(0.2)
+    assert max(max(t["worst_v_per_band"]) for t in slow["tables"]) > 0.06
+    fast = machine_check(doc, SpeedDrive(2.0, 40.0, 20.0), 0.05)
+    for t in fast["tables"]:
+        np.testing.assert_allclose(t["worst_v_per_band"], t["velocity_step_v_per_band"], atol=3e-3)

@@ -167,3 +167,36 @@ def test_without_dominance_a_segment_spends_its_whole_tolerance_where_the_fallba
             f1, _ = crane_frequencies_hz(CraneParameters(hoisting_length_m=length, offset_m=3.295))
             worse += residual_vibration(t, a, f1) > 1.1 * residual_vibration(tf, af, f1)
     assert worse > 0
+
+
+def test_cli_schedule_reports_every_table_through_the_configured_machine(cli, tmp_path):
+    """design --schedule hoist adds machine_check: each table's V through the configured relays
+    and drive (built-in: 10/5 ms, 10 m/s² ramp, 5 Hz loop) — a warning line when one exceeds
+    Vtol, the design unchanged; an ideal actuator in the files gives each table's own V and no
+    warning; the lab rig (a DC motor, no speed drive) has none."""
+    out = tmp_path / "s.json"
+    # --tick-us as a --config file gives it ([controller] tick_us), so both designs are on one grid
+    r = cli("design", "--schedule", "hoist", "--segments", "2", "--tick-us", "1000", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    mc = doc["machine_check"]
+    assert (mc["relay_operate_ms"], mc["relay_release_ms"], mc["drive"]["accel_limit_m_s2"],
+            mc["drive"]["bandwidth_hz"], mc["drive"]["speed_m_s"]) == (10.0, 5.0, 10.0, 5.0, 2.0)
+    assert [t["table"] for t in mc["tables"]] == ["fallback", "segment 1", "segment 2"]
+    warn = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert mc["failures"] >= 1 and len(warn) == 1 and f"{mc['failures']} of 3 tables exceed V 5 %" in warn[0]
+    assert "through the configured machine" in r.stdout
+    params = tmp_path / "ideal_drive.toml"
+    params.write_text("[crane]\ndrive_accel_limit_m_s2 = inf\ndrive_bandwidth_hz = inf\n")
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[drive]\nrelay_operate_ms = 0.0\nrelay_release_ms = 0.0\n'
+                   f'emulator_params_file = "{params.name}"\n')
+    r = cli("design", "--schedule", "hoist", "--segments", "2", "--config", str(cfg), "--json")
+    assert r.returncode == 0, r.stderr
+    ideal = json.loads(r.stdout)
+    assert "warning" not in r.stderr and ideal["machine_check"]["failures"] == 0
+    assert ideal["segments"] == doc["segments"]                 # the design does not depend on the drive
+    for row, entry in zip(ideal["machine_check"]["tables"], [doc["fallback"]] + doc["segments"]):
+        t, a = _command(entry)
+        own = [float(np.max(residual_vibration(t, a, np.linspace(lo, hi, 41)))) for lo, hi in entry["bands_hz"]]
+        np.testing.assert_allclose(row["worst_v_per_band"], own, atol=1e-9)

@@ -198,6 +198,7 @@ def _schedule_mode(args, damping, vtol) -> int:
                           band_margin_pct=cfg["shaper.band_margin_pct"], damping=damping,
                           tick_s=_tick(args), progress=progress, cache=True)
     doc["provenance"] = {"config": str(cfg.path) if cfg.path else "built-in default crane"}
+    doc["machine_check"] = _machine_check(cfg, doc, vtol)
     if args.out:
         from shapegen.fileio import write_json_atomic
         write_json_atomic(args.out, doc, "--out")
@@ -217,11 +218,57 @@ def _schedule_mode(args, damping, vtol) -> int:
     print(f"  worst {doc['worst_duration_s']:.3f} s, mean over ℓ {doc['mean_duration_s']:.3f} s "
           f"(saving {doc['saving_vs_fallback_pct']['worst']:.1f} % / {doc['saving_vs_fallback_pct']['mean']:.1f} %"
           " vs the fallback)")
+    _print_machine_check(doc["machine_check"])
     print("  Pareto (segments: worst / mean duration):")
     for r in doc["pareto"]:
         print(f"    {r['segments']:2d}: {r['worst_duration_s']:.3f} s / {r['mean_duration_s']:.3f} s"
               f"{'' if r['fits'] else '  (exceeds the table capacity)'}")
     return 0
+
+
+def _machine_check(cfg, doc: dict, vtol: float) -> dict | None:
+    """Each table through the configured machine: the relays' mean delays ([drive]
+    relay_operate_ms / relay_release_ms) and the crane's speed drive (the emulator parameters:
+    [drive] emulator_params_file, else the built-in ramp and speed loop), at the configured
+    trolley speed. The design itself is not changed (it assumes velocity steps); None for the
+    lab rig, whose actuator is the DC motor, not a speed drive."""
+    import sys
+
+    from emulator.params import default_params, load_params, speed_drive
+    from emulator.schedule_study import machine_check
+    if cfg["rig.kind"] != "crane":
+        return None
+    pf = cfg["drive.emulator_params_file"]
+    params = load_params(cfg.resolve_path(pf), cfg.where("drive", "emulator_params_file")) if pf \
+        else default_params()
+    drive = speed_drive(params, cfg["maneuver.trolley_speed_m_s"])
+    check = machine_check(doc, drive, vtol, cfg["drive.relay_operate_ms"] * 1e-3,
+                          cfg["drive.relay_release_ms"] * 1e-3)
+    if check["failures"]:
+        t = max(check["tables"], key=lambda r: max(r["worst_v_per_band"]))
+        band = int(np.argmax(t["worst_v_per_band"])) + 1
+        sys.stderr.write(f"design --schedule: warning: {check['failures']} of {len(check['tables'])} tables "
+                         f"exceed V {100 * vtol:g} % through the configured machine ({_machine_text(check)}); "
+                         f"worst {t['table']}, {100 * max(t['worst_v_per_band']):.2f} % in band {band} "
+                         f"(the design assumes velocity steps; machine_check in the document)\n")
+    return check
+
+
+def _machine_text(check: dict) -> str:
+    d = check["drive"]
+    ramp = "no ramp limit" if d["accel_limit_m_s2"] is None else f"{d['accel_limit_m_s2']:g} m/s² ramp"
+    loop = "no speed-loop lag" if d["bandwidth_hz"] is None else f"{d['bandwidth_hz']:g} Hz speed loop"
+    return (f"drive {ramp}, {loop} at {d['speed_m_s']:g} m/s; relays {check['relay_operate_ms']:g}/"
+            f"{check['relay_release_ms']:g} ms")
+
+
+def _print_machine_check(check: dict | None) -> None:
+    if check is None:
+        return
+    print(f"  through the configured machine ({_machine_text(check)}): worst V per band")
+    for t in check["tables"]:
+        print(f"    {t['table']:>10}: " + " / ".join(f"{100 * v:.2f} %" for v in t["worst_v_per_band"])
+              + ("" if t["pass"] else f"  > {100 * check['vtol']:g} %"))
 
 
 def run(args) -> int:
