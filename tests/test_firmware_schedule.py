@@ -301,7 +301,8 @@ def test_the_hoist_encoder_comes_from_the_config_file_and_a_bad_key_is_named_by_
     assert json.loads(proc.stdout)["schedule"]["max_age_ticks"] == 5
     for line, text, words in ((6, "max_age_ms = 0.0", "outside 0.001 to 60000 ms"),
                               (6, "max_age_ms = 61000", "outside 0.001 to 60000 ms"),
-                              (4, 'encoder = "2Hoist"', "not a C identifier")):
+                              (4, 'encoder = "2Hoist"', "not a C identifier"),
+                              (5, 'read_function = "bad-name"', "is not a C function name")):
         body = cfg.read_text().splitlines()
         key = text.split(" =")[0]
         body = [text if ln.startswith(key + " =") else ln for ln in body]
