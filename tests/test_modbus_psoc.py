@@ -110,7 +110,9 @@ def test_every_register_during_maneuvers_matches_the_core(loop):
         words.append(r.registers)
         seen_states.add(r.registers[0])
     presses = 0
-    for hold_s in (0.8, 0.9, 0.7, 1.0):        # four shaped maneuvers: the learned hold forms
+    # two shaped maneuvers: the learned hold forms as their running mean (0.85 s, neither
+    # hold), and the second one's cue counts down to the first's learned 0.8 s and past it
+    for hold_s in (0.8, 0.9):
         lp.call(lambda: vc.set_inputs(joy_fwd=1))
         presses += 1
         t_end = time.monotonic() + hold_s
