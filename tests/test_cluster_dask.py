@@ -77,7 +77,7 @@ def test_a_malformed_executor_is_exit_2_naming_the_option(spec, shaper_csv):
 
 def test_an_unreachable_scheduler_is_exit_2_not_a_hang(shaper_csv, monkeypatch):
     from shapegen import executors
-    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 2)
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 0.5)   # nobody answers: any timeout gives up
     with socket.socket() as s:                    # a loopback port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -99,8 +99,10 @@ def test_schedule_monte_carlo_over_the_envelope(dask_address, tmp_path_factory, 
     from shapegen.fileio import write_json_atomic
     p = tmp_path_factory.mktemp("schedule") / "schedule.json"
     write_json_atomic(p, hoist_schedule(2))
+    # 4 runs: 4 chunks over the cluster's two threads and the local pool, as many as make the
+    # bit-for-bit comparison (each chunk's results depend on the seed and its run indices only)
     out = same_on_both("emulate", "--schedule", str(p), *target, "--plant", "crane", "--length", "20",
-                       "--runs", "8", "--seed", "4", "--json", address=dask_address)
+                       "--runs", "4", "--seed", "4", "--json", address=dask_address)
     smc = out["schedule_monte_carlo"]
-    assert smc["runs"] == 8 and len(smc["draws"]) == 8
+    assert smc["runs"] == 4 and len(smc["draws"]) == 4
     assert {d["segment"] for d in smc["draws"]} <= {1, 2}
