@@ -24,6 +24,47 @@ from shapegen.settings.config import Config
 QUICK_GRID = 2                # ℓ and R points of the --quick envelope (its corners)
 
 
+class Forked:
+    """``fn(*args)`` in a forked process; :meth:`result` waits for it (its value, or its
+    exception raised), :meth:`cancel` ends it. Not a daemon: the work may fork pools itself."""
+
+    def __init__(self, fn: Callable, args: tuple):
+        import multiprocessing
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child_end = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_forked_main, args=(child_end, fn, args), daemon=False)
+        try:
+            self._proc.start()
+        finally:
+            child_end.close()
+
+    def result(self):
+        try:
+            ok, value = self._conn.recv()      # before the join: a large result fills the pipe
+        finally:
+            self._conn.close()
+            self._proc.join()
+        if ok:
+            return value
+        raise value
+
+    def cancel(self) -> bool:
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self._conn.close()
+        return True
+
+
+def _forked_main(conn, fn: Callable, args: tuple) -> None:
+    try:
+        out = (True, fn(*args))
+    except BaseException as exc:  # raised again in the parent by Forked.result (quietly, on ^C)
+        out = (False, exc)
+    conn.send(out)
+    conn.close()
+
+
 class StepUnavailable(Exception):
     """A step's module is not (yet) part of this installation: reported, never faked."""
 
@@ -58,8 +99,7 @@ class Run:
     out_name: str = ""
     # The thread that runs a later step's work early (demo.AHEAD), None: every step in line.
     background: Executor | None = None
-    started: dict[str, Future] = field(default_factory=dict)
-    pools: dict[str, Executor] = field(default_factory=dict)
+    started: dict[str, Future | Forked] = field(default_factory=dict)
 
     def ahead(self, name: str, fn: Callable, *args) -> None:
         """Start ``fn(*args)`` on the background thread for the step that will ask for
@@ -69,29 +109,19 @@ class Run:
 
     def ahead_in_process(self, name: str, fn: Callable, *args) -> None:
         """Like :meth:`ahead`, in a process of its own (forked now, from this thread): for
-        Python-bound work that would share the interpreter with the step running meanwhile.
-        ``fn``, its arguments and its result must pickle."""
+        Python-bound work that would share the interpreter with the steps running meanwhile.
+        ``fn``'s result must pickle. Nothing starts if the process cannot."""
         if self.background is not None:
-            from concurrent.futures import ProcessPoolExecutor
-            pool = ProcessPoolExecutor(max_workers=1)
-            self.pools[name] = pool
-            self.started[name] = pool.submit(fn, *args)
+            try:
+                self.started[name] = Forked(fn, args)
+            except OSError:
+                pass
 
     def take(self, name: str):
         """What :meth:`ahead` started as ``name``, waited for; None when nothing was started.
         Its exception, if any, is raised here, in the step that needs the result."""
         fut = self.started.pop(name, None)
-        try:
-            return None if fut is None else fut.result()
-        finally:
-            self.close(name)
-
-    def close(self, name: str | None = None) -> None:
-        """Shut the process of ``name`` (every one: None) down, waiting only for one that is idle."""
-        for key in [name] if name is not None else list(self.pools):
-            pool = self.pools.pop(key, None)
-            if pool is not None:
-                pool.shutdown(wait=name is not None, cancel_futures=True)
+        return None if fut is None else fut.result()
 
     @property
     def lengths_m(self) -> np.ndarray:

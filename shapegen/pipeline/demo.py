@@ -134,9 +134,9 @@ def run_steps(cfg: Config, out: Path, quick: bool = False,
                         start(run)
         finally:
             run.background = None
-            for fut in run.started.values():
+            for fut in run.started.values():     # what no step took (a step failed first)
                 fut.cancel()
-            run.close()         # a process no step took finishes on its own (it writes no output)
+            run.started.clear()
     progress(f"[{_TOTAL}/{_TOTAL}] writing report.html, results.json ...")
     write_report.run(run)
     return results.doc

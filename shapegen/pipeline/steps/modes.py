@@ -15,6 +15,10 @@ from shapegen.report.html import Section
 
 def run(run: Run, s: Section, out: View) -> None:
     cfg = run.cfg
+    # The hoist schedule (step 3c) depends on the configuration only: on a first run it is
+    # designed in a second process from now on.
+    from shapegen.pipeline.steps import schedule
+    schedule.start(run)
     linear_sweep, multibody_sweep = need("shapegen.dynamics.envelope", "linear_sweep", "multibody_sweep")
     base = cfg.crane()
     lin = linear_sweep(base, run.lengths_m, run.offsets_m)

@@ -29,6 +29,61 @@ HOIST_MODEL = "masoud-articulated"
 DRIVE_V_POINTS = 41           # frequencies per band for V through the configured drive
 
 
+def _design_inputs(run: Run, dist: float, speed: float) -> tuple[tuple, dict]:
+    """design_schedule's arguments: (positional, keywords)."""
+    cfg = run.cfg
+    # --quick: two segments; the full demo lets auto choose up to SCHEDULE_MAX_SEGMENTS.
+    segments, max_seg = (2, 2) if run.quick else ("auto", SCHEDULE_MAX_SEGMENTS)
+    return ((cfg.crane(), cfg["envelope.hoisting_length_m"], cfg["envelope.offset_m"],
+             cfg["shaper.vtol"], cfg["shaper.min_interval_s"]),
+            {"segments": segments, "max_segments": max_seg,
+             "max_hoist_speed_m_s": cfg["maneuver.max_hoist_speed_m_s"], "maneuver_time_s": dist / speed,
+             "band_margin_pct": cfg["shaper.band_margin_pct"],
+             "tick_s": run.tick_s,   # on the controller's grid, as it will run
+             "cache": True})         # a rerun with the same envelope looks it up
+
+
+def _design_early(args: tuple, kw: dict) -> tuple:
+    """((args, kw), the schedule): what it was designed from, with it."""
+    from shapegen.shaping.schedule import design_schedule
+    return (args, kw), design_schedule(*args, **kw)
+
+
+def _stored(args: tuple, kw: dict) -> bool:
+    """Whether the schedule's designs are in the result store (its fallback's stands for all:
+    design_schedule designs it first, with these arguments)."""
+    try:
+        from shapegen.shaping.banddesign import band_command_stored
+        from shapegen.shaping.schedule import segment_bands_hz
+        base, lengths, offsets, vtol, min_iv = args
+        bands = segment_bands_hz(base, (float(lengths[0]), float(lengths[1])), offsets,
+                                 kw["band_margin_pct"])
+        return band_command_stored(bands, vtol, min_iv, damping=0.0, tick_s=kw["tick_s"])
+    except Exception:  # noqa: BLE001 - not known to be stored: designed early, as on a first run
+        return False
+
+
+def start(run: Run) -> None:
+    """At the demo's start: the schedule depends on the configuration only, so on a first run
+    its design (the demo's longest computation) runs in a process of its own from the start,
+    beside steps 1 to 3b; step 3c takes it. A warm run (its designs stored) forks nothing."""
+    cfg = run.cfg
+    args, kw = _design_inputs(run, cfg["maneuver.distance_m"], cfg["maneuver.trolley_speed_m_s"])
+    if not _stored(args, kw):
+        run.ahead_in_process("schedule_design", _design_early, args, kw)
+
+
+def _design(run: Run, design_schedule, dist: float, speed: float) -> dict:
+    args, kw = _design_inputs(run, dist, speed)
+    try:
+        early = run.take("schedule_design")
+    except Exception:  # noqa: BLE001 - designed again in line: its error, if any, raised here
+        early = None
+    if early is not None and early[0] == (args, kw):
+        return early[1]      # the very document design_schedule returns
+    return design_schedule(*args, **kw)
+
+
 def run(run: Run, parent: View, configs, dist: float, speed: float, settle: float) -> None:
     cfg = run.cfg
     design_schedule = need("shapegen.shaping.schedule", "design_schedule")
@@ -39,14 +94,7 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
     Setup = need("emulator.run", "Setup")
     s = run.report.section("3c. Scheduled vs fixed (hoist-length schedule)")
     vtol, min_iv = cfg["shaper.vtol"], cfg["shaper.min_interval_s"]
-    # --quick: two segments; the full demo lets auto choose up to SCHEDULE_MAX_SEGMENTS.
-    segments, max_seg = (2, 2) if run.quick else ("auto", SCHEDULE_MAX_SEGMENTS)
-    sched = design_schedule(cfg.crane(), cfg["envelope.hoisting_length_m"], cfg["envelope.offset_m"],
-                            vtol, min_iv, segments=segments, max_segments=max_seg,
-                            max_hoist_speed_m_s=cfg["maneuver.max_hoist_speed_m_s"],
-                            maneuver_time_s=dist / speed, band_margin_pct=cfg["shaper.band_margin_pct"],
-                            tick_s=run.tick_s,   # on the controller's grid, as it will run
-                            cache=True)          # a rerun with the same envelope looks it up
+    sched = _design(run, design_schedule, dist, speed)
     save = run.path("schedule.json")
     write_json_atomic(save, jsonable(sched))
     run.wrote(save)
