@@ -1,11 +1,13 @@
 """Hoist-length schedule design (issue 15). Prints the measured figures and the targets.
 
     python benchmarks/bench_schedule.py [--max-segments 6] [--tick-us 1000] [--criterion]
+                                        [--workers 2] [--ratio 1.0]
 
 Default crane (ℓ 10–30 m, R 1.295–3.295 m), V ≤ 5 %, ≥ 0.2 s between toggles, segments auto:
 targets worst segment duration ≤ 7.5 s, mean (over ℓ) ≤ 6.8 s with at most 6 segments, and
-`design --schedule hoist --segments auto` ≤ 60 s on 2 cores (CPU time is printed: the figure
-does not depend on how loaded the machine is; the design is single-threaded).
+`design --schedule hoist --segments auto` ≤ 60 s on 2 cores (CPU time of the process and its
+design workers is printed: the figure depends less on how loaded the machine is than the wall
+time; each design is single-threaded, a search step's designs run in ``--workers`` processes).
 
 Every segment's command also keeps V ≤ the fixed command's V in its f₁ band (the dominance cap
 that makes the scheduled-vs-fixed criterion hold); the same design without the cap is printed
@@ -17,6 +19,7 @@ issue 15's criterion (scheduled ≤ 1.1 × fixed everywhere, lower on average) p
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,12 +31,19 @@ from shapegen.dynamics.crane import CraneParameters  # noqa: E402
 from shapegen.shaping.schedule import design_schedule  # noqa: E402
 
 
+def _cpu() -> float:
+    """User + system CPU of this process and its finished children (the design's workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _design(args, **kw):
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+    cpu0, wall0 = _cpu(), time.perf_counter()
     doc = design_schedule(CraneParameters(), (10.0, 30.0), (1.295, 3.295), 0.05, 0.2, segments="auto",
-                          max_segments=args.max_segments,
+                          max_segments=args.max_segments, workers=args.workers,
+                          dominance=None if args.ratio is None else (args.ratio, 0.0002),
                           tick_s=None if args.tick_us is None else args.tick_us * 1e-6, **kw)
-    return doc, time.process_time() - cpu0, time.perf_counter() - wall0
+    return doc, _cpu() - cpu0, time.perf_counter() - wall0
 
 
 def _criterion(doc, tick_us: int) -> list[tuple[str, bool, str]]:
@@ -69,12 +79,16 @@ def main() -> int:
     ap.add_argument("--max-segments", type=int, default=6)
     ap.add_argument("--tick-us", type=int, default=None)
     ap.add_argument("--criterion", action="store_true", help="emulate the 25 demo configurations")
+    ap.add_argument("--workers", type=int, default=2, help="design processes (the result is the same)")
+    ap.add_argument("--ratio", type=float, default=1.0,
+                    help="the dominance cap's ratio (V ≤ ratio·V_fixed + 0.0002 in f1)")
     args = ap.parse_args()
     doc, cpu, wall = _design(args)
     print(f"fallback (full envelope): {doc['fallback']['toggles']} toggles, {doc['fallback']['duration_s']:.3f} s")
     for r in doc["pareto"]:
-        print(f"  {r['segments']} segments: worst {r['worst_duration_s']:.3f} s, mean {r['mean_duration_s']:.3f} s, "
-              f"{r['toggles']} toggles incl. fallback")
+        print(f"  {r['segments']} segments, {r['boundaries'].split(' ')[0]}: worst {r['worst_duration_s']:.3f} s, "
+              f"mean {r['mean_duration_s']:.3f} s, {r['toggles']} toggles incl. fallback; boundaries "
+              + " ".join(f"{x:.2f}" for x in r["boundaries_m"]))
     n = len(doc["segments"])
     for i, s in enumerate(doc["segments"], 1):
         cap = s.get("fallback_dominance", {}).get("per_band", [{}])[0].get("worst_v_over_cap")
@@ -82,13 +96,16 @@ def main() -> int:
               f"{s['duration_s']:.3f} s, worst V " + " / ".join(f"{100 * w['worst_v']:.2f} %"
                                                                for w in s["worst_v_per_band"])
               + ("" if cap is None else f", worst V / cap in f1 {cap:.3f}"))
-    plain, cpu_plain, _ = _design(args, dominance=None)
+    ratio, args.ratio = args.ratio, None
+    plain, cpu_plain, _ = _design(args)
+    args.ratio = ratio
     print(f"  without the dominance cap: {len(plain['segments'])} segments, worst {plain['worst_duration_s']:.3f} s, "
           f"mean {plain['mean_duration_s']:.3f} s ({cpu_plain:.1f} s CPU)")
     checks = [("worst segment duration ≤ 7.5 s", doc["worst_duration_s"] <= 7.5, f"{doc['worst_duration_s']:.3f} s"),
               ("mean duration ≤ 6.8 s", doc["mean_duration_s"] <= 6.8, f"{doc['mean_duration_s']:.3f} s"),
               ("at most 6 segments", n <= 6, f"{n}"),
-              ("design ≤ 60 s (CPU, one process)", cpu <= 60.0, f"{cpu:.1f} s CPU ({wall:.1f} s wall)")]
+              ("design ≤ 60 s (CPU incl. the workers)", cpu <= 60.0,
+               f"{cpu:.1f} s CPU ({wall:.1f} s wall, {args.workers} workers)")]
     if args.criterion:
         checks += _criterion(doc, args.tick_us or 1000)
     for what, ok, value in checks:

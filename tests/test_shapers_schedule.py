@@ -100,13 +100,69 @@ def test_auto_keeps_adding_segments_only_while_the_worst_duration_falls():
         return (np.array([0.0, d / 4, d / 2, 3 * d / 4, d]), np.array([1, -1, 1, -1, 1.0]),
                 {"worst_v_per_band": []})
     doc = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments="auto", max_segments=5,
-                          design_fn=fake_design)
+                          design_fn=fake_design, boundary_rounds=0)
     worst = [r["worst_duration_s"] for r in doc["pareto"]]
     assert worst == sorted(worst, reverse=True) and len(doc["pareto"]) == 5
     assert len(doc["segments"]) == 5
     capped = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments="auto", max_segments=5,
                              max_total_toggles=15, design_fn=fake_design)
     assert len(capped["segments"]) == 2          # fallback 5 + 2 × 5 toggles fit in 15; 3 do not
+    # the first count that does not fit ends the scan (and is never the one moved or chosen)
+    assert [r["fits"] for r in capped["pareto"] if r["segments"] == 3] == [False]
+    assert max(r["segments"] for r in capped["pareto"]) == 3
+
+
+F_HARD = 0.0943    # the fixed command's V zero (ℓ ≈ 25-27 m): every segment holding it pays more
+
+
+def _hard_spot_design(bands, vtol, min_interval_s, damping=0.0, tick_s=None, reference=None):
+    # Duration grows with the f1 band's ratio, plus a penalty for holding one frequency: the
+    # shape of the real design under the dominance cap, with a known answer.
+    lo, hi = bands[0]
+    d = 4.0 + 10.0 * (hi / lo - 1.0) + (1.5 if lo <= F_HARD <= hi else 0.0)
+    return (np.array([0.0, d / 4, d / 2, 3 * d / 4, d]), np.array([1, -1, 1, -1, 1.0]),
+            {"worst_v_per_band": []})
+
+
+def test_auto_moves_the_boundaries_off_the_geometric_split_to_shorten_the_worst_segment():
+    doc = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments="auto", max_segments=4,
+                          design_fn=_hard_spot_design)
+    segs = doc["segments"]
+    edges = [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]
+    geometric = {r["segments"]: r for r in doc["pareto"] if r["boundaries"].startswith("equal")}
+    assert doc["design"]["boundaries"].startswith("minimax")
+    assert not np.allclose(edges, segment_boundaries_m(ENV_L, len(segs)), atol=0.05)
+    assert doc["worst_duration_s"] < geometric[len(segs)]["worst_duration_s"] - 0.1
+    # the document's figures are its segments' (checked against the fake, not the search)
+    for s in segs:
+        assert s["duration_s"] == pytest.approx(_hard_spot_design(s["bands_hz"], VTOL, 0.2)[0][-1])
+        assert edges.count(s["hoisting_length_m"][0]) == 1
+    assert doc["worst_duration_s"] == max(s["duration_s"] for s in segs)
+    check_schedule(json.loads(json.dumps(doc)), "schedule.json")
+    # the segment that holds the hard frequency is made narrower than the geometric split's
+    def hard_ratio(bands_list):
+        return min(b[0][1] / b[0][0] for b in bands_list if b[0][0] <= F_HARD <= b[0][1])
+    geo = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=len(segs),
+                          design_fn=_hard_spot_design)
+    assert hard_ratio([s["bands_hz"] for s in segs]) < hard_ratio([s["bands_hz"] for s in geo["segments"]])
+
+
+def test_auto_is_the_same_schedule_with_one_worker_or_two(monkeypatch):
+    import concurrent.futures
+
+    pools = []
+
+    class CountedPool(concurrent.futures.ProcessPoolExecutor):
+        def __init__(self, *a, **kw):
+            pools.append(1)
+            super().__init__(*a, **kw)
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", CountedPool)
+    kw = dict(segments="auto", max_segments=2, boundary_rounds=1, cache=False, dominance=None)
+    one = design_schedule(CraneParameters(), (10.0, 14.0), ENV_R, VTOL, 0.2, workers=1, **kw)
+    assert not pools
+    two = design_schedule(CraneParameters(), (10.0, 14.0), ENV_R, VTOL, 0.2, workers=2, **kw)
+    assert pools, "the two-worker run designed nothing in worker processes"
+    assert json.dumps(one, sort_keys=True) == json.dumps(two, sort_keys=True)
 
 
 @pytest.mark.parametrize("mutate, words", [

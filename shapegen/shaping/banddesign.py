@@ -303,15 +303,9 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
             reference)
     if not cache:
         return _design_band_command(*args)
-    from dataclasses import asdict
-
     from shapegen import cachedir
     t0 = time.monotonic()
-    inputs = {"bands_hz": [list(b) for b in bands], "vtol": v, "min_interval_s": d_min,
-              "max_impulses": max_imp, "damping": zeta,
-              "tick_s": None if tick_s is None else float(tick_s), "max_seeds": int(max_seeds),
-              "reference": None if reference is None else cachedir.plain(asdict(reference))}
-    key = cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
+    key = _store_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference)
     hit = cachedir.load_result(key)
     if hit is None:
         t, a, report = _design_band_command(*args)
@@ -319,6 +313,34 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
                                           "report": cachedir.plain(report)})
     else:
         hit["report"]["design_time_s"] = time.monotonic() - t0
+    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
+            hit["report"])
+
+
+def _store_key(bands, vtol, d_min, max_imp, zeta, tick_s, max_seeds, reference) -> str:
+    from dataclasses import asdict
+
+    from shapegen import cachedir
+    inputs = {"bands_hz": [list(b) for b in bands], "vtol": vtol, "min_interval_s": d_min,
+              "max_impulses": max_imp, "damping": zeta,
+              "tick_s": None if tick_s is None else float(tick_s), "max_seeds": int(max_seeds),
+              "reference": None if reference is None else cachedir.plain(asdict(reference))}
+    return cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
+
+
+def stored_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
+                        tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
+                        reference: ReferenceCap | None = None):
+    """What :func:`design_band_command` ``(cache=True)`` would return from the user's store, or
+    None when it would have to search (a caller with many designs sends only these to workers)."""
+    from shapegen import cachedir
+    t0 = time.monotonic()
+    bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
+                                               damping, tick_s)
+    hit = cachedir.load_result(_store_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference))
+    if hit is None:
+        return None
+    hit["report"]["design_time_s"] = time.monotonic() - t0
     return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
             hit["report"])
 

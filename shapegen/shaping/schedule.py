@@ -27,6 +27,7 @@ fallback and the segments, each segment a shaper document plus its ℓ interval 
 from __future__ import annotations
 
 import math
+import os
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -43,6 +44,13 @@ AUTO_SAVING_MIN = 0.01      # one more segment must shorten the worst duration b
 BOUNDARY_TOL_M = 1e-6       # contiguity tolerance of a hand-edited schedule
 #: Each segment's command keeps V ≤ ratio·V_fallback + floor in its bands (see design_schedule).
 DOMINANCE = (1.0, 0.0002)
+GEOMETRIC = "equal f1 ratio (geometric in hoisting length)"
+MINIMAX = "minimax (moved from the geometric split to equalise neighbouring durations)"
+BOUNDARY_ROUNDS = 4         # auto: boundary moves per segment count (a bound: the search is a count)
+MOVED_COUNTS = 2            # auto: the counts whose boundaries are moved (the largest that fit)
+BISECTION_STEPS = 2         # pairs of designs per move (a halving, then a secant step)
+BOUNDARY_DECIMALS = 3       # moved boundaries in whole millimetres (readable, and the same key twice)
+DURATION_TOL_S = 1e-4       # a move must shorten the pair's worst by more than this
 
 
 def segment_bands_hz(base: CraneParameters, length_range_m: Sequence[float],
@@ -98,15 +106,6 @@ def segment_boundaries_m(length_range_m: Sequence[float], segments: int) -> list
     return [float(x) for x in edges]
 
 
-def _design(design_fn: Callable, bands, vtol, min_interval_s, damping, tick_s, cache: dict,
-            reference=None):
-    key = (tuple(round(x, 9) for b in bands for x in b), reference is not None)
-    if key not in cache:
-        kw = {} if reference is None else {"reference": reference}
-        cache[key] = design_fn(bands, vtol, min_interval_s, damping=damping, tick_s=tick_s, **kw)
-    return cache[key]
-
-
 def _segment_entry(lo_m, hi_m, design_range, bands, result, vtol) -> dict:
     t, a, report = result
     doc = shaper_document(t, a, bands_hz=bands, worst_v_per_band=report["worst_v_per_band"],
@@ -123,13 +122,82 @@ def _segment_entry(lo_m, hi_m, design_range, bands, result, vtol) -> dict:
     return entry
 
 
+def _design_in_worker(job):
+    """One segment's band design in a worker process (module level: it is pickled by name)."""
+    kwargs, cache = job
+    from shapegen.shaping.banddesign import design_band_command
+    return design_band_command(cache=cache, **kwargs)
+
+
+class _SegmentDesigner:
+    """Segment designs by ℓ interval: remembered for the call, looked up in the user's store,
+    and the rest of each batch computed — in worker processes when there are several.
+
+    Every design is a function of its inputs only (one BLAS thread, a seed count, never a time),
+    and a batch's results are taken in the order asked, so the search that asks for them takes
+    the same path with 1 worker or 2.
+    """
+
+    def __init__(self, design_fn, cache, workers, common, say):
+        self.design_fn, self.cache, self.workers = design_fn, cache, max(1, int(workers))
+        self.common, self.say = common, say
+        self.memo: dict = {}
+        self.pool = None
+        self.computed = 0          # designs searched (not found in the memo or the store)
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
+
+    def design(self, jobs: list[tuple[tuple, Any, str]]) -> list:
+        """``jobs``: (bands, reference or None, label); returns each job's (times, amps, report)."""
+        keys = [(tuple(round(x, 9) for b in bands for x in b), ref) for bands, ref, _ in jobs]
+        todo = []
+        for key, (bands, ref, label) in zip(keys, jobs):
+            if key in self.memo or any(key == k for k, _, _ in todo):
+                continue
+            kwargs = {"bands_hz": [list(b) for b in bands], **self.common}
+            if ref is not None:
+                kwargs["reference"] = ref
+            if self.design_fn is None and self.cache:
+                from shapegen.shaping.banddesign import stored_band_command
+                hit = stored_band_command(**kwargs)
+                if hit is not None:
+                    self.memo[key] = hit
+                    continue
+            todo.append((key, kwargs, label))
+        for _, _, label in todo:
+            self.say(label)
+        if len(todo) > 1 and self.workers > 1 and self.design_fn is None:
+            if self.pool is None:
+                from concurrent.futures import ProcessPoolExecutor
+                self.pool = ProcessPoolExecutor(max_workers=self.workers)
+            results = list(self.pool.map(_design_in_worker, [(kw, self.cache) for _, kw, _ in todo]))
+        else:
+            results = [self._here(kw) for _, kw, _ in todo]
+        for (key, _, _), res in zip(todo, results):
+            self.memo[key] = res
+        self.computed += len(todo)
+        return [self.memo[k] for k in keys]
+
+    def _here(self, kw):
+        if self.design_fn is None:
+            return _design_in_worker((kw, self.cache))
+        kw = dict(kw)
+        bands = kw.pop("bands_hz")
+        kw = {k: v for k, v in kw.items() if k in ("damping", "tick_s", "reference")}
+        return self.design_fn(bands, self.common["vtol"], self.common["min_interval_s"], **kw)
+
+
 def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol: float,
                     min_interval_s: float, segments: int | str = "auto", max_segments: int = 6,
                     max_total_toggles: int | None = None, max_hoist_speed_m_s: float = 0.0,
                     maneuver_time_s: float = 8.0, band_margin_pct: float = 0.0, damping: float = 0.0,
                     tick_s: float | None = None, progress: Callable[[str], None] | None = None,
                     design_fn: Callable | None = None,
-                    dominance: tuple[float, float] | None = DOMINANCE, cache: bool = False) -> dict:
+                    dominance: tuple[float, float] | None = DOMINANCE, cache: bool = False,
+                    workers: int | None = None, boundary_rounds: int = BOUNDARY_ROUNDS) -> dict:
     """A hoist-length schedule of band-guaranteed UM commands, with the full-envelope fallback.
 
     Parameters
@@ -143,8 +211,10 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     min_interval_s : float
         Shortest interval between toggles (s).
     segments : int or "auto"
-        Number of segments, or choose it (1 … ``max_segments``): the fewest whose worst and
-        mean durations are within 1 % of the best.
+        Number of segments (boundaries of equal f₁ ratio), or ``"auto"``: choose the count
+        (1 … ``max_segments``) and move the boundaries to shorten the worst segment
+        (:func:`minimax_boundaries`); the fewest segments whose worst and mean durations are
+        within 1 % of the best.
     max_segments : int
         Upper bound of ``auto``.
     max_total_toggles : int, optional
@@ -167,90 +237,132 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     cache : bool
         Keep every segment's design in the user's cache directory (``design_band_command``'s
         ``cache``; ignored with a ``design_fn``): the same schedule is then looked up, not searched.
+    workers : int, optional
+        Processes for the designs of one search step that are not in the store (default: both
+        cores, at most 2). The schedule is the same for any count.
+    boundary_rounds : int
+        ``auto``: boundary moves tried per segment count (each a bisection of one boundary,
+        :data:`BISECTION_STEPS` pairs of designs); 0 keeps the geometric split.
 
     Returns
     -------
     dict
         The ``shapegen.schedule/1`` document (without the file-level provenance).
     """
-    if design_fn is None:
-        import functools
-
-        from shapegen.shaping.banddesign import design_band_command
-        design_fn = functools.partial(design_band_command, cache=cache)
     lo_env, hi_env = float(length_range_m[0]), float(length_range_m[1])
     if not (0 < lo_env < hi_env and math.isfinite(hi_env)):
         raise UserError(f"hoisting_length_m: need 0 < min < max, got {list(length_range_m)}")
+    if segments == "auto" and (int(max_segments) != max_segments or max_segments < 1):
+        raise UserError(f"max_segments: need a whole number ≥ 1, got {max_segments!r}")
+    if segments != "auto" and (isinstance(segments, str) or int(segments) != segments or segments < 1):
+        raise UserError(f"segments: need a whole number ≥ 1 or 'auto', got {segments!r}")
+    if int(boundary_rounds) != boundary_rounds or boundary_rounds < 0:
+        raise UserError(f"boundary_rounds: need a whole number ≥ 0, got {boundary_rounds!r}")
+    if workers is None:
+        workers = max(1, min(2, os.cpu_count() or 1))
     say = progress or (lambda _msg: None)
-    designed: dict = {}      # this call's designs by bands (the fallback is asked for twice)
-    fallback_bands = segment_bands_hz(base, (lo_env, hi_env), offset_range_m, band_margin_pct)
-    say("fallback: the full envelope")
-    fb = _design(design_fn, fallback_bands, vtol, min_interval_s, damping, tick_s, designed)
-    fallback = _segment_entry(lo_env, hi_env, (lo_env, hi_env), fallback_bands, fb, vtol)
+    common = {"vtol": vtol, "min_interval_s": min_interval_s, "damping": damping, "tick_s": tick_s}
+    designer = _SegmentDesigner(design_fn, cache, workers, common, say)
+    try:
+        return _design_schedule(designer, base, (lo_env, hi_env), offset_range_m, vtol, min_interval_s,
+                                segments, int(max_segments), max_total_toggles, max_hoist_speed_m_s,
+                                maneuver_time_s, band_margin_pct, damping, tick_s, dominance,
+                                int(boundary_rounds))
+    finally:
+        designer.close()
+
+
+def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, segments, max_segments,
+                     max_total_toggles, max_hoist_speed_m_s, maneuver_time_s, band_margin_pct, damping,
+                     tick_s, dominance, boundary_rounds) -> dict:
+    lo_env, hi_env = env
+    fallback_bands = segment_bands_hz(base, env, offset_range_m, band_margin_pct)
+    fb, = designer.design([(fallback_bands, None, "fallback: the full envelope")])
+    fallback = _segment_entry(lo_env, hi_env, env, fallback_bands, fb, vtol)
     fb_times, fb_amps = tuple(float(x) for x in fb[0]), tuple(float(x) for x in fb[1])
     # ℓ can move by this much while one latched command runs (press → end of the release transition)
     dl = max_hoist_speed_m_s * (maneuver_time_s + fallback["duration_s"])
 
-    def plan(n: int) -> list[dict]:
-        edges = segment_boundaries_m((lo_env, hi_env), n)
+    def job(lo, hi, label):
+        design_range = (max(lo_env, lo - dl), min(hi_env, hi + dl))
+        bands = segment_bands_hz(base, design_range, offset_range_m, band_margin_pct)
+        reference = None
+        if dominance is not None:
+            from shapegen.shaping.banddesign import ReferenceCap
+            # f₁'s band only: the pendular mode carries the residual sway (its share of
+            # the container's sway is ≥ 97 % at every configuration of the default crane);
+            # f₂ keeps the plain Vtol.
+            reference = ReferenceCap(fb_times, fb_amps, float(dominance[0]), float(dominance[1]),
+                                     within_hz=(tuple(bands[0]),))
+        return (bands, reference, label), design_range
+
+    def segments_of(plans: list[list[float]], what: str) -> list[list[dict]]:
+        """Each plan's (a list of edges) segment entries, all their designs as one batch."""
+        jobs, ranges = [], []
+        for edges in plans:
+            n = len(edges) - 1
+            for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+                j, rng = job(lo, hi, f"{what}, {n} segment{'s' if n > 1 else ''}: "
+                                     f"segment {i + 1}/{n}, ℓ {lo:.2f}-{hi:.2f} m")
+                jobs.append(j)
+                ranges.append((lo, hi, rng))
+        results = iter(zip(designer.design(jobs), jobs, ranges))
         out = []
-        for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-            design_range = (max(lo_env, lo - dl), min(hi_env, hi + dl))
-            bands = segment_bands_hz(base, design_range, offset_range_m, band_margin_pct)
-            say(f"{n} segment{'s' if n > 1 else ''}: segment {i + 1}/{n}, ℓ {lo:.2f}-{hi:.2f} m")
-            reference = None
-            if dominance is not None:
-                from shapegen.shaping.banddesign import ReferenceCap
-                # f₁'s band only: the pendular mode carries the residual sway (its share of
-                # the container's sway is ≥ 97 % at every configuration of the default crane);
-                # f₂ keeps the plain Vtol.
-                reference = ReferenceCap(fb_times, fb_amps, float(dominance[0]), float(dominance[1]),
-                                         within_hz=(tuple(bands[0]),))
-            res = _design(design_fn, bands, vtol, min_interval_s, damping, tick_s, designed, reference)
-            out.append(_segment_entry(lo, hi, design_range, bands, res, vtol))
+        for edges in plans:
+            segs = []
+            for _ in range(len(edges) - 1):
+                res, (bands, _, _), (lo, hi, rng) = next(results)
+                segs.append(_segment_entry(lo, hi, rng, bands, res, vtol))
+            out.append(segs)
         return out
 
-    def fits(segs: list[dict]) -> bool:
-        if max_total_toggles is None:
-            return True
-        return sum(s["toggles"] for s in segs) + fallback["toggles"] <= max_total_toggles
-
-    def summary(n: int, segs: list[dict]) -> dict:
+    def summary(segs: list[dict], how: str) -> dict:
         spans = np.array([s["hoisting_length_m"][1] - s["hoisting_length_m"][0] for s in segs])
         durs = np.array([s["duration_s"] for s in segs])
-        return {"segments": n, "worst_duration_s": float(durs.max()),
+        toggles = int(sum(s["toggles"] for s in segs) + fallback["toggles"])
+        return {"segments": len(segs), "worst_duration_s": float(durs.max()),
                 # over the envelope: each segment weighted by its share of the ℓ range
                 "mean_duration_s": float(np.sum(durs * spans) / np.sum(spans)),
-                "toggles": int(sum(s["toggles"] for s in segs) + fallback["toggles"]),
-                "fits": fits(segs)}
+                "toggles": toggles,
+                "fits": max_total_toggles is None or toggles <= max_total_toggles,
+                "boundaries": how,
+                "boundaries_m": [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]}
 
     pareto = []
+    how = GEOMETRIC
     if segments == "auto":
-        if int(max_segments) != max_segments or max_segments < 1:
-            raise UserError(f"max_segments: need a whole number ≥ 1, got {max_segments!r}")
-        plans = []
-        for n in range(1, int(max_segments) + 1):
-            segs = plan(n)
-            row = summary(n, segs)
+        counts = range(1, max_segments + 1)
+        geometric = segments_of([segment_boundaries_m(env, n) for n in counts], "geometric split")
+        plans = []              # (row, segments) of every partition tried
+        for n, segs in zip(counts, geometric):
+            row = summary(segs, GEOMETRIC)
             pareto.append(row)
             if not row["fits"]:
                 break
             plans.append((row, segs))
-        # The fewest segments whose worst and mean durations are both within AUTO_SAVING_MIN of
-        # the best of any count: one more table must shorten the worst or the mean move by ≥ 1 %
-        # (with the dominance cap the worst segment is often the same at every count, while
-        # the mean still falls).
-        worst = min(r["worst_duration_s"] for r, _ in plans)
-        mean = min(r["mean_duration_s"] for r, _ in plans)
-        chosen_row, chosen = next((r, g) for r, g in plans
-                                  if r["worst_duration_s"] <= worst * (1 + AUTO_SAVING_MIN)
-                                  and r["mean_duration_s"] <= mean * (1 + AUTO_SAVING_MIN))
+        # Boundaries moved for the largest count that fits and the next smaller one (fewer
+        # segments only lengthen the mean), the second only while the first is the one chosen.
+        for start_row, start in sorted(plans, key=lambda p: -p[0]["segments"])[:MOVED_COUNTS]:
+            n = start_row["segments"]
+            if n < 2 or boundary_rounds == 0:
+                break
+            segs = minimax_boundaries(start, lambda p: segments_of(p, "moving boundaries"),
+                                      boundary_rounds)
+            row = summary(segs, MINIMAX)
+            if not (row["fits"] and row["worst_duration_s"] < start_row["worst_duration_s"]):
+                # The worst segment is as short as any that holds its part of the envelope:
+                # fewer segments could only match it, at a longer mean.
+                break
+            pareto.append(row)
+            plans.append((row, segs))
+            if _choose(plans)[0]["segments"] != n:
+                break
+        chosen_row, chosen = _choose(plans)
+        how = chosen_row["boundaries"]
     else:
         n = int(segments)
-        if n != segments or n < 1:
-            raise UserError(f"segments: need a whole number ≥ 1 or 'auto', got {segments!r}")
-        chosen = plan(n)
-        chosen_row = summary(n, chosen)
+        chosen, = segments_of([segment_boundaries_m(env, n)], "geometric split")
+        chosen_row = summary(chosen, GEOMETRIC)
         pareto.append(chosen_row)
         if not chosen_row["fits"]:
             raise UserError(f"segments: {n} segments need {chosen_row['toggles']} toggles with the "
@@ -262,7 +374,7 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
             "design": {"vtol": vtol, "min_interval_s": min_interval_s, "damping": damping,
                        "band_margin_pct": band_margin_pct, "max_hoist_speed_m_s": max_hoist_speed_m_s,
                        "maneuver_time_s": maneuver_time_s, "hoist_widening_m": dl,
-                       "tick_s": tick_s, "boundaries": "equal f1 ratio (geometric in hoisting length)",
+                       "tick_s": tick_s, "boundaries": how,
                        "fallback_dominance": None if dominance is None else
                        {"ratio": float(dominance[0]), "floor": float(dominance[1])}},
             "fallback": fallback,
@@ -273,6 +385,99 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
                 "worst": 100.0 * (1 - chosen_row["worst_duration_s"] / fallback["duration_s"]),
                 "mean": 100.0 * (1 - chosen_row["mean_duration_s"] / fallback["duration_s"])},
             "pareto": pareto}
+
+
+def _choose(plans: list[tuple[dict, list]]) -> tuple[dict, list]:
+    """The partition auto keeps: of those whose worst duration is within AUTO_SAVING_MIN of the
+    best and whose mean is within it of the best mean among those, the fewest segments (then
+    the shortest worst). One more table must shorten the worst or the mean move by ≥ 1 %; with
+    the dominance cap the worst segment is often nearly the same at several counts, while the
+    mean still falls."""
+    worst = min(r["worst_duration_s"] for r, _ in plans)
+    near = [p for p in plans if p[0]["worst_duration_s"] <= worst * (1 + AUTO_SAVING_MIN)]
+    mean = min(r["mean_duration_s"] for r, _ in near)
+    return min((p for p in near if p[0]["mean_duration_s"] <= mean * (1 + AUTO_SAVING_MIN)),
+               key=lambda p: (p[0]["segments"], p[0]["worst_duration_s"]))
+
+
+def _secant(x0, g0, x1, g1, limit):
+    """Where the line through (x0, g0), (x1, g1) crosses zero, kept between x0 and ``limit``."""
+    x = x1 - g1 * (x1 - x0) / (g1 - g0) if g1 != g0 else limit
+    lo, hi = min(x0, limit), max(x0, limit)
+    return min(max(x, lo), hi)
+
+
+def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], list[list[dict]]],
+                       rounds: int = BOUNDARY_ROUNDS) -> list[dict]:
+    """Move the boundaries of a partition to shorten its worst segment.
+
+    Each round takes the worst segment and the boundary it shares with its shorter neighbour,
+    and bisects that boundary's position (in ln ℓ, between where it is and the worst segment's
+    middle) for where the two durations cross: a segment's duration grows with its band, so
+    shrinking the worst one shortens it and lengthens the neighbour, and the minimax partition
+    has neighbours of equal duration. Every bisection step designs the two changed segments
+    (one batch: two workers). The best position seen is kept; a boundary that cannot lower the
+    pair's worst (the worst segment's duration set by a feature of its band that any segment
+    holding it pays, e.g. the fixed command's zero of V under the dominance cap) is not tried
+    again until a neighbouring boundary moves. Stops after ``rounds`` rounds or when neither
+    boundary of the worst segment can move.
+
+    Parameters
+    ----------
+    segs : list of segment entries
+        The starting partition (contiguous).
+    design : callable
+        ``design([edges, ...])`` → the segment entries of each list of edges.
+    rounds : int
+        Upper bound of boundary moves.
+
+    Returns
+    -------
+    list of segment entries
+        The partition found (``segs`` itself if no move shortened its worst segment).
+    """
+    segs = list(segs)
+    stuck: set[int] = set()            # boundary b sits between segments b − 1 and b
+    for _ in range(rounds):
+        durs = [s["duration_s"] for s in segs]
+        k = int(np.argmax(durs))
+        choices = [b for b in (k, k + 1) if 0 < b < len(segs) and b not in stuck]
+        if not choices:
+            break
+        # the boundary shared with the shorter neighbour (it has the most room to grow)
+        b = min(choices, key=lambda b: (durs[b - 1] if b == k else durs[b], b))
+        j = b - 1 if b == k else b                      # the neighbour that grows
+        edges = [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]
+        x0 = math.log(edges[b])
+        far = 0.5 * (math.log(edges[k]) + math.log(edges[k + 1]))   # the worst segment's middle
+        best = (durs[k], edges[b], None)
+        near, g_near = x0, durs[k] - durs[j]      # g: worst minus neighbour, > 0 where it starts
+        x = 0.5 * (near + far)
+        for _step in range(BISECTION_STEPS):
+            pos = round(math.exp(x), BOUNDARY_DECIMALS)
+            if not edges[b - 1] < pos < edges[b + 1] or pos == edges[b]:
+                break
+            new, = design([edges[:b] + [pos] + edges[b + 1:]])
+            pair = max(new[k]["duration_s"], new[j]["duration_s"])
+            if pair < best[0] - DURATION_TOL_S:
+                best = (pair, pos, new)
+            if new[k]["duration_s"] >= durs[k] - DURATION_TOL_S:
+                break           # shrinking did not shorten it: its length is set by what it still holds
+            g = new[k]["duration_s"] - new[j]["duration_s"]
+            if g > 0:           # the worst segment still the longer: the crossing lies further in
+                x_next = _secant(near, g_near, x, g, far) if g < g_near else 0.5 * (x + far)
+                near, g_near = x, g
+            else:               # crossed: between the last point short of it and this one
+                far = x
+                x_next = _secant(near, g_near, x, g, x)
+            x = x_next
+        if best[2] is None:
+            stuck.add(b)
+            continue
+        segs = best[2]
+        stuck.discard(b - 1)
+        stuck.discard(b + 1)
+    return segs
 
 
 def check_schedule(doc: Any, where: str) -> dict:

@@ -53,7 +53,8 @@ def register(subparsers) -> None:
     g = p.add_argument_group("hoist-length schedule (one command per hoisting-length segment)")
     g.add_argument("--schedule", metavar="hoist", help="design a schedule over the configured envelope")
     g.add_argument("--segments", default="auto", metavar="N|auto",
-                   help="number of ℓ segments, or auto (the count with the shortest worst duration)")
+                   help="number of ℓ segments (boundaries of equal f1 ratio), or auto (count and "
+                        "boundaries chosen for the shortest worst duration)")
     g.add_argument("--max-segments", default="6", metavar="N", help="upper bound of --segments auto (default 6)")
     g.add_argument("--target", default=None, metavar="psoc5lp|s7-200",
                    help="cap the schedule's toggles (all segments + fallback) by this target's table capacity")
@@ -216,10 +217,11 @@ def _schedule_mode(args, damping, vtol) -> int:
     print(f"  worst {doc['worst_duration_s']:.3f} s, mean over ℓ {doc['mean_duration_s']:.3f} s "
           f"(saving {doc['saving_vs_fallback_pct']['worst']:.1f} % / {doc['saving_vs_fallback_pct']['mean']:.1f} %"
           " vs the fallback)")
-    print("  Pareto (segments: worst / mean duration):")
+    print("  Pareto (segments, boundaries: worst / mean duration):")
     for r in doc["pareto"]:
-        print(f"    {r['segments']:2d}: {r['worst_duration_s']:.3f} s / {r['mean_duration_s']:.3f} s"
-              f"{'' if r['fits'] else '  (exceeds the table capacity)'}")
+        print(f"    {r['segments']:2d}, {r['boundaries'].split(' ')[0]:8s}: {r['worst_duration_s']:.3f} s / "
+              f"{r['mean_duration_s']:.3f} s  ℓ " + " ".join(f"{x:.2f}" for x in r["boundaries_m"])
+              + ("" if r["fits"] else "  (exceeds the table capacity)"))
     return 0
 
 
