@@ -110,7 +110,9 @@ def test_every_register_during_maneuvers_matches_the_core(loop):
         words.append(r.registers)
         seen_states.add(r.registers[0])
     presses = 0
-    for hold_s in (0.8, 0.9, 0.7, 1.0):        # four shaped maneuvers: the learned hold forms
+    # two shaped maneuvers: the learned hold forms as their running mean (0.85 s, neither
+    # hold), and the second one's cue counts down to the first's learned 0.8 s and past it
+    for hold_s in (0.8, 0.9):
         lp.call(lambda: vc.set_inputs(joy_fwd=1))
         presses += 1
         t_end = time.monotonic() + hold_s
@@ -314,8 +316,32 @@ def test_a_scheduled_controller_reports_segment_hoist_length_and_fallback(sched_
         lp.call(lambda: vc.set_hoist(out_of_envelope))       # valid, but outside: the fallback
         regs = settled((0, out_of_envelope, 1))
         assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, out_of_envelope, 1)
+        # the 16-bit register's end (the S7-200 listing agrees: test_s7200_schedule.py): 65533 mm
+        # is shown, 65534 mm and every longer reading up to the encoder's 24 bits read 65534
+        for mm, reg in ((65533, 65533), (65534, 65534), (65535, 65534), (70000, 65534), (0xFFFFFF, 65534)):
+            lp.call(lambda mm=mm: vc.set_hoist(mm))
+            regs = settled((0, reg, 1))
+            assert (regs[seg_reg], regs[hoist_reg], regs[fb_reg]) == (0, reg, 1), (mm, regs)
+        assert M.hoist_length_m(65533) == (65.533, False) and M.hoist_length_m(65534) == (None, True)
         assert M.decode(regs)["map_version"] == M.MAP_VERSION == 2
     finally:
         client.close()
         lp.close()
         vc.close()
+
+
+def test_the_hmi_shows_the_saturation_code_as_out_of_range_and_the_bench_links_full_reading():
+    """hoist_mm 65534 (65.534 m or longer) is no length on the page; the bench link's status
+    carries the encoder's 24 bits, so over it a 70 m reading is shown as it is."""
+    from types import SimpleNamespace
+
+    from shapegen.bench import protocol as P
+    from shapegen.hmi.sources import BenchSource
+    assert [M.hoist_length_m(r) for r in (0, 65533, 65534, 65535)] == \
+        [(0.0, False), (65.533, False), (None, True), (None, False)]
+    fresh = P.HOIST_VALID | P.HOIST_FRESH
+    st = SimpleNamespace(tables=4, segment=0, hoist_mm=70000, hoist_flags=fresh)
+    assert BenchSource._schedule(st) == {"segment": 0, "hoist_length_m": 70.0, "hoist_out_of_range": False,
+                                         "fallback_in_use": True}
+    st = SimpleNamespace(tables=4, segment=2, hoist_mm=70000, hoist_flags=P.HOIST_VALID)   # stale
+    assert BenchSource._schedule(st)["hoist_length_m"] is None
