@@ -161,8 +161,8 @@ class _SegmentDesigner:
             if ref is not None:
                 kwargs["reference"] = ref
             if self.design_fn is None and self.cache:
-                from shapegen.shaping.banddesign import stored_band_command
-                hit = stored_band_command(**kwargs)
+                from shapegen.shaping.banddesign import load_stored_band_command
+                hit = load_stored_band_command(**kwargs)
                 if hit is not None:
                     self.memo[key] = hit
                     continue
