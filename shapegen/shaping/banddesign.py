@@ -346,6 +346,23 @@ def band_command_stored(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     return cachedir.load_result(key) is not None
 
 
+def load_stored_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
+                             tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
+                             reference: ReferenceCap | None = None):
+    """What :func:`design_band_command` ``(cache=True)`` would return from the user's store, or
+    None when it would have to search (a caller with many designs sends only these to workers)."""
+    from shapegen import cachedir
+    t0 = time.monotonic()
+    bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
+                                               damping, tick_s)
+    hit = cachedir.load_result(_stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference))
+    if hit is None:
+        return None
+    hit["report"]["design_time_s"] = time.monotonic() - t0
+    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
+            hit["report"])
+
+
 @single_threaded("scipy.optimize")
 def _design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
                          tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
