@@ -4,7 +4,8 @@ the report under construction, and the two hand-overs between steps (the design 
 
 A step reads what earlier steps left here and raises :class:`StepUnavailable` when it is not
 there, so one failed step is reported as such and the later ones say why they could not run,
-instead of computing on a stand-in.
+instead of computing on a stand-in. Work a later step will need can start early
+(:meth:`Run.ahead`, :meth:`Run.ahead_in_process`); that step takes it (:meth:`Run.take`).
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ class Run:
         if self.background is not None:
             try:
                 self.started[name] = Forked(fn, args)
-            except OSError:
+            except (OSError, ValueError):   # no fork here: the step computes in line
                 pass
 
     def take(self, name: str):

@@ -21,6 +21,11 @@ pointers). A step whose module is not available says so in the report and in
 computed; a step that raises is ``"failed"`` with its traceback in ``logs/``, and the later
 steps still run on what the earlier ones left. Everything is seeded, so two runs with one
 configuration give identical ``results.json`` apart from ``timing_s``.
+
+On a first run (empty cache) the demo uses the second core: work whose inputs exist before its
+step's turn starts early (:data:`AHEAD`; the hoist schedule and shapegen's band design in
+forked processes from step 1, see ``Run.ahead_in_process``) and the step takes it where it
+would have computed it, so the output is the same bits whether it ran early or in line.
 """
 
 from __future__ import annotations
