@@ -6,8 +6,6 @@ full-envelope command's (rendered separately from the schedule's fallback impuls
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -67,12 +65,9 @@ def test_outside_the_envelope_the_fallback_runs(controllers):
     assert em.schedule["segment"] == 0 and not em.edge_count_mismatch
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "shapegen", "emulate", *args], capture_output=True,
-                          text=True, cwd=str(REPO))
-
-
-def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_path):
+def test_cli_reports_the_segment_and_refuses_bad_combinations(schedule_doc, tmp_path, cli):
+    def _cli(*args):       # the conftest runner: in-process, with a process's result
+        return cli("emulate", *args, cwd=str(REPO))
     p = tmp_path / "s.json"
     p.write_text(json.dumps(schedule_doc))
     proc = _cli("--schedule", str(p), "--length", "16", "--json")

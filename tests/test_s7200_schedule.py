@@ -9,9 +9,8 @@ the renderer's mirror of the rule."""
 
 from __future__ import annotations
 
+import functools
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -155,10 +154,12 @@ def test_the_listing_selects_the_segment_for_every_raw_reading(tree, schedule_do
 # ---- maneuvers: the latched table runs ----------------------------------------------------
 
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
-@pytest.mark.parametrize("length_m", [10.0, 12.0, 14.4225, 14.45, 16.0, 20.8, 20.82, 25.0, 30.0])
+@pytest.mark.parametrize("length_m", [10.0, 14.4225, 14.45, 20.8, 20.82, 30.0])
 def test_each_segment_runs_its_own_command(tree, schedule_doc, strategy, length_m):
-    """Inside every segment, at the envelope's ends and on both sides of the two inner
-    boundaries (14.422 and 20.801 m; the module resolves 12.5 mm)."""
+    """At the envelope's ends and on both sides of the two inner boundaries (14.422 and
+    20.801 m; the module resolves 12.5 mm): every segment's command runs at two lengths, its
+    ends. (A length inside a segment latches by the same comparisons; the selection at every
+    raw reading is test_the_listing_selects_the_segment_for_every_raw_reading's.)"""
     raw = mm_to_raw(length_m * 1000)
     seg, status = expected(schedule_doc, raw)
     assert status == 0 and seg >= 1
@@ -294,12 +295,8 @@ def test_a_faulty_hoist_input_runs_the_fixed_command(controllers, fault):
 
 # ---- bad input --------------------------------------------------------------------------------
 
-def _cli(cmd, *args):
-    return subprocess.run([sys.executable, "-m", "shapegen", cmd, *args], capture_output=True,
-                          text=True, cwd=str(REPO))
-
-
-def test_cli_render_and_emulate(schedule_doc, tmp_path):
+def test_cli_render_and_emulate(schedule_doc, tmp_path, cli):
+    _cli = functools.partial(cli, cwd=str(REPO))   # the conftest runner: in-process, a process's result
     p = tmp_path / "s.json"
     p.write_text(json.dumps(schedule_doc))
     proc = _cli("render", str(p), "--target", "s7-200", "--out", str(tmp_path / "fw"),
@@ -330,7 +327,7 @@ def test_cli_render_and_emulate(schedule_doc, tmp_path):
 
 
 @pytest.mark.parametrize("strategy", ["scan", "interrupt"])
-def test_cli_monte_carlo_over_the_envelope_on_the_listing(schedule_doc, tmp_path, strategy):
+def test_cli_monte_carlo_over_the_envelope_on_the_listing(schedule_doc, tmp_path, strategy, cli):
     """The schedule Monte Carlo over ℓ and R on the rendered listing (its analog hoist input fed
     each run's ℓ): a function of the seed, each run latching the segment its AIW0 reading belongs
     to (from the document's metres and the module's scaling here), and the scheduled command no
@@ -340,7 +337,7 @@ def test_cli_monte_carlo_over_the_envelope_on_the_listing(schedule_doc, tmp_path
     p.write_text(json.dumps(schedule_doc))
     args = ("--schedule", str(p), "--target", "s7-200", "--s7-timing", strategy, "--plant", "crane",
             "--runs", "6", "--seed", "2", "--hold", "9.5", "--scan-ms", "0.5:1.5", "--json")
-    first, again = _cli("emulate", *args), _cli("emulate", *args)
+    first, again = cli("emulate", *args, cwd=str(REPO)), cli("emulate", *args, cwd=str(REPO))
     assert first.returncode == 0, first.stderr
     assert again.stdout == first.stdout
     smc = json.loads(first.stdout)["schedule_monte_carlo"]
@@ -362,7 +359,8 @@ def _contiguous(doc, n, entry):
     return {**doc, "segments": segs}
 
 
-def test_bad_schedules_exit_2_naming_file_and_segment(schedule_doc, tmp_path):
+def test_bad_schedules_exit_2_naming_file_and_segment(schedule_doc, tmp_path, cli):
+    _cli = functools.partial(cli, cwd=str(REPO))
     segs = schedule_doc["segments"]
     hi2 = segs[1]["hoisting_length_m"][1]
     overlap = {**schedule_doc, "segments": [segs[0], {**segs[1], "hoisting_length_m": [14.0, hi2]}, segs[2]]}
