@@ -84,13 +84,12 @@ def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_foll
     rig = Rig(*fw)
     try:
         b = rig.browser
-        # teach the learned hold: the first shaped maneuver's hold is the learned one (the
-        # running mean of one; the estimator's averaging is the core's test, not the page's)
-        rig.set("joy_fwd", 1)
-        time.sleep(HOLD_S)
-        rig.set("joy_fwd", 0)
-        learned, _ = b.wait_for("window.__hmi.last.state == 'idle' && window.__hmi.last.learned_s",
-                                timeout_s=5)
+        for _ in range(2):                    # teach the learned hold
+            rig.set("joy_fwd", 1)
+            time.sleep(HOLD_S)
+            rig.set("joy_fwd", 0)
+            time.sleep(0.9)
+        learned, _ = b.wait_for("window.__hmi.last.state == 'idle' && window.__hmi.last.learned_s")
         assert abs(learned - HOLD_S) < 0.3       # the emulated machine under load: input latency varies
         t_press = rig.set("joy_fwd", 1)
         # The release instant on the controller's clock: a view's read time plus the cue it read
