@@ -256,3 +256,27 @@ def test_cli_schedule_reports_every_table_through_the_configured_machine(cli, tm
         t, a = _command(entry)
         own = [float(np.max(residual_vibration(t, a, np.linspace(lo, hi, 41)))) for lo, hi in entry["bands_hz"]]
         np.testing.assert_allclose(row["worst_v_per_band"], own, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_demos_auto_schedule_holds_its_guarantee_before_and_after_the_tick(demo_hoist_schedule):
+    # The demo's schedule (auto ≤ 4, 2 % band margin, 1 ms tick), whatever partition auto kept:
+    # every segment on the tick grid, V ≤ 5 % on the dense grid of its bands before and after
+    # quantisation, and at the crane's own modes inside its ℓ range (independent of the bands).
+    from conftest import DEMO_SCHEDULE
+    doc = demo_hoist_schedule()
+    tick = DEMO_SCHEDULE["tick_s"]
+    assert doc["design"]["boundaries"] in {r["boundaries"] for r in doc["pareto"]}
+    assert len(doc["segments"]) <= DEMO_SCHEDULE["max_segments"]
+    for seg in doc["segments"]:
+        t, a = _command(seg)
+        assert np.allclose(t / tick, np.round(t / tick), atol=1e-9)
+        q = seg["quantisation"]
+        assert q["meets_spec_on_grid"]
+        assert max(w["worst_v"] for w in q["exact"]["worst_v_per_band"]) <= VTOL + 1e-9
+        assert max(w["worst_v"] for w in seg["worst_v_per_band"]) <= VTOL + 1e-9
+        lo, hi = seg["hoisting_length_m"]
+        for length in np.linspace(lo, hi, 7):
+            for offset in np.linspace(*ENV_R, 7):
+                f = crane_frequencies_hz(CraneParameters(hoisting_length_m=length, offset_m=offset))
+                assert np.all(residual_vibration(t, a, np.array(f)) <= VTOL + 1e-6), (lo, hi, length, offset)

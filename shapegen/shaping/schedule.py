@@ -9,10 +9,13 @@ fallback for a missing, stale or out-of-range hoist reading.
 Each segment's bands are the linear model's modes over ℓ ∈ [lo − Δℓ, hi + Δℓ] × the whole R
 range, where Δℓ = ``max_hoist_speed_m_s`` × the maneuver time (the hoisting the crane can do
 while one command runs: the segment is latched at the press), then widened by
-``band_margin_pct``. Boundaries split the range into segments of equal f₁ ratio
+``band_margin_pct``. A given count splits the range into segments of equal f₁ ratio
 (f₁ ≈ √(g/ℓ)/2π, so a geometric split of ℓ): every segment then asks the same relative f₁
-width of its command. ``segments="auto"`` designs 1 … ``max_segments`` segments and keeps the
-fewest whose worst and mean durations are within 1 % of the best of any count.
+width of its command. ``segments="auto"`` designs the geometric split of 1 … ``max_segments``
+segments, moves the boundaries of the largest counts to shorten the worst segment
+(:func:`minimax_boundaries`: the duration is not a function of the f₁ ratio alone — the band's
+position against the fixed command's zeros matters under the dominance cap, and f₂ and R do
+too) and keeps the fewest segments whose worst and mean durations are within 1 % of the best.
 
 Each segment's command also keeps V ≤ V_fixed + floor in its f₁ band, V_fixed being the fixed
 full-envelope command's (the fallback's) V at the same frequency (``dominance``). Without it a
