@@ -32,9 +32,13 @@ def sg(*args, timeout=120):
                           text=True, timeout=timeout, env=ENV)
 
 
-def test_serve_plant_crane_reports_the_emulate_figure(tmp_path):
+def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
+    # the served controller is a process of its own; the commands that talk to it and the
+    # reference run through the conftest runner (in-process, a process's result)
+    def sg_in(*args):
+        return cli(*map(str, args), timeout=120)
     shaper = tmp_path / "umzv.json"
-    assert sg("design", "--shaper", "um-zv", "--freq", 1.0, "--out", shaper).returncode == 0
+    assert sg_in("design", "--shaper", "um-zv", "--freq", 1.0, "--out", shaper).returncode == 0
     crane = ["--plant", "crane", "--length", 20, "--offset", 2]
     env_err = open(tmp_path / "serve.err", "w")
     srv = subprocess.Popen([sys.executable, "-m", "shapegen", "emulate", str(shaper), "--serve",
@@ -45,15 +49,15 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path):
         assert line.startswith("PORT "), line
         port = line.split()[1]
         for action in ("arm", "press"):
-            assert sg("bench", "--port", port, action).returncode == 0
+            assert sg_in("bench", "--port", port, action).returncode == 0
         time.sleep(1.0)
-        assert sg("bench", "--port", port, "release").returncode == 0
+        assert sg_in("bench", "--port", port, "release").returncode == 0
         time.sleep(1.0)
-        tr = json.loads(sg("bench", "--port", port, "trace", "--json").stdout)
+        tr = json.loads(sg_in("bench", "--port", port, "trace", "--json").stdout)
         log = ""
         deadline = time.monotonic() + 60
         while "maneuver 1:" not in log and time.monotonic() < deadline:
-            time.sleep(0.5)
+            time.sleep(0.1)
             log = (tmp_path / "serve.err").read_text()
         m = re.search(r"maneuver 1: .*crane residual sway ([0-9.]+) m p-p", log)
         assert m, log
@@ -62,7 +66,7 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path):
         srv.terminate()
         srv.wait(20)
         env_err.close()
-    ref = json.loads(sg("emulate", shaper, *crane, "--hold", tr["hold_s"], "--json").stdout)
+    ref = json.loads(sg_in("emulate", shaper, *crane, "--hold", tr["hold_s"], "--json").stdout)
     assert served_pp_m == pytest.approx(ref["residual_pp_m"], abs=1.5e-3)   # printed to 1 mm
 
 
