@@ -11,6 +11,8 @@ instead of computing on a stand-in. Work a later step will need can start early
 from __future__ import annotations
 
 import importlib
+import os
+import threading
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +25,20 @@ from shapegen.report.html import Report
 from shapegen.settings.config import Config
 
 QUICK_GRID = 2                # ℓ and R points of the --quick envelope (its corners)
+
+
+#: How much nicer than the steps early work runs: it takes a core the steps leave idle, not the
+#: steps' own (Linux's nice is per thread, and the compilers a thread starts inherit it).
+EARLY_NICE = 5
+
+
+def lower_priority() -> None:
+    """This thread, and the processes it starts, yield to the others (EARLY_NICE)."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + EARLY_NICE))
+    except (AttributeError, OSError):   # no per-thread priorities here: early work still runs
+        pass
 
 
 class Forked:
@@ -58,6 +74,7 @@ class Forked:
 
 
 def _forked_main(conn, fn: Callable, args: tuple) -> None:
+    lower_priority()
     try:
         out = (True, fn(*args))
     except BaseException as exc:  # raised again in the parent by Forked.result (quietly, on ^C)

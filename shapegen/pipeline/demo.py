@@ -42,7 +42,7 @@ from shapegen._version import __version__
 from shapegen.errors import UserError
 from shapegen.fileio import (atomic_directory, check_output_dir, output_files, write_json_atomic,
                              write_text_atomic)
-from shapegen.pipeline.context import Run, StepUnavailable
+from shapegen.pipeline.context import Run, StepUnavailable, lower_priority
 from shapegen.pipeline.results import Results, jsonable
 from shapegen.pipeline.steps import (commands, emulation, firmware, machine, maneuvers, modes,
                                      write_report)
@@ -129,7 +129,8 @@ def run_steps(cfg: Config, out: Path, quick: bool = False,
     machine.run(run)
     # Leaving the block waits for work still running (a step that failed never took it, or
     # the run stops on bad input): nothing writes into ``out`` after this returns.
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="shapegen-ahead") as background:
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="shapegen-ahead",
+                            initializer=lower_priority) as background:
         run.background = background
         try:
             for i, (key, title, step) in enumerate(STEPS, start=1):
