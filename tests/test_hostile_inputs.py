@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import stat
+import time
 from pathlib import Path
 
 import pytest
@@ -27,17 +28,28 @@ T4 = REFERENCE / "table_4_convolved_command.csv"
 TIME_LIMIT_S = 30
 
 
+class Hang(BaseException):
+    """The time limit ran out. Not a TimeoutError: that is an OSError, and the code under test
+    turns an OSError from a compiler run into "host compiler not found", exit 2 — a hang would
+    read as a one-line refusal."""
+
+
 @contextlib.contextmanager
 def time_limit(seconds: int = TIME_LIMIT_S):
     def _expired(signum, frame):
-        raise TimeoutError(f"no answer within {seconds} s (a hang)")
+        raise Hang(f"no answer within {seconds} s (a hang)")
     previous = signal.signal(signal.SIGALRM, _expired)
-    signal.alarm(seconds)
+    # pytest-timeout's own timer (signal method) shares ITIMER_REAL: re-armed afterwards.
+    outer_delay, outer_interval = signal.setitimer(signal.ITIMER_REAL, seconds)
+    t0 = time.monotonic()
     try:
         yield
     finally:
-        signal.alarm(0)
+        signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+        if outer_delay > 0:
+            signal.setitimer(signal.ITIMER_REAL, max(outer_delay - (time.monotonic() - t0), 1e-3),
+                             outer_interval)
 
 
 def snapshot(root: Path) -> dict:
