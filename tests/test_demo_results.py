@@ -232,3 +232,39 @@ def test_work_started_in_a_process_is_taken_by_its_step(tmp_path, monkeypatch):
     demo.run_steps(default_config(), tmp_path)
     steps = json.loads((tmp_path / "results.json").read_text())["steps"]
     assert steps["second"]["status"] == "ok" and steps["second"]["pid"] != os.getpid()
+
+
+def test_the_demo_tells_a_stored_schedule_by_its_fallback_design(monkeypatch):
+    """A warm demo forks no schedule design: it asks the store for the schedule's fallback, so
+    the question must be the design design_schedule asks first (same bands, same arguments)."""
+    import types
+
+    import pytest
+
+    from shapegen.pipeline.steps import schedule as step
+    from shapegen.settings.config import default_config
+    from shapegen.shaping import banddesign
+    from shapegen.shaping.schedule import design_schedule
+
+    class Stop(Exception):
+        pass
+
+    calls = []
+
+    def first_design(bands, vtol, min_interval_s, **kw):
+        calls.append((bands, vtol, min_interval_s, kw))
+        raise Stop
+
+    cfg = default_config()
+    run = types.SimpleNamespace(cfg=cfg, quick=False, tick_s=cfg["controller.tick_us"] * 1e-6)
+    args, kw = step._design_inputs(run, cfg["maneuver.distance_m"], cfg["maneuver.trolley_speed_m_s"])
+    with pytest.raises(Stop):
+        design_schedule(*args, **{k: v for k, v in kw.items() if k != "cache"}, design_fn=first_design)
+    asked = []
+    monkeypatch.setattr(banddesign, "band_command_stored", lambda *a, **k: asked.append((a, k)) or True)
+    assert step._stored(args, kw)
+    (a, k), = asked
+    bands, vtol, min_iv, design_kw = calls[0]
+    assert [list(map(float, b)) for b in a[0]] == [list(map(float, b)) for b in bands]
+    assert (a[1], a[2]) == (vtol, min_iv)
+    assert k == {"damping": design_kw.get("damping", 0.0), "tick_s": design_kw["tick_s"]}
