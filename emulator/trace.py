@@ -111,5 +111,9 @@ def trace_figure(em: Emulation, title: str = ""):
         ax.set_ylabel("payload rel. x (m)")
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time from the press (s)")
-    fig.tight_layout()
+    # Fixed margins (inches, what tight_layout chose for these labels): a layout pass costs a
+    # quarter of a second per trace, and the demo and every --plot draw several.
+    w, h = fig.get_figwidth(), fig.get_figheight()
+    fig.subplots_adjust(left=0.9 / w, right=1.0 - (0.65 if resp is not None else 0.15) / w,
+                        bottom=0.6 / h, top=1.0 - 0.37 / h, hspace=0.09)
     return fig
