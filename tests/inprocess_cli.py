@@ -94,16 +94,17 @@ def _fd_capture():
 
 
 @contextlib.contextmanager
-def _time_limit(seconds):
-    """SIGALRM after ``seconds`` (main thread only); the timer running before (pytest-timeout's)
-    is re-armed with what it had left."""
+def time_limit(seconds, expired=_Expired):
+    """Raise ``expired`` (a BaseException class or instance) on SIGALRM after ``seconds`` (main
+    thread only); pytest-timeout's timer (signal method) shares ITIMER_REAL and is re-armed with
+    what it had left."""
     if seconds is None or threading.current_thread() is not threading.main_thread():
         yield
         return
 
-    def expired(signum, frame):
-        raise _Expired()
-    previous_handler = signal.signal(signal.SIGALRM, expired)
+    def on_alarm(signum, frame):
+        raise expired
+    previous_handler = signal.signal(signal.SIGALRM, on_alarm)
     previous_delay, previous_interval = signal.setitimer(signal.ITIMER_REAL, seconds)
     t0 = time.monotonic()
     try:
@@ -186,7 +187,7 @@ def run(*args, cwd=None, timeout=None) -> subprocess.CompletedProcess:
     with _fd_capture() as captured:
         with _process_state_restored(cwd):
             try:
-                with _time_limit(timeout):
+                with time_limit(timeout):
                     try:
                         code = main(argv)
                     except SystemExit as exc:

@@ -58,12 +58,16 @@ def docs(tmp_path_factory, hoist_schedule):
     return out
 
 
-@pytest.fixture(scope="module")
-def tree(docs, tmp_path_factory):
+def _schedule_tree(docs, tmp_path_factory, max_age_ms):
     out = tmp_path_factory.mktemp("sched") / "fw"
-    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=20.0),
+    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=max_age_ms),
                          source="sched3.json")
     return out
+
+
+@pytest.fixture(scope="module")
+def tree(docs, tmp_path_factory):
+    return _schedule_tree(docs, tmp_path_factory, 20.0)
 
 
 @pytest.fixture(scope="module")
@@ -176,10 +180,7 @@ def test_upload_commits_every_table_and_status_selects_the_segment_of_each_lengt
 @pytest.fixture(scope="module")
 def tree_35ms(docs, tmp_path_factory):
     """The same schedule rendered with the hoist reading's staleness limit at 35 ms."""
-    out = tmp_path_factory.mktemp("sched35") / "fw"
-    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=35.0),
-                         source="sched3.json")
-    return out
+    return _schedule_tree(docs, tmp_path_factory, 35.0)
 
 
 def _stale_after(vc, client, mm) -> int:

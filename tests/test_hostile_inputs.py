@@ -11,15 +11,14 @@ import contextlib
 import hashlib
 import json
 import os
-import signal
 import stat
-import time
 from pathlib import Path
 
 import pytest
 
 from shapegen.cli import main
 
+import inprocess_cli
 from conftest import REFERENCE
 
 LOW = REFERENCE / "um_ei_low_0.1160hz.csv"
@@ -34,22 +33,8 @@ class Hang(BaseException):
     read as a one-line refusal."""
 
 
-@contextlib.contextmanager
 def time_limit(seconds: int = TIME_LIMIT_S):
-    def _expired(signum, frame):
-        raise Hang(f"no answer within {seconds} s (a hang)")
-    previous = signal.signal(signal.SIGALRM, _expired)
-    # pytest-timeout's own timer (signal method) shares ITIMER_REAL: re-armed afterwards.
-    outer_delay, outer_interval = signal.setitimer(signal.ITIMER_REAL, seconds)
-    t0 = time.monotonic()
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-        if outer_delay > 0:
-            signal.setitimer(signal.ITIMER_REAL, max(outer_delay - (time.monotonic() - t0), 1e-3),
-                             outer_interval)
+    return inprocess_cli.time_limit(seconds, Hang(f"no answer within {seconds} s (a hang)"))
 
 
 def snapshot(root: Path) -> dict:
