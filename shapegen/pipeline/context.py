@@ -73,6 +73,12 @@ class Forked:
         return True
 
 
+def with_inputs(fn: Callable, args: tuple, kw: dict) -> tuple:
+    """``((args, kw), fn(*args, **kw))``: a result tagged with what it was computed from, to be
+    started early and taken by :meth:`Run.take_or_call`."""
+    return (args, kw), fn(*args, **kw)
+
+
 def _forked_main(conn, fn: Callable, args: tuple) -> None:
     lower_priority()
     try:
@@ -140,6 +146,18 @@ class Run:
         Its exception, if any, is raised here, in the step that needs the result."""
         fut = self.started.pop(name, None)
         return None if fut is None else fut.result()
+
+    def take_or_call(self, name: str, fn: Callable, args: tuple, kw: dict):
+        """``fn(*args, **kw)``: what was started early as ``name`` (through :func:`with_inputs`)
+        when it was computed from these very inputs, else computed now. An early failure is
+        computed again here, so its error, if any, is raised in line, in this step."""
+        try:
+            early = self.take(name)
+        except Exception:  # noqa: BLE001 - computed again below
+            early = None
+        if early is not None and early[0] == (args, kw):
+            return early[1]     # the very result fn returns
+        return fn(*args, **kw)
 
     @property
     def lengths_m(self) -> np.ndarray:

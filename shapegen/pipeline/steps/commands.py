@@ -4,10 +4,11 @@ side by side: toggles, duration, shortest interval, worst V per band before and 
 from __future__ import annotations
 
 import time
+from functools import partial
 
 import numpy as np
 
-from shapegen.pipeline.context import Run, StepUnavailable, need
+from shapegen.pipeline.context import Run, StepUnavailable, need, with_inputs
 from shapegen.pipeline.results import View, jsonable
 from shapegen.report.csvfile import write_csv
 from shapegen.report.demo_figures import commands_figure
@@ -152,12 +153,6 @@ def _band_design_inputs(run: Run) -> tuple:
              "tick_s": run.tick_s})
 
 
-def _design_in_store(args: tuple, kw: dict) -> tuple:
-    """((args, kw), the design): what it was computed from, with it."""
-    from shapegen.shaping.banddesign import design_band_command
-    return (args, kw), design_band_command(*args, **kw, cache=True)
-
-
 def start_design(run: Run) -> None:
     """Step 1 has the bands: shapegen's band design starts in a process of its own while step 1
     draws its figures; step 2 takes it. Only on a first run: a design already in the result
@@ -165,12 +160,13 @@ def start_design(run: Run) -> None:
     if run.cfg["shaper.kind"] != "band" or not run.bands_hz:
         return
     try:
-        from shapegen.shaping.banddesign import band_command_stored
+        from shapegen.shaping.banddesign import band_command_stored, design_band_command
     except ImportError:
         return
     args, kw = _band_design_inputs(run)
     if not band_command_stored(*args, **kw):
-        run.ahead_in_process("band_design", _design_in_store, args, kw)
+        run.ahead_in_process("band_design", with_inputs, partial(design_band_command, cache=True),
+                             args, kw)
 
 
 def configured_command(run: Run, paper, convolve):
@@ -180,15 +176,8 @@ def configured_command(run: Run, paper, convolve):
     vtol, zeta = cfg["shaper.vtol"], cfg["shaper.damping"]
     if kind == "band":
         design_band_command = need("shapegen.shaping.banddesign", "design_band_command")
-        args, kw = _band_design_inputs(run)
-        try:
-            early = run.take("band_design")
-        except Exception:  # noqa: BLE001 - computed again below: its error, if any, raised in line
-            early = None
-        if early is not None and early[0] == (args, kw):
-            t, a, rep = early[1]     # the very result design_band_command returns (cache=True)
-        else:
-            t, a, rep = design_band_command(*args, **kw, cache=True)
+        t, a, rep = run.take_or_call("band_design", partial(design_band_command, cache=True),
+                                     *_band_design_inputs(run))
         return t, a, "band-guaranteed (shapegen)", rep
     if kind == "convolved":
         return paper[0], paper[1], "convolved UM-EI (as configured)", {}

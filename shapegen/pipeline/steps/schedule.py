@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from shapegen.fileio import write_json_atomic
-from shapegen.pipeline.context import Run, need
+from shapegen.pipeline.context import Run, need, with_inputs
 from shapegen.pipeline.results import View, jsonable
 from shapegen.pipeline.steps.emulation import emulation_setup
 from shapegen.report.demo_figures import schedule_figure
@@ -43,12 +43,6 @@ def _design_inputs(run: Run, dist: float, speed: float) -> tuple[tuple, dict]:
              "cache": True})         # a rerun with the same envelope looks it up
 
 
-def _design_early(args: tuple, kw: dict) -> tuple:
-    """((args, kw), the schedule): what it was designed from, with it."""
-    from shapegen.shaping.schedule import design_schedule
-    return (args, kw), design_schedule(*args, **kw)
-
-
 def _stored(args: tuple, kw: dict) -> bool:
     """Whether the schedule's designs are in the result store (its fallback's stands for all:
     design_schedule designs it first, with these arguments)."""
@@ -68,20 +62,13 @@ def start(run: Run) -> None:
     its design (the demo's longest computation) runs in a process of its own from the start,
     beside steps 1 to 3b; step 3c takes it. A warm run (its designs stored) forks nothing."""
     cfg = run.cfg
+    try:
+        from shapegen.shaping.schedule import design_schedule
+    except ImportError:         # step 3c says so when its turn comes
+        return
     args, kw = _design_inputs(run, cfg["maneuver.distance_m"], cfg["maneuver.trolley_speed_m_s"])
     if not _stored(args, kw):
-        run.ahead_in_process("schedule_design", _design_early, args, kw)
-
-
-def _design(run: Run, design_schedule, dist: float, speed: float) -> dict:
-    args, kw = _design_inputs(run, dist, speed)
-    try:
-        early = run.take("schedule_design")
-    except Exception:  # noqa: BLE001 - designed again in line: its error, if any, raised here
-        early = None
-    if early is not None and early[0] == (args, kw):
-        return early[1]      # the very document design_schedule returns
-    return design_schedule(*args, **kw)
+        run.ahead_in_process("schedule_design", with_inputs, design_schedule, args, kw)
 
 
 def run(run: Run, parent: View, configs, dist: float, speed: float, settle: float) -> None:
@@ -94,7 +81,7 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
     Setup = need("emulator.run", "Setup")
     s = run.report.section("3c. Scheduled vs fixed (hoist-length schedule)")
     vtol, min_iv = cfg["shaper.vtol"], cfg["shaper.min_interval_s"]
-    sched = _design(run, design_schedule, dist, speed)
+    sched = run.take_or_call("schedule_design", design_schedule, *_design_inputs(run, dist, speed))
     save = run.path("schedule.json")
     write_json_atomic(save, jsonable(sched))
     run.wrote(save)
