@@ -12,6 +12,23 @@ from emulator.run import Setup, emulate
 from emulator.targets.psoc5lp import PsocTarget, RenderedSchedule, RenderedShaper
 from emulator.targets.s7200 import RenderedS7Schedule, S7Target
 from shapegen.dynamics.crane import CraneParameters
+from shapegen.firmware.render import render_schedule_tree
+from shapegen.firmware.schedule import HoistEncoder
+
+
+def psoc_schedule_tree(doc: dict, out, max_age_ms: float = 20.0, source: str = "sched3.json",
+                       tick_us: int = 1000):
+    """``doc`` rendered for the PSoC 5LP into ``out`` (returned), the hoist reading stale after
+    ``max_age_ms``."""
+    render_schedule_tree(doc, "psoc5lp", tick_us, out, hoist=HoistEncoder(max_age_ms=max_age_ms),
+                         source=source)
+    return out
+
+
+def assert_runs_the_fallback(status: dict, reason: str) -> None:
+    """``bench status`` (JSON) of a scheduled controller whose hoist reading is faulty."""
+    assert status["segment"] == 0 and status["schedule"]["fallback_in_use"], status
+    assert status["schedule"]["fallback_reason"] == reason and status["hoisting_length_m"] is None
 
 
 def crane_setup(length_m: float) -> Setup:

@@ -27,12 +27,12 @@ from hypothesis import strategies as st
 from bench_support import (build_uart_controller, client_for, command_frame, ideal_run_edges, render,
                            power_cuts, run_edges, run_uart_controller, table_upload_records)
 from emulator.virtual_bench.controller import VirtualController
+from schedule_support import assert_runs_the_fallback, psoc_schedule_tree
 from shapegen.bench import protocol as P
 from shapegen.bench.client import BenchClient, ScheduleRefused
 from shapegen.crc import table_crc
 from shapegen.firmware.build import host as hb
-from shapegen.firmware.render import render_schedule_tree
-from shapegen.firmware.schedule import HoistEncoder, schedule_tables, segment_for_mm
+from shapegen.firmware.schedule import schedule_tables, segment_for_mm
 
 pytestmark = [pytest.mark.timeout(600),
               pytest.mark.skipif(not hb.have_host_compiler(), reason="needs gcc")]
@@ -58,16 +58,9 @@ def docs(tmp_path_factory, hoist_schedule):
     return out
 
 
-def _schedule_tree(docs, tmp_path_factory, max_age_ms):
-    out = tmp_path_factory.mktemp("sched") / "fw"
-    render_schedule_tree(docs[3][0], "psoc5lp", TICK_US, out, hoist=HoistEncoder(max_age_ms=max_age_ms),
-                         source="sched3.json")
-    return out
-
-
 @pytest.fixture(scope="module")
 def tree(docs, tmp_path_factory):
-    return _schedule_tree(docs, tmp_path_factory, 20.0)
+    return psoc_schedule_tree(docs[3][0], tmp_path_factory.mktemp("sched") / "fw", 20.0, tick_us=TICK_US)
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +173,7 @@ def test_upload_commits_every_table_and_status_selects_the_segment_of_each_lengt
 @pytest.fixture(scope="module")
 def tree_35ms(docs, tmp_path_factory):
     """The same schedule rendered with the hoist reading's staleness limit at 35 ms."""
-    return _schedule_tree(docs, tmp_path_factory, 35.0)
+    return psoc_schedule_tree(docs[3][0], tmp_path_factory.mktemp("sched35") / "fw", 35.0, tick_us=TICK_US)
 
 
 def _stale_after(vc, client, mm) -> int:
@@ -732,9 +725,7 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
     for fault, reason in (("invalid", "invalid reading"), ("stale", "stale reading")):
         srv = Server(None, None, argv=argv + ["25", "--hoist-fault", fault])
         try:
-            st = bench(srv.port, "status")
-            assert st["segment"] == 0 and st["schedule"]["fallback_in_use"], st
-            assert st["schedule"]["fallback_reason"] == reason and st["hoisting_length_m"] is None
+            assert_runs_the_fallback(bench(srv.port, "status"), reason)
         finally:
             srv.stop()
     srv = Server(None, None, argv=[*argv[:6], str(plain_tree), "--eeprom", str(tmp_path / "p.bin")])

@@ -97,12 +97,9 @@ def test_a_main_loop_without_bench_link_poll_is_a_bench_timeout(fw_umei, tmp_pat
 
 @pytest.fixture(scope="module")
 def fw_sched(tmp_path_factory, hoist_schedule):
-    from shapegen.firmware.render import render_schedule_tree
-    from shapegen.firmware.schedule import HoistEncoder
+    from schedule_support import psoc_schedule_tree
     doc = hoist_schedule(3)
-    out = tmp_path_factory.mktemp("fws") / "fw"
-    render_schedule_tree(doc, "psoc5lp", 1000, out, hoist=HoistEncoder(max_age_ms=20.0), source="sched3.json")
-    return doc, out
+    return doc, psoc_schedule_tree(doc, tmp_path_factory.mktemp("fws") / "fw")
 
 
 def _mid_lengths(doc) -> list[float]:
@@ -160,9 +157,8 @@ def test_a_hoist_encoder_fault_on_the_arm_image_runs_the_fallback(fw_sched, tmp_
     doc, fw = fw_sched
     srv = arm_server(fw, tmp_path / "ee.bin", "--length", str(_mid_lengths(doc)[2]), "--hoist-fault", fault)
     try:
-        st = bench(srv.port, "status")
-        assert st["segment"] == 0 and st["schedule"]["fallback_in_use"], st
-        assert st["schedule"]["fallback_reason"] == reason and st["hoisting_length_m"] is None
+        from schedule_support import assert_runs_the_fallback
+        assert_runs_the_fallback(bench(srv.port, "status"), reason)
     finally:
         srv.stop()
 

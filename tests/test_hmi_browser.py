@@ -184,11 +184,9 @@ def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, 
     import json
     import urllib.request
 
-    from shapegen.firmware.render import render_schedule_tree
-    from shapegen.firmware.schedule import HoistEncoder
+    from schedule_support import psoc_schedule_tree
     doc = hoist_schedule(3)
-    fw = tmp_path / "fw"
-    render_schedule_tree(doc, "psoc5lp", 1000, fw, hoist=HoistEncoder(max_age_ms=20.0), source="s.json")
+    fw = psoc_schedule_tree(doc, tmp_path / "fw", source="s.json")
     lo, hi = doc["segments"][1]["hoisting_length_m"]
     mm = int(round((lo + hi) * 500))
     rig = Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}"))

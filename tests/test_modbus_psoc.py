@@ -267,12 +267,9 @@ def test_docs_table_is_the_register_map():
 
 @pytest.fixture(scope="module")
 def sched_tree(tmp_path_factory, hoist_schedule):
-    from shapegen.firmware.render import render_schedule_tree
-    from shapegen.firmware.schedule import HoistEncoder
+    from schedule_support import psoc_schedule_tree
     doc = hoist_schedule(3)
-    out = tmp_path_factory.mktemp("mbs") / "fw"
-    render_schedule_tree(doc, "psoc5lp", 1000, out, hoist=HoistEncoder(max_age_ms=20.0), source="s.json")
-    return doc, out
+    return doc, psoc_schedule_tree(doc, tmp_path_factory.mktemp("mbs") / "fw", source="s.json")
 
 
 def test_a_scheduled_controller_reports_segment_hoist_length_and_fallback(sched_tree, tmp_path):
