@@ -19,6 +19,7 @@ from shapegen.errors import UserError, lead
 from shapegen.firmware.table import ToggleTable, build_table
 from shapegen.settings.ranges import check_range
 from shapegen.shaping.grid import ticks_to_cover
+from shapegen.shaping.schedule import edges_m
 
 SCHEDULE_FORMAT = "shapegen.schedule/1"
 _C_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -96,14 +97,12 @@ def _meta(entry: dict, doc: dict) -> dict:
 
 def bounds_mm(doc: dict, where: str) -> list[int]:
     """Segment boundaries in whole millimetres (the encoder's resolution), strictly increasing."""
-    segs = doc["segments"]
-    edges = [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]
-    mm = [int(round(float(e) * 1000.0)) for e in edges]
+    mm = [int(round(float(e) * 1000.0)) for e in edges_m(doc["segments"])]
     for i in range(1, len(mm)):
         if mm[i] <= mm[i - 1]:
             raise UserError(f"{where}: segment {i}: narrower than the encoder's 1 mm resolution", param=lead(where))
     if mm[-1] > HOIST_MM_MAX or mm[0] < 0:
-        raise UserError(f"{where}: segment {len(segs)}: beyond the encoder frame's "
+        raise UserError(f"{where}: segment {len(mm) - 1}: beyond the encoder frame's "
                         f"{HOIST_MM_MAX} mm", param=lead(where))
     return mm
 

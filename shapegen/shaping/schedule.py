@@ -329,7 +329,7 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
                 "toggles": toggles,
                 "fits": max_total_toggles is None or toggles <= max_total_toggles,
                 "boundaries": how,
-                "boundaries_m": [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]}
+                "boundaries_m": edges_m(segs)}
 
     pareto = []
     how = GEOMETRIC
@@ -403,6 +403,11 @@ def _choose(plans: list[tuple[dict, list]]) -> tuple[dict, list]:
                key=lambda p: (p[0]["segments"], p[0]["worst_duration_s"]))
 
 
+def edges_m(segs: list[dict]) -> list[float]:
+    """The boundaries of contiguous segment entries, the envelope's ends included."""
+    return [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]
+
+
 def _secant(x0, g0, x1, g1, limit):
     """Where the line through (x0, g0), (x1, g1) crosses zero, kept between x0 and ``limit``."""
     x = x1 - g1 * (x1 - x0) / (g1 - g0) if g1 != g0 else limit
@@ -450,7 +455,7 @@ def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], l
         # the boundary shared with the shorter neighbour (it has the most room to grow)
         b = min(choices, key=lambda b: (durs[b - 1] if b == k else durs[b], b))
         j = b - 1 if b == k else b                      # the neighbour that grows
-        edges = [segs[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in segs]
+        edges = edges_m(segs)
         x0 = math.log(edges[b])
         far = 0.5 * (math.log(edges[k]) + math.log(edges[k + 1]))   # the worst segment's middle
         best = (durs[k], edges[b], None)
