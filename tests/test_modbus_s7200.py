@@ -222,9 +222,15 @@ def test_no_write_starts_motion_or_bypasses_the_safety_input(solo, writes_, pres
     """The library writes any holding register; whatever a master writes, the outputs stay off
     with the joystick neutral, and off with the joystick pressed and the safety input open."""
     a = solo
-    a.set_input("joy_fwd", 0)                        # from standstill, whatever ran before
+    a.set_input("joy_fwd", 0)                        # from standstill, whatever ran before:
     a.set_input("safety_ok", 1)
-    a.run_until(a.cpu.t + 1_500_000_000)
+    # scans until the state machine is idle (VB0 0: past the dead time), as the previous example
+    # leaves it (its last 400 ms); at most the 1.5 s any earlier maneuver could still need
+    limit = a.cpu.t + 1_500_000_000
+    a.run_until(a.cpu.t + 10_000_000)
+    while a.cpu.mem["V"][0] != 0 and a.cpu.t < limit:
+        a.run_until(a.cpu.t + 10_000_000)
+    assert a.cpu.mem["V"][0] == 0 and a.cpu.mem["PQ"][0] & 0x07 == 0
     a.set_input("joy_fwd", int(pressed))
     a.set_input("safety_ok", 0 if pressed else 1)
     t = a.cpu.t

@@ -1,5 +1,6 @@
-"""The generated listings executed on the S7-200 interpreter: the ideal quantised command, scan
-effects bounded by one scan, and the operator logic / safety behaviour of the PSoC core."""
+"""The generated listings executed on the engine users get (the native one,
+tests/_s7200_shared.LISTING_ENGINE): the ideal quantised command, scan effects bounded by one
+scan, and the operator logic / safety behaviour of the PSoC core."""
 
 from __future__ import annotations
 
@@ -8,8 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from _s7200_shared import ideal_edges, level_at, listing, run_edges, table4_ticks
-from emulator.s7200 import run_listing
+from _s7200_shared import ideal_edges, level_at, listing, run_edges, run_generated, table4_ticks
 from shapegen.shaping.grid import min_safe_hold
 
 PRESS_S = 1.0
@@ -27,7 +27,7 @@ def listings(t4):
 
 def _maneuver(text, press=PRESS_S, hold=8.0, t_end=None, direction="joy_fwd", **kw):
     ev = [(press, direction, 1), (press + hold, direction, 0)]
-    return run_listing(text, ev, t_end or press + hold + 9.0, **kw)
+    return run_generated(text, ev, t_end or press + hold + 9.0, **kw)
 
 
 def _never_both_directions(r):
@@ -100,7 +100,7 @@ def test_estop_mid_sequence(listings, strategy):
     kw = {} if strategy == "interrupt" else {"scan_ms": (8.0, 12.0)}
     ev = [(1.0, "joy_fwd", 1), (1.5, "safety_ok", 0), (1.7, "safety_ok", 1),
           (3.0, "joy_fwd", 0), (3.5, "joy_fwd", 1), (3.6, "joy_fwd", 0)]
-    r = run_listing(listings[strategy], ev, 14.0, **kw)
+    r = run_generated(listings[strategy], ev, 14.0, **kw)
     # run and direction off immediately (interrupt: that tick; scan: LDNI/RI, within one scan)
     off = [t for t, n, lv in r.edges if not lv and n in ("run", "dir_fwd") and 1.5 <= t < 1.7]
     assert off and max(off) - 1.5 <= (1e-3 if strategy == "interrupt" else 12e-3) + 1e-9
@@ -123,18 +123,18 @@ def test_early_release_is_deferred_to_min_safe_hold(listings, t4):
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
 def test_both_joystick_directions_is_neutral(listings, t4, strategy):
     kw = {} if strategy == "interrupt" else {"scan_ms": (1.0, 1.0)}
-    both = run_listing(listings[strategy], [(0.5, "joy_fwd", 1), (0.5, "joy_rev", 1)], 3.0, **kw)
+    both = run_generated(listings[strategy], [(0.5, "joy_fwd", 1), (0.5, "joy_rev", 1)], 3.0, **kw)
     assert both.edges == []                      # both pressed from standstill: nothing moves
     ev = [(1.0, "joy_fwd", 1), (9.0, "joy_rev", 1)]   # the other direction added: a release
-    r = run_listing(listings[strategy], ev, 20.0, **kw)
-    ref = run_listing(listings[strategy], [(1.0, "joy_fwd", 1), (9.0, "joy_fwd", 0)], 20.0, **kw)
+    r = run_generated(listings[strategy], ev, 20.0, **kw)
+    ref = run_generated(listings[strategy], [(1.0, "joy_fwd", 1), (9.0, "joy_fwd", 0)], 20.0, **kw)
     assert r.edges == ref.edges
     assert not any(n == "dir_rev" for _, n, _ in r.edges)
 
 
 def test_reversal_waits_for_standstill_and_dead_time(listings, t4):
     ev = [(1.0, "joy_fwd", 1), (9.0, "joy_fwd", 0), (9.0, "joy_rev", 1), (30.0, "joy_rev", 0)]
-    r = run_listing(listings["interrupt"], ev, 45.0)
+    r = run_generated(listings["interrupt"], ev, 45.0)
     fwd_off = r.output_edges("dir_fwd")[-1]
     rev_on = r.output_edges("dir_rev")[0]
     assert fwd_off[1] is False and rev_on[1] is True
@@ -145,10 +145,10 @@ def test_reversal_waits_for_standstill_and_dead_time(listings, t4):
 
 def test_unshaped_mode_latched_at_press(listings):
     ev = [(0.0, "shaped", 0), (1.0, "joy_fwd", 1), (1.5, "shaped", 1), (3.0, "joy_fwd", 0)]
-    r = run_listing(listings["interrupt"], ev, 5.0)
+    r = run_generated(listings["interrupt"], ev, 5.0)
     assert r.output_edges("run") == [(pytest.approx(1.0), True), (pytest.approx(3.0), False)]
     ev = [(1.0, "joy_fwd", 1), (1.5, "shaped", 0), (10.0, "joy_fwd", 0)]   # shaped, switched later
-    assert len(run_listing(listings["interrupt"], ev, 20.0).output_edges("run")) == 50
+    assert len(run_generated(listings["interrupt"], ev, 20.0).output_edges("run")) == 50
 
 
 def test_learned_hold_matches_the_core_estimator(listings, t4):
@@ -158,7 +158,7 @@ def test_learned_hold_matches_the_core_estimator(listings, t4):
     for h in holds:
         ev += [(t, "joy_fwd", 1), (t + h, "joy_fwd", 0)]
         t += h + t4[-1] / 1e3 + 1.0
-    r = run_listing(listings["interrupt"], ev, t)
+    r = run_generated(listings["interrupt"], ev, t)
     v = r.memory["V"]
     learned, n, last = (struct.unpack(">i", v[a:a + 4])[0] for a in (30, 34, 38))
     expect = 0

@@ -274,24 +274,41 @@ def test_generated_listings_agree(reference_dir, strategy, scan, cost):
 
 
 @pytest.mark.parametrize("strategy", ["interrupt", "scan"])
-def test_hoist_scheduled_listings_agree(tmp_path, strategy):
-    """The hoist-length-scheduled listing (AIW reads, segment tables by pointer): readings in
-    every segment, the wire-break code and a dead loop, changing during maneuvers."""
+def test_hoist_scheduled_listings_agree_on_every_engine(tmp_path, strategy):
+    """The hoist-length-scheduled listing (AIW reads, segment tables by pointer; its instructions
+    a superset of the plain listing's) on all three engines: native, compiled and the reference
+    callables. Unshaped mode, both directions, an E-stop mid-command and in the lockout, readings
+    in every segment, the wire-break code and a dead loop at a press and during maneuvers, an
+    early release deferred, a reversal waiting for standstill and the dead time. The behaviour
+    tests (test_s7200_behaviour.py, test_s7200_schedule.py) run the native engine; this is
+    what ties the interpreters to them on the generated listings."""
     from shapegen.firmware.render import render_schedule_tree
     from shapegen.firmware.s7200 import STRATEGY_FILES
     doc = json.loads((Path(__file__).parent / "data" / "s7200_schedule_3seg.json").read_text())
     render_schedule_tree(doc, "s7-200", 1000, tmp_path / "fw", source="sched.json")
     text = (tmp_path / "fw" / STRATEGY_FILES[strategy]).read_text()
-    ev = [(0.3, "joy_fwd", 1), (1.5, "joy_fwd", 0), (4.0, "joy_fwd", 1), (9.0, "joy_fwd", 0),
-          (12.0, "joy_rev", 1), (14.0, "joy_rev", 0), (17.0, "joy_fwd", 1), (19.0, "joy_fwd", 0)]
-    analog = [(0.0, "AIW0", 12800), (3.0, "AIW0", 19200), (5.0, "AIW0", 24320), (11.0, "AIW0", 32767),
-              (16.0, "AIW0", 0), (16.5, "AIW0", 25600)]
-    runs = {engine: run_listing(text, ev, 21.0, scan_ms=(1.0, 4.0), seed=2, analog_events=analog,
-                                engine=engine) for engine in ("native", "compiled")}
-    a, b = runs["native"], runs["compiled"]
-    assert a.engine == "native" and b.engine == "compiled"
-    assert a.edges == b.edges and len(a.edges) > 20
-    assert a.memory == b.memory and (a.scans, a.interrupts) == (b.scans, b.interrupts)
+    ev = [(0.0, "shaped", 0), (0.2, "joy_fwd", 1), (0.6, "joy_fwd", 0), (0.7, "shaped", 1),
+          (1.0, "joy_fwd", 1), (1.2, "joy_rev", 1), (1.4, "joy_fwd", 0), (4.0, "safety_ok", 0),
+          (4.1, "safety_ok", 1), (5.0, "joy_rev", 0), (6.0, "joy_rev", 1), (6.5, "joy_rev", 0),
+          (9.0, "safety_ok", 0), (9.1, "safety_ok", 1), (10.5, "joy_fwd", 1), (11.0, "joy_fwd", 0),
+          (14.0, "joy_rev", 1), (24.3, "joy_rev", 0)]
+    analog = [(0.0, "AIW0", 12800), (3.0, "AIW0", 19200), (5.5, "AIW0", 32767), (9.5, "AIW0", 0),
+              (10.0, "AIW0", 19200), (12.0, "AIW0", 0), (17.0, "AIW0", 25600)]
+    runs = {engine: run_listing(text, ev, 24.5, scan_ms=(1.0, 4.0), seed=2, analog_events=analog,
+                                engine=engine) for engine in ("native", "compiled", "reference")}
+    a = runs["native"]
+    assert a.engine == "native" and len(a.edges) > 40
+    # what the scenario is for, on the direction outputs (whole seconds): the unshaped press, the
+    # two E-stops, the reversal at 24.13 s (standstill at 23.93 s + the 200 ms dead time)
+    assert [(int(t), n, lv) for t, n, lv in a.edges if n != "run"] == [
+        (0, "dir_fwd", True), (0, "dir_fwd", False), (1, "dir_fwd", True), (4, "dir_fwd", False),
+        (6, "dir_rev", True), (9, "dir_rev", False), (10, "dir_fwd", True), (23, "dir_fwd", False),
+        (24, "dir_rev", True)]
+    for engine in ("compiled", "reference"):
+        b = runs[engine]
+        assert b.engine == engine
+        assert a.edges == b.edges, engine
+        assert a.memory == b.memory and (a.scans, a.interrupts) == (b.scans, b.interrupts), engine
 
 
 @pytest.mark.parametrize("shaper, strategy", [("table4", "interrupt"), ("um-zvd", "scan")])

@@ -1,4 +1,5 @@
-"""The hoist-length-scheduled S7-200 listing (issue 15), executed on the S7-200 interpreter: the
+"""The hoist-length-scheduled S7-200 listing (issue 15), executed on the engine users get (the
+native one, tests/_s7200_shared.LISTING_ENGINE; the interpreter's timing of the latch below): the
 hoisting length from AIW0 (raw counts, scaled in the listing), the segment it selects at every
 raw value around every boundary, the fallback on a wire-break code, a dead loop or a length
 outside the envelope, the table latched at the press (a hoist moving during the command does not
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _s7200_shared import ideal_edges, run_edges
+from _s7200_shared import ListingCPU, ideal_edges, run_edges, run_generated
 from schedule_support import crane_setup, scheduled_and_fixed, scheduled_vs_fixed
 from test_s7200_render import S7_200_STL
 from emulator.run import emulate
@@ -103,7 +104,7 @@ def test_listing_holds_every_table_in_v_memory_with_real_instructions(tree, sche
     lst = parse(_listing(tree, strategy))
     assert lst.mnemonics() <= S7_200_STL, lst.mnemonics() - S7_200_STL
     # run to the first scan's end and read the tables back out of V memory
-    res = run_listing(_listing(tree, strategy), [], 0.005)
+    res = run_generated(_listing(tree, strategy), [], 0.005)
     v = res.memory["V"]
     layout = m["s7200_schedule"]
     entries = [schedule_doc["fallback"]] + schedule_doc["segments"]
@@ -135,12 +136,11 @@ def test_the_listing_selects_the_segment_for_every_raw_reading(tree, schedule_do
     raws = sorted(set(raws))
     period = 5_000_000
     ev = [(k * period, ("AI", 0), 0, r) for k, r in enumerate(raws)]
-    cpu = CPU(parse(_listing(tree, strategy)), input_events=ev)
+    cpu = ListingCPU(_listing(tree, strategy), ev)
     seen = {}
     for k, r in enumerate(raws):
-        while cpu.t < k * period + 2_000_000:
-            cpu.scan(1_000_000)
-        v = bytes(cpu.mem["V"])
+        cpu.run_until(k * period + 2_000_000)
+        v = cpu.v()
         seen[r] = (_word(v, "reading_segment"), _word(v, "status"))
         if seen[r][1] in (0, 3):
             assert _word(v, "mm", 4) == raw_to_mm(r)
@@ -165,7 +165,7 @@ def test_each_segment_runs_its_own_command(tree, schedule_doc, strategy, length_
     assert status == 0 and seg >= 1
     ticks = doc_ticks(schedule_doc["segments"][seg - 1])
     hold = 8.0
-    res = run_listing(_listing(tree, strategy), [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
+    res = run_generated(_listing(tree, strategy), [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
                       PRESS_S + hold + ticks[-1] * TICK_S + 1.0, analog_events=[(0, "AIW0", raw)])
     t, lv = run_edges(res)
     it, ia = ideal_edges(ticks, PRESS_S, hold)
@@ -186,7 +186,7 @@ def test_segment_latched_at_the_press_never_switched_mid_command(tree, schedule_
               (PRESS_S + hold + 0.5, "AIW0", 32767), (second - 0.5, "AIW0", mm_to_raw(25000))]
     ops = [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0),
            (second, "joy_fwd", 1), (second + hold, "joy_fwd", 0)]
-    res = run_listing(_listing(tree, strategy), ops, second + hold + s3[-1] * TICK_S + 1.0,
+    res = run_generated(_listing(tree, strategy), ops, second + hold + s3[-1] * TICK_S + 1.0,
                       analog_events=analog)
     t, lv = run_edges(res)
     i1, a1 = ideal_edges(s1, PRESS_S, hold)
@@ -199,7 +199,7 @@ def test_segment_latched_at_the_press_never_switched_mid_command(tree, schedule_
     # registers (segment, table_count, table_crc: docs/modbus.md) still segment 1
     from shapegen.firmware.modbus_map import BY_NAME
     from shapegen.firmware.s7200 import MODBUS_BASE_VB
-    mid = run_listing(_listing(tree, strategy), ops[:1], PRESS_S + 3.0, analog_events=analog[:2])
+    mid = run_generated(_listing(tree, strategy), ops[:1], PRESS_S + 3.0, analog_events=analog[:2])
     v = mid.memory["V"]
 
     def reg(name):
@@ -216,7 +216,7 @@ def test_segment_latched_at_the_press_never_switched_mid_command(tree, schedule_
 def test_a_faulty_reading_at_the_press_runs_the_fallback(tree, schedule_doc, strategy, raw, why):
     fb = doc_ticks(schedule_doc["fallback"])
     hold = 10.0                  # beyond the fallback's min safe hold (no deferred release)
-    res = run_listing(_listing(tree, strategy), [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
+    res = run_generated(_listing(tree, strategy), [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
                       PRESS_S + hold + fb[-1] * TICK_S + 1.0,
                       analog_events=[(0, "AIW0", mm_to_raw(12000)), (PRESS_S - 0.05, "AIW0", raw)])
     t, lv = run_edges(res)
@@ -440,7 +440,7 @@ def test_a_v_word_hoist_input_written_by_a_drive_link(schedule_doc, tmp_path, st
     hold = 10.0
     for word, entry, seg in ((16000, schedule_doc["segments"][1], 2), (-1, schedule_doc["fallback"], 0)):
         ticks = doc_ticks(entry)
-        res = run_listing(text, [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
+        res = run_generated(text, [(PRESS_S, "joy_fwd", 1), (PRESS_S + hold, "joy_fwd", 0)],
                           PRESS_S + hold + ticks[-1] * TICK_S + 1.0, analog_events=[(0, "VW2700", word)])
         t, lv = run_edges(res)
         it, ia = ideal_edges(ticks, PRESS_S, hold)
@@ -482,12 +482,11 @@ def test_the_hoist_register_saturates_at_65534_as_on_the_psoc(schedule_doc, tmp_
     assert mm_of(first - 1) < 65534 <= mm_of(first) and mm_of(RAW_MAX) == span
     period = 5_000_000
     ev = [(k * period, ("AI", 0), 0, r) for k, r in enumerate(raws)]
-    cpu = CPU(parse((out / STRATEGY_FILES[strategy]).read_text()), input_events=ev)
+    cpu = ListingCPU((out / STRATEGY_FILES[strategy]).read_text(), ev)
     got = []
     for k, r in enumerate(raws):
-        while cpu.t < k * period + 2_000_000:
-            cpu.scan(1_000_000)
-        v = bytes(cpu.mem["V"])
+        cpu.run_until(k * period + 2_000_000)
+        v = cpu.v()
         assert (_word(v, "status"), _word(v, "mm", 4)) == (3, mm_of(r))      # live, outside the envelope
         assert _reg(v, "fallback_in_use") == 1
         got.append(_reg(v, "hoist_mm"))

@@ -3,7 +3,10 @@ input sequence, tick for tick, must give the same run and direction outputs.
 
 The reference is firmware_templates/psoc5lp/shaper_core.c compiled for the host (gcc) and called
 through ctypes; the listing runs on the S7-200 interpreter with its timed interrupt on the 1 ms
-grid, interrupt k ms seeing the inputs of C tick k.
+grid, interrupt k ms seeing the inputs of C tick k: the Table 4 scenario on the engine users get
+(native), the random scenarios - a listing each - on the interpreter (gcc would take 0.7 s per
+listing, the interpreter takes 0.05 s for 0.7 s of inputs; its agreement with the native engine
+is tests/test_s7200_native.py's).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from _s7200_shared import LISTING_ENGINE
 from emulator.s7200 import run_listing
 from shapegen.crc import table_crc
 from shapegen.firmware.build import host as hostbuild
@@ -91,7 +95,7 @@ def test_listing_matches_core_tick_for_tick(core_lib, sc):
     ticks, dead, inputs, scan = sc
     msh = int(np.ceil(min_safe_hold(ticks) - 1e-9))
     ref = c_outputs(core_lib, ticks, msh, dead, inputs)
-    got = s7_outputs(ticks, msh, dead, inputs, scan_ms=scan, seed=len(ticks))
+    got = s7_outputs(ticks, msh, dead, inputs, scan_ms=scan, seed=len(ticks), engine="compiled")
     bad = np.nonzero((ref != got).any(axis=1))[0]
     assert bad.size == 0, f"first mismatch at tick {bad[0] + 1}: core {ref[bad[0]]}, s7 {got[bad[0]]}"
     assert not (got[:, 1] & got[:, 2]).any()          # never both directions
@@ -111,6 +115,6 @@ def test_table4_scenario_matches_core(core_lib, reference_dir):
     inputs[9500:19000, 1] = True        # ... and a full reverse maneuver
     inputs[12000:12500, 0] = True       # both pressed for a while = released
     ref = c_outputs(core_lib, ticks, msh, 200, inputs)
-    got = s7_outputs(ticks, msh, 200, inputs, scan_ms=(8.0, 12.0))
+    got = s7_outputs(ticks, msh, 200, inputs, scan_ms=(8.0, 12.0), engine=LISTING_ENGINE)
     assert (ref == got).all()
     assert ref[:, 0].sum() > 1000 and ref[:, 2].any()
