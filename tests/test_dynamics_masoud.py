@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from shapegen.dynamics import fixedstep
 from shapegen.dynamics import identify as ident
 from shapegen.dynamics import masoud as M
 from shapegen.dynamics import multibody as MB
@@ -55,13 +56,19 @@ def test_articulated_parallel_ropes_reproduce_the_double_pendulum_frequencies_on
     modes = [m for _ in cranes for m in (1, 2)]
     t, sig = M.free_decay_batch("masoud-articulated", [c for c in cranes for _ in (1, 2)], modes,
                                 2.0, duration_s=dur)
+    # The references: the double pendulum's free decays (ident.free_decay's records) in one
+    # batched RK4 (fixedstep: within ~1e-7 of its DOP853 solves in frequency, held to 3e-7 by
+    # test_dynamics_fixedstep; here 6e-8), not 64 DOP853 solves of ~4 s.
+    tr = np.arange(int(round(float(t[-1]) * ident.SAMPLE_RATE_HZ))) / ident.SAMPLE_RATE_HZ
+    a = math.radians(2.0)
+    members = [c for c in cranes for _ in (1, 2)]
+    ref = fixedstep.integrate(members, [[a, 0.0, 0.0, 0.0] if m == 1 else [0.0, 0.0, a, 0.0] for m in modes], tr)
     worst = [0.0, 0.0]
-    for k, c in enumerate(cranes):
-        for mode in (1, 2):
-            tr, yr = ident.free_decay(c, mode, 2.0, duration_s=float(t[-1]))
-            f_ref = _fit_frequency(tr, yr)
-            f_new = _fit_frequency(t, sig[:, 2 * k + mode - 1])
-            worst[mode - 1] = max(worst[mode - 1], abs(f_new / f_ref - 1))
+    for k, (c, mode) in enumerate(zip(members, modes)):
+        yr = MB.container_relative_x_m(c, ref[k, :, 0], ref[k, :, 2]) if mode == 1 else ref[k, :, 2]
+        f_ref = _fit_frequency(tr, yr)
+        f_new = _fit_frequency(t, sig[:, k])
+        worst[mode - 1] = max(worst[mode - 1], abs(f_new / f_ref - 1))
     assert worst[0] < 1e-3 and worst[1] < 1e-3, worst
     # The linearisation on the constraint tangent space is the closed form of shapegen.dynamics.linear.
     from shapegen.dynamics.linear import crane_frequencies_hz

@@ -46,7 +46,9 @@ def test_simulate_with_a_hoist_profile_from_the_cli_and_from_toml_agree_with_the
 
 
 def test_sweep_with_the_single_body_model_has_no_second_mode(cli):
-    p = cli("sweep", "--method", "masoud", "--length", "20", "--offset", "1.5,2.5", "--json")
+    # one process: the two records are two batches either way (the split follows the grid), and
+    # a pool's interpreters would cost more than the batches
+    p = cli("sweep", "--method", "masoud", "--length", "20", "--offset", "1.5,2.5", "--workers", "1", "--json")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     f_pend = np.sqrt(9.81 / 20.0) / (2 * np.pi)

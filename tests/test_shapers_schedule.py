@@ -20,8 +20,10 @@ ENV_L, ENV_R, VTOL = (10.0, 30.0), (1.295, 3.295), 0.05
 
 
 @pytest.fixture(scope="module")
-def schedule():
-    return design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=3)
+def schedule(hoist_schedule):
+    # design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=3): the session's
+    # (the bench, firmware and emulator tests use the same one)
+    return hoist_schedule(3)
 
 
 def _command(entry):
