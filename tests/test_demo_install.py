@@ -38,8 +38,26 @@ def _same(a, b, path: str = "") -> list[str]:
     return [] if (type(a) is type(b) and a == b) else [f"{path}: {a!r} vs {b!r}"]
 
 
+#: Where each source folder's files land in the installed package (pyproject's package-dir).
+SOURCE_ROOTS = {"shapegen": "shapegen", "emulator": "emulator", "firmware_templates": "shapegen/firmware_templates"}
+_JUNK = ("__pycache__", "*.pyc", "*.so", "*.o", "*.egg-info")
+
+
+def _package_files(src: Path) -> set[str]:
+    """Every file of the packages in the checkout ``src``, as its path in site-packages."""
+    import fnmatch
+    files = set()
+    for folder, installed in SOURCE_ROOTS.items():
+        for path in (src / folder).rglob("*"):
+            rel = path.relative_to(src / folder)
+            if path.is_file() and not any(fnmatch.fnmatch(part, pat) for part in rel.parts for pat in _JUNK):
+                files.add(f"{installed}/{rel.as_posix()}")
+    return files
+
+
 @pytest.fixture(scope="module")
 def venv(tmp_path_factory):
+    """(the venv, the package files of the checkout it was installed from)."""
     root = tmp_path_factory.mktemp("venv")
     env_dir = root / "env"
     # Without ensurepip's own copy of pip (5 s of CPU): the system site packages the venv sees
@@ -53,17 +71,18 @@ def venv(tmp_path_factory):
     # A copy of the checkout, so the install cannot see (or leave) anything in the working tree.
     src = root / "src"
     import shutil
-    junk = shutil.ignore_patterns(".git", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis",
-                                  ".benchmarks", "*.so", "*.o")
+    junk = shutil.ignore_patterns(".git", *_JUNK, ".pytest_cache", ".hypothesis", ".benchmarks")
 
     def ignore(directory, names):
         # build/, dist/ and output folders only at the top: shapegen/firmware/build is a package
         top = {"build", "dist", "demo-out", "out"} if Path(directory) == REPO else set()
         return set(junk(directory, names)) | (top & set(names))
     shutil.copytree(REPO, src, ignore=ignore)
+    expected = _package_files(src)
     # A plain `pip install .` (isolated build); without an index to fetch the build backend
-    # from, build with the setuptools already installed instead.
-    base = [str(py), "-m", "pip", "install", "-q", "--no-deps"]
+    # from, build with the setuptools already installed instead. --no-compile: the demo
+    # compiles the modules it imports; byte-compiling all of them first is a second pass.
+    base = [str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-compile"]
     proc = subprocess.run(base + [str(src)], capture_output=True, text=True, timeout=200)
     if proc.returncode != 0:
         first = proc.stderr[-1500:]
@@ -73,26 +92,69 @@ def venv(tmp_path_factory):
         proc = subprocess.run(base + ["--no-build-isolation", str(src)], capture_output=True, text=True,
                               timeout=150)
         assert proc.returncode == 0, first + "\n--- then without build isolation:\n" + proc.stderr[-1500:]
+    # setuptools warns of a folder it ships without being told to (a templates folder missing
+    # from pyproject's packages): a later setuptools leaves such a folder out of the wheel
+    assert "absent from the `packages` configuration" not in proc.stderr, proc.stderr[-3000:]
     shutil.rmtree(src)  # the installed package must not depend on the source tree
-    return env_dir
+    return env_dir, expected
+
+
+def test_the_wheel_holds_every_template_and_data_file(venv):
+    env_dir, expected = venv
+    record = next(env_dir.glob("lib/python*/site-packages/shapegen-*.dist-info/RECORD"))
+    installed = {line.split(",")[0] for line in record.read_text().splitlines()}
+    assert any(f.startswith("shapegen/firmware_templates/psoc5lp/schedule/") for f in expected)
+    assert any(f.startswith("shapegen/firmware_templates/s7-200/") for f in expected)
+    assert expected - installed == set()
+
+
+# The installed package renders both targets byte for byte as the checkout does: its templates
+# are found where pip put them (the source tree is gone).
+_RENDER_BOTH = """
+import json, sys
+from pathlib import Path
+import shapegen, shapegen.firmware_templates
+from shapegen.firmware.render import render_tree
+print(shapegen.__file__, shapegen.firmware_templates.__file__)
+out = Path(sys.argv[1])
+out.mkdir()
+for target in ("psoc5lp", "s7-200"):
+    render_tree([0.0, 0.3, 0.5], [1.0, -1.0, 1.0], {}, target, 1000, out / target)
+print(json.dumps({str(p.relative_to(out)): p.read_text() for p in sorted(out.rglob("*")) if p.is_file()}))
+"""
+
+
+def test_the_installed_package_renders_both_targets_as_the_checkout_does(venv, tmp_path):
+    from shapegen.firmware.render import render_tree
+    env_dir, _ = venv
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([str(env_dir / "bin" / "python"), "-c", _RENDER_BOTH, str(tmp_path / "installed")],
+                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    where, rendered = proc.stdout.split("\n", 1)
+    for module_file in where.split():
+        assert module_file.startswith(str(env_dir)), f"not imported from the venv: {module_file}"
+    installed = json.loads(rendered)
+    ref = tmp_path / "checkout"
+    ref.mkdir()
+    for target in ("psoc5lp", "s7-200"):
+        render_tree([0.0, 0.3, 0.5], [1.0, -1.0, 1.0], {}, target, 1000, ref / target)
+    expected = {str(p.relative_to(ref)): p.read_text() for p in sorted(ref.rglob("*")) if p.is_file()}
+    assert any(name.startswith("s7-200/") for name in expected) and any(name.endswith(".c") for name in expected)
+    assert installed == expected
 
 
 # Its setup (the venv's subprocesses ≤ 60 + 30 + 120 + 200 + 120 + 150 = 680 s, the shared
-# quick demo ≤ 500 s) and its own subprocesses (≤ 60 + 60 + 500 s) add up to 1800 s, below
+# quick demo ≤ 500 s) and its own subprocesses (≤ 60 + 500 s) add up to 1740 s, below
 # this limit, so no subprocess outlives the test.
 @pytest.mark.timeout(1850)
 def test_installed_package_runs_init_and_the_demo_from_its_template(venv, tmp_path, quick_demo):
     out0, default_results, _ = quick_demo
+    venv, _ = venv
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
     work = tmp_path / "user"
     work.mkdir()
-    bin_dir = venv / "bin"
-    where = subprocess.run([str(bin_dir / "python"), "-c",
-                            "import shapegen, shapegen.firmware_templates as t; print(shapegen.__file__); "
-                            "print(t.__file__)"], capture_output=True, text=True, cwd=work, env=env, timeout=60)
-    assert where.returncode == 0, where.stderr
-    for line in where.stdout.split():
-        assert str(venv) in line, f"not imported from the venv: {line}"
+    bin_dir = venv / "bin"       # the venv's own interpreter and modules: see the render test
     assert subprocess.run([str(bin_dir / "shapegen"), "init", "crane.toml"], cwd=work, env=env,
                           capture_output=True, text=True, timeout=60).returncode == 0
     proc = subprocess.run([str(bin_dir / "shapegen"), "demo", "--quick", "--json", "--config", "crane.toml",
