@@ -198,28 +198,36 @@ def test_emulate_without_options_runs_the_ideal_profile():
 
 
 def test_the_schedule_keys_reach_design_and_render_and_are_checked_with_their_line(tmp_path):
-    """[schedule] max_segments is design's --max-segments default, [hoist_psoc5lp] render's
-    encoder options; a value outside its range is one line naming file:line: [section] key."""
+    """[schedule] segments and max_segments are design's --segments and --max-segments
+    defaults, [hoist_psoc5lp] render's encoder options; a value outside its range is one line
+    naming file:line: [section] key."""
     from shapegen.cli import build_parser
     from shapegen.cli.config_options import apply_config
     cfg = tmp_path / "rig.toml"
-    cfg.write_text("[schedule]\nmax_segments = 3\n[hoist_psoc5lp]\nmax_age_ms = 12.5\n")
+    cfg.write_text("[schedule]\nmax_segments = 3\nsegments = 2\n[hoist_psoc5lp]\nmax_age_ms = 12.5\n")
     argv = ["design", "--schedule", "hoist", "--config", str(cfg)]
     args = apply_config(build_parser("design"), argv, build_parser("design").parse_args(argv))
-    assert args.max_segments == "3"
+    assert (args.max_segments, args.segments) == ("3", "2")
     assert args.config_where["--max-segments"] == f"{cfg}:2: [schedule] max_segments"
+    assert args.config_where["--segments"] == f"{cfg}:3: [schedule] segments"
+    argv = ["design", "--schedule", "hoist", "--segments", "auto", "--config", str(cfg)]
+    assert apply_config(build_parser("design"), argv, build_parser("design").parse_args(argv)).segments == "auto"
+    assert build_parser("design").parse_args(["design", "--schedule", "hoist"]).segments == "auto"   # built in
     argv = ["design", "--schedule", "hoist", "--max-segments", "2", "--config", str(cfg)]
     assert apply_config(build_parser("design"), argv, build_parser("design").parse_args(argv)).max_segments == "2"
     argv = ["render", "s.json", "--out", "o", "--config", str(cfg)]
     args = apply_config(build_parser("render"), argv, build_parser("render").parse_args(argv))
     assert (args.hoist_max_age_ms, args.hoist_encoder, args.hoist_read) == ("12.5", "HoistEnc", None)
-    for text, words in (("max_segments = 33", "33 is outside 1 to 32"), ("max_segments = 2.5", "expected an integer")):
+    for text, words in (("max_segments = 33", "33 is outside 1 to 32"), ("max_segments = 2.5", "expected an integer"),
+                        ('segments = "many"', 'expected a whole number of segments or "auto", got \'many\''),
+                        ("segments = 0", "0 is outside 1 to 50"), ("segments = 1.5", "expected an integer")):
         bad = tmp_path / "bad.toml"
         bad.write_text(f"# a rig\n[schedule]\n{text}\n")
         p = run_cli_inprocess("design", "--schedule", "hoist", "--config", str(bad),
                               "--out", str(tmp_path / "s.json"), cwd=ROOT)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
-        assert p.stderr.startswith(f"shapegen design: error: {bad}:3: [schedule] max_segments: ") and words in p.stderr
+        key = text.split()[0]
+        assert p.stderr.startswith(f"shapegen design: error: {bad}:3: [schedule] {key}: ") and words in p.stderr, p.stderr
         assert not (tmp_path / "s.json").exists()
     p = run_cli_inprocess("design", "--schedule", "hoist", "--max-segments", "33", cwd=ROOT)
     assert p.returncode == 2 and p.stderr == ("shapegen design: error: --max-segments: 33 is outside 1 to 32 "

@@ -41,7 +41,7 @@ OPTION_PARAMETERS: dict[Any, str] = {
     "--relay-release-ms": "relay_release_ms", "--min-interval-ms": "min_switching_interval_ms",
     "--runs": "monte_carlo_runs", "--seed": "seed",
     "--spreader-rope-spacing": "spreader_rope_spacing_m", "--trolley-rope-spacing": "trolley_rope_spacing_m",
-    "--segments": "schedule_segments", "--max-segments": "max_segments",
+    "--segments": "segments", "--max-segments": "max_segments",
     "--hoist-max-age-ms": "max_age_ms",
     ("bench", "--timeout"): "reply_timeout_s", ("bench", "--retries"): "retries",
 }

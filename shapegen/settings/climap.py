@@ -123,6 +123,7 @@ CLI_MAP: tuple[CliMap, ...] = (
            lambda c: c["hoist_psoc5lp.read_function"] or None, ("render",)),
     CliMap("--hoist-max-age-ms", ("hoist_psoc5lp.max_age_ms",), lambda c: _g(c["hoist_psoc5lp.max_age_ms"]),
            ("render",)),
+    CliMap("--segments", ("schedule.segments",), lambda c: str(c["schedule.segments"]), ("design",)),
     CliMap("--max-segments", ("schedule.max_segments",), lambda c: str(c["schedule.max_segments"]), ("design",)),
     CliMap("--isr-name", ("psoc5lp.isr_name",), lambda c: c["psoc5lp.isr_name"]),
     CliMap("--timer-name", ("psoc5lp.timer_name",), lambda c: c["psoc5lp.timer_name"]),

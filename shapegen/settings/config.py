@@ -206,6 +206,13 @@ def _coerce(key: Key, v: Any, where: str) -> Any:
         if key.kind == "ident" and not _IDENT_RE.match(v):
             raise UserError(f"{where}: {v!r} is not a C identifier (a PSoC Creator instance name)", param=lead(where))
         return v
+    if key.kind == "segments":
+        if v == "auto":
+            return v
+        if isinstance(v, str):
+            raise UserError(f'{where}: expected a whole number of segments or "auto", got {v!r}', param=lead(where))
+        n = _check_number(key, v, where, integer=True)
+        return n
     if key.kind == "range":
         if not isinstance(v, list) or len(v) != 2:
             raise UserError(f"{where}: expected [min, max], got {_fmt_value(v)}", param=lead(where))

@@ -75,7 +75,7 @@ RANGES: dict[str, tuple[float, float, str, str]] = {
     # compares u32 tick differences, so the limit must stay far below 2^31 ticks at 1 µs)
     "max_age_ms": (0.001, 60_000.0, "ms", "age of the last hoist reading that still counts"),
     "workers": (1, 256, "", "worker processes"),
-    "schedule_segments": (1, 50, "", "segments of a hoist schedule"),
+    "segments": (1, 50, "", "segments of a hoist schedule"),
     "max_segments": (1, 32, "", "upper bound of a hoist schedule's automatic segment count"),
     "reply_timeout_s": (0.001, 60.0, "s", "wait for a controller reply"),
     "retries": (0, 100, "", "retries of a frame"),

@@ -43,7 +43,8 @@ class Key:
 
     kind: ``float`` | ``int`` | ``str`` | ``bool`` | ``range`` (two floats, lo ≤ hi) | ``floats``
     (a list) | ``bands`` (a list of [lo, hi]) | ``address`` (an S7-200 bit address, e.g. ``I0.0``)
-    | ``ident`` (a C identifier: a PSoC Creator component instance).
+    | ``ident`` (a C identifier: a PSoC Creator component instance) | ``segments`` (a whole
+    number of hoist-schedule segments, or ``"auto"``).
 
     ``default`` is the value of the ``ideal`` profile; ``realistic`` the value of the
     ``realistic`` profile where the two differ (None: the same). See :data:`PROFILES`.
@@ -238,6 +239,8 @@ SCHEMA: tuple[Key, ...] = (
     Key("hoist_psoc5lp", "max_age_ms", "float", 20.0,
         "a hoist reading older than this selects the fallback table (the encoder stopped delivering)"),
     # The schedule design (design --schedule hoist).
+    Key("schedule", "segments", "segments", "auto",
+        'N segments of equal f1 ratio, or "auto" (count and boundaries for the shortest worst duration)'),
     Key("schedule", "max_segments", "int", 6,
         "upper bound of design --schedule hoist --segments auto"),
     Key("psoc5lp", "isr_name", "ident", "Tick", "interrupt component instance isr_NAME"),

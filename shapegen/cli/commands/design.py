@@ -52,9 +52,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="FILE", help="write the shaper (or schedule) document (JSON)")
     g = p.add_argument_group("hoist-length schedule (one command per hoisting-length segment)")
     g.add_argument("--schedule", metavar="hoist", help="design a schedule over the configured envelope")
-    g.add_argument("--segments", default="auto", metavar="N|auto",
+    g.add_argument("--segments", default=default("schedule.segments"), metavar="N|auto",
                    help="number of ℓ segments (boundaries of equal f1 ratio), or auto (count and "
-                        "boundaries chosen for the shortest worst duration)")
+                        f"boundaries chosen for the shortest worst duration; default {default('schedule.segments')})")
     g.add_argument("--max-segments", default=default("schedule.max_segments"), metavar="N",
                    help=f"upper bound of --segments auto (default {default('schedule.max_segments')})")
     g.add_argument("--target", default=None, metavar="psoc5lp|s7-200",
