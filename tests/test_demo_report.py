@@ -193,3 +193,32 @@ def test_shapegens_command_is_designed_for_the_envelope_it_found(quick_demo):
     assert "does not hold everywhere" not in html
     assert "widened by 2 % on both sides" in html
     assert results["steps"]["shapers"]["commands"]["shapegen"]["meets_vtol"] is True
+
+
+def test_the_schedule_section_checks_every_table_through_the_configured_machine(quick_demo):
+    """Step 3c's last column is the schedule document's machine check (design --schedule hoist):
+    every table of the demo's schedule through the relays' mean delays and the emulated speed
+    drive, recomputed here from schedule.json and the configured machine; the velocity-step V
+    of each table is its design's own worst V."""
+    from emulator.params import default_params, speed_drive
+    from emulator.schedule_study import machine_check
+    from shapegen.settings.config import default_config
+    out, results, _ = quick_demo
+    cfg = default_config()
+    sched = json.loads((out / "schedule.json").read_text())
+    got = results["steps"]["maneuvers"]["schedule"]["machine_check"]
+    want = machine_check(sched, speed_drive(default_params(), cfg["maneuver.trolley_speed_m_s"]), cfg["shaper.vtol"],
+                         cfg["drive.relay_operate_ms"] * 1e-3, cfg["drive.relay_release_ms"] * 1e-3)
+    assert (got["relay_operate_ms"], got["relay_release_ms"]) == (cfg["drive.relay_operate_ms"],
+                                                                  cfg["drive.relay_release_ms"]) != (0, 0)
+    assert [t["table"] for t in got["tables"]] == ["fallback"] + [f"segment {i}" for i in
+                                                                   range(1, len(sched["segments"]) + 1)]
+    for g, w in zip(got["tables"], want["tables"]):
+        np.testing.assert_allclose(g["worst_v_per_band"], w["worst_v_per_band"], rtol=1e-12)
+        assert g["pass"] == w["pass"]
+    for t, entry in zip(got["tables"], [sched["fallback"]] + sched["segments"]):
+        np.testing.assert_allclose(t["velocity_step_v_per_band"], [b["worst_v"] for b in entry["worst_v_per_band"]],
+                                   rtol=0.05)
+    assert got["failures"] == sum(not t["pass"] for t in got["tables"])
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert "through relays + drive (%)" in html and f"{got['failures']} of {len(got['tables'])} tables" in html

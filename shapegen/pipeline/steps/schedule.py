@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
 
 from shapegen.fileio import write_json_atomic
 from shapegen.pipeline.context import Run, need, with_inputs
@@ -26,7 +25,6 @@ SCHEDULE_MAX_SEGMENTS = 4     # the full demo's hoist schedule: auto over 1 … 
 HOIST_SPEEDS_M_S = (0.0, 0.25, 0.5)   # the latched-segment study: pays rope out at these speeds
 QUICK_HOIST_SPEEDS_M_S = (0.5,)     # its row carries the rope-held reference too
 HOIST_MODEL = "masoud-articulated"
-DRIVE_V_POINTS = 41           # frequencies per band for V through the configured drive
 
 
 def _design_inputs(run: Run, dist: float, speed: float) -> tuple[tuple, dict]:
@@ -74,9 +72,9 @@ def start(run: Run) -> None:
 def run(run: Run, parent: View, configs, dist: float, speed: float, settle: float) -> None:
     cfg = run.cfg
     design_schedule = need("shapegen.shaping.schedule", "design_schedule")
-    render_pair, compare, hoist_latch_cost, constant_speed_hoist, drive_v = need(
+    render_pair, compare, hoist_latch_cost, constant_speed_hoist, machine_check = need(
         "emulator.schedule_study", "render_pair", "compare", "hoist_latch_cost", "constant_speed_hoist",
-        "drive_residual_vibration")
+        "machine_check")
     SpeedDrive = need("emulator.plants.crane", "SpeedDrive")
     Setup = need("emulator.run", "Setup")
     s = run.report.section("3c. Scheduled vs fixed (hoist-length schedule)")
@@ -113,18 +111,15 @@ def run(run: Run, parent: View, configs, dist: float, speed: float, settle: floa
         crit[key] = {"failures": res["failures"], "mean_fixed_pp_m": res["mean_fixed_pp_m"],
                      "mean_scheduled_pp_m": res["mean_scheduled_pp_m"],
                      "better_on_average": res["better_on_average"], "passes": res["passes"]}
-    def through_drive(g):
-        # what the configured drive makes of the command (the design assumes velocity steps)
-        t = [i["time_s"] for i in g["impulses"]]
-        a = [i["amplitude"] for i in g["impulses"]]
-        return [float(np.max(drive_v(t, a, np.linspace(lo, hi, DRIVE_V_POINTS), machine_setup.drive)))
-                for lo, hi in g["bands_hz"]]
+    # What the configured relays and drive make of every table (the design assumes velocity
+    # steps): the same check design --schedule hoist writes into the schedule document.
+    check = machine_check(sched, machine_setup.drive, vtol, cfg["drive.relay_operate_ms"] * 1e-3,
+                          cfg["drive.relay_release_ms"] * 1e-3)
     res = {"segments": [{"hoisting_length_m": g["hoisting_length_m"], "duration_s": g["duration_s"],
                          "toggles": g["toggles"], "worst_v_per_band": g["worst_v_per_band"],
                          "worst_v_over_fixed_cap_f1": (g.get("fallback_dominance") or {}).get(
-                             "per_band", [{}])[0].get("worst_v_over_cap"),
-                         "worst_v_through_drive": through_drive(g)} for g in segs],
-           "fallback_worst_v_through_drive": through_drive(fb),
+                             "per_band", [{}])[0].get("worst_v_over_cap")} for g in segs],
+           "machine_check": check,
            "fallback_duration_s": fb["duration_s"], "worst_duration_s": sched["worst_duration_s"],
            "mean_duration_s": sched["mean_duration_s"], "saving_pct": sched["saving_vs_fallback_pct"],
            "pareto": sched["pareto"], "rows": rows, "hold_s": ideal["hold_s"],
@@ -178,18 +173,18 @@ def _report(run: Run, s, out: View, sched, res, vtol, min_iv, speed) -> None:
                 + f"Hoisting while travelling: {cfg['maneuver.max_hoist_speed_m_s']:g} m/s "
                 f"(widens each segment by {sched['design']['hoist_widening_m']:.2f} m).")
     s.table(["segment", "ℓ (m)", "toggles", "duration (s)", "worst V low / high band (%)",
-             "worst V / cap in f₁", "through the drive (%)"],
+             "worst V / cap in f₁", "through relays + drive (%)"],
             [[str(i), f"{g['hoisting_length_m'][0]:.2f} – {g['hoisting_length_m'][1]:.2f}",
               out.num("segments", i - 1, "toggles", fmt="d"),
               out.num("segments", i - 1, "duration_s", fmt=".3f"),
               " / ".join(f"{100 * w['worst_v']:.2f}" for w in g["worst_v_per_band"]),
               out.num("segments", i - 1, "worst_v_over_fixed_cap_f1", fmt=".3f"),
-              " / ".join(f"{100 * v:.2f}" for v in res["segments"][i - 1]["worst_v_through_drive"])]
+              " / ".join(f"{100 * v:.2f}" for v in res["machine_check"]["tables"][i]["worst_v_per_band"])]
              for i, g in enumerate(segs, 1)]
             + [["fixed", "whole envelope", str(fb["toggles"]),
                 out.num("fallback_duration_s", fmt=".3f"),
                 " / ".join(f"{100 * w['worst_v']:.2f}" for w in fb["worst_v_per_band"]), "—",
-                " / ".join(f"{100 * v:.2f}" for v in res["fallback_worst_v_through_drive"])]],
+                " / ".join(f"{100 * v:.2f}" for v in res["machine_check"]["tables"][0]["worst_v_per_band"])]],
             caption="Commands of the schedule", table_id="schedule")
     s.paragraph(f"Move-time saving over the envelope: worst case {sched['saving_vs_fallback_pct']['worst']:.1f} %, "
                 f"mean over ℓ {sched['saving_vs_fallback_pct']['mean']:.1f} % (worst segment "
@@ -209,7 +204,9 @@ def _report(run: Run, s, out: View, sched, res, vtol, min_iv, speed) -> None:
                 f"scheduled one's does not, so the two would make different moves. Velocity-step "
                 f"actuator (the commands' design model): {verdict('model')}. Configured machine (relays, "
                 f"drive, jitter): {verdict('machine')} — the drive cannot finish the shortest pulses "
-                f"(the table's last column: V as the payload receives it through the configured drive). "
+                f"(the table's last column: V as the payload receives it through the relays' mean delays and the "
+                f"configured drive, {res['machine_check']['failures']} of {len(res['machine_check']['tables'])} "
+                f"tables above {100 * vtol:g} %; the schedule document's machine_check). "
                 f"As pressed ({res['pressed_hold_s']:g} s, different "
                 f"moves): {verdict('as_pressed')}.")
     table = []
