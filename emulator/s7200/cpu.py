@@ -121,6 +121,7 @@ class CPU:
         self.executed = 0
         self.events: dict[int, _Event] = {}
         self.int_enabled = False
+        self.int_changes = 0                # attach, detach, ENI/DISI: see _exec
         self.in_interrupt = False
         self.interrupts_run = 0
         self.interrupts_lost = 0
@@ -229,6 +230,7 @@ class CPU:
     # -- interrupts --------------------------------------------------------------------------
     def attach(self, event: int, int_no: int) -> None:
         period_ms = self.mem["SM"][self.SUPPORTED_EVENTS[event]]
+        self.int_changes += 1
         if period_ms == 0:          # SMB34/35 = 0: the timed interrupt is not running
             self.events.pop(event, None)
             return
@@ -240,11 +242,13 @@ class CPU:
     def detach(self, event: int) -> None:
         if self.events.pop(event, None) is not None:
             self.dirty += 1
+            self.int_changes += 1
 
     def enable_interrupts(self, on: bool) -> None:
         if self.int_enabled != on:
             self.int_enabled = on
             self.dirty += 1
+            self.int_changes += 1
 
     def next_interrupt_ns(self):
         if not self.int_enabled or not self.events:
@@ -313,11 +317,17 @@ class CPU:
         if cost == 0 and self.compiled:
             code.fast()
             return
+        # Without an instruction time the clock stands still inside the block (only the scan
+        # moves it), so an interrupt can fall due at an instruction boundary only after an
+        # instruction attached, detached or enabled one: the boundary check runs then.
+        seen = -1
         while pc < n:
             r = code[pc]()
             self.executed += 1
-            self.t += cost
-            if preempt and self.int_enabled and self.events:
+            if cost:
+                self.t += cost
+            if preempt and (cost or self.int_changes != seen) and self.int_enabled and self.events:
+                seen = self.int_changes
                 nxt = self.next_interrupt_ns()
                 if nxt is not None and nxt <= self.t:
                     self.service_interrupts(self.t)
