@@ -5,7 +5,8 @@
 place the axes, then draws it for real. ``shapegen.report.figures.png_bytes`` runs the engine
 once and removes it, so the figure is drawn once. This benchmark builds every demo figure that
 has a layout engine from a real demo output (the numbers of its results.json, one emulation of
-its firmware) and writes it both ways, checking that both PNGs are byte-identical.
+its firmware) and writes it both ways, checking that both PNGs decode to identical pixels
+(``png_bytes`` stores an opaque figure as RGB at zlib level 3: other bytes, the same picture).
 
 Run: ``python3 benchmarks/bench_figures.py [--from DEMO_DIR] [--repeats N]`` from the repository
 root; without ``--from`` it runs ``shapegen demo --quick`` into a temporary directory first.
@@ -82,6 +83,11 @@ def _legacy_png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _pixels(png: bytes):
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+
+
 def _cpu(build, save, repeats: int) -> tuple[float, bytes]:
     times, png = [], b""
     for _ in range(repeats):
@@ -112,9 +118,10 @@ def main() -> int:
             a, png_a = _cpu(build, _legacy_png, args.repeats)
             b, png_b = _cpu(build, png_bytes, args.repeats)
             total_a, total_b = total_a + a, total_b + b
-            same &= png_a == png_b
+            same_pixels = np.array_equal(_pixels(png_a), _pixels(png_b))
+            same &= same_pixels
             print(f"{name:18s} {1e3 * a:16.0f} {1e3 * b:15.0f} {100 * (1 - b / a):6.0f} %  "
-                  + ("identical" if png_a == png_b else "DIFFERENT"))
+                  + ("identical pixels" if same_pixels else "DIFFERENT"))
         print(f"{'total':18s} {1e3 * total_a:16.0f} {1e3 * total_b:15.0f} "
               f"{100 * (1 - total_b / total_a):6.0f} %  (median of {args.repeats}, build + write)")
     return 0 if same else 1

@@ -61,6 +61,20 @@ def _legacy_png(fig) -> bytes:
     return buf.getvalue()
 
 
+def _pixels(png: bytes) -> np.ndarray:
+    import io
+
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+
+
+def _mode(png: bytes) -> str:
+    import io
+
+    from PIL import Image
+    return Image.open(io.BytesIO(png)).mode
+
+
 def _tight_figure():
     plt = _plt()
     fig, (a, b) = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
@@ -73,13 +87,25 @@ def _tight_figure():
     return fig
 
 
-def test_figures_are_drawn_once_and_look_as_savefig_drew_them(monkeypatch):
-    """png_bytes lays the figure out once and draws it once, and the PNG is byte for byte the
-    one savefig wrote with the layout engine left on (constrained and tight layouts)."""
+def _constrained_figure():
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(7, 3), constrained_layout=True)
+    a.semilogy([10, 20, 30], [0.5, 2.0, 9.0], "-o", label="unshaped")
+    a.legend(fontsize=7)
+    a.set_ylabel("residual sway p-p (m)")
+    b.plot([10, 20, 30], [90, 95, 97])
+    b.set_xlabel("hoisting length (m)")
+    return fig
+
+
+def test_figures_are_drawn_once_and_hold_the_pixels_savefig_drew(monkeypatch):
+    """png_bytes lays the figure out once and draws it once, and its PNG decodes to the pixels
+    of the one savefig wrote with the layout engine left on (constrained and tight layouts);
+    an opaque figure is stored as RGB."""
     from matplotlib.figure import Figure
 
     from shapegen.report.figures import png_bytes
-    builders = [lambda: maneuvers_figure(_plt(), _rows(), ["paper", "shapegen"]), _tight_figure]
+    builders = [_constrained_figure, _tight_figure]
     for build in builders:
         draws = []
         real_draw = Figure.draw
@@ -87,9 +113,50 @@ def test_figures_are_drawn_once_and_look_as_savefig_drew_them(monkeypatch):
         png = png_bytes(build())
         monkeypatch.setattr(Figure, "draw", real_draw)
         assert len(draws) == 1
-        assert png == _legacy_png(build())
+        legacy = _legacy_png(build())
+        assert _mode(png) == "RGB" and _mode(legacy) == "RGBA"
+        assert np.array_equal(_pixels(png), _pixels(legacy))
     # Without running the engine the constrained figure would keep its default margins: the
     # comparison above can tell the difference.
     fig = builders[0]()
     fig.set_layout_engine("none")
-    assert _legacy_png(fig) != _legacy_png(builders[0]())
+    assert not np.array_equal(_pixels(_legacy_png(fig)), _pixels(_legacy_png(builders[0]())))
+
+
+def test_a_transparent_figure_keeps_its_alpha():
+    from shapegen.report.figures import png_bytes
+    def build():
+        fig = _tight_figure()
+        fig.patch.set_alpha(0.0)
+        return fig
+    png = png_bytes(build())
+    assert _mode(png) == "RGBA"
+    px = _pixels(png)
+    assert px[..., 3].min() == 0
+    assert np.array_equal(px, _pixels(_legacy_png(build())))
+
+
+def _modes_rows():
+    return [{"length_m": L, "offset_m": R, "f1_hz": 0.9 / L ** 0.5 - 0.01 * R, "f2_hz": 0.5 + 0.02 * R}
+            for R in (1.295, 3.295) for L in (10.0, 20.0, 30.0)]
+
+
+def test_fixed_margin_figures_hold_every_label_inside_the_picture():
+    """The demo figures have fixed margins, no layout engine: every tick label, axis label,
+    title and legend (the maneuver figure's style legends sit above its axes) must still lie
+    inside the figure, and the axes must not overlap."""
+    from shapegen.report.demo_figures import modes_figure
+    plt = _plt()
+    for fig in (maneuvers_figure(plt, _rows(), ["paper", "shapegen"]),
+                modes_figure(_modes_rows(), _modes_rows(), [(0.08, 0.3), (0.5, 0.6)])):
+        try:
+            assert fig.get_layout_engine() is None
+            fig.set_dpi(110)
+            renderer = fig.canvas.get_renderer()
+            box = fig.get_tightbbox(renderer)
+            w, h = fig.get_size_inches()
+            assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= w and box.y1 <= h, (box, w, h)
+            boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+            assert boxes[0].x1 < boxes[1].x0       # the left panel's labels stop before the right's
+        finally:
+            plt.close(fig)

@@ -199,3 +199,38 @@ def test_a_ramp_only_drive_steps_uniformly_and_matches_dop853():
                            t_eval=np.minimum(batch.t_s[0], 30.0))
     np.testing.assert_allclose(batch.rel_x_m[0], ref.container_rel_x_m, atol=2e-4)
     assert np.ptp(ref.container_rel_x_m[ref.t_s >= 6.0]) > 0.05
+
+
+def test_the_scalar_runs_and_the_lockstep_batch_are_the_same_bits(table4, monkeypatch):
+    # A small batch integrates run by run in Python floats, a large one in lockstep in numpy:
+    # both are the same operations on the same operands, so the split must not move one bit of
+    # any angle or sample time (velocity steps, ramps, and ramps with the drive's lag).
+    import emulator.plants.crane as plant
+    t_ref, lv = _ref_edges(table4)
+    t, a = maneuver_toggles(*table4, 8.0)
+    cranes = [CraneParameters(hoisting_length_m=ell, offset_m=r) for ell, r in ((10.0, 1.295), (30.0, 3.295), (20.0, 2.5))]
+    runs = [AccelProfile.velocity_steps(t, 2.0 * a, t[-1] + 20.0),
+            SpeedDrive(2.0, 10.0).profile(t_ref, lv, t[-1] + 20.0),
+            SpeedDrive(2.0, 10.0, 5.0).profile(t_ref, lv, t[-1] + 25.0)]
+    scalar = [integrate_payload(cranes, runs), integrate_payload(CRANE, runs)]
+    monkeypatch.setattr(plant, "SCALAR_MEMBERS", 0)
+    batch = [integrate_payload(cranes, runs), integrate_payload(CRANE, runs)]
+    for s, b in zip(scalar, batch):
+        for name in ("t_s", "phi_rad", "theta_rad", "rel_x_m"):
+            assert np.array_equal(getattr(s, name), getattr(b, name)), name
+        assert np.ptp(s.rel_x_m) > 0.1                       # it did swing
+
+
+def test_stacked_accelerations_are_payload_accelerations_bit_for_bit():
+    from shapegen.dynamics.multibody import StackedAccelerations, batch_coefficients, payload_accelerations
+    rng = np.random.default_rng(7)
+    cranes = [CraneParameters(hoisting_length_m=float(ell), offset_m=float(r))
+              for ell, r in zip(rng.uniform(10, 30, 5), rng.uniform(1.3, 3.3, 5))]
+    for params in (CRANE, batch_coefficients(cranes)):
+        for _ in range(20):
+            s = rng.normal(0.0, 0.4, (4, 5))
+            xdd = rng.normal(0.0, 2.0, 5)
+            got = StackedAccelerations(params, 5)(s, xdd, np.empty((4, 5)))
+            want = payload_accelerations(params, s[0], s[1], s[2], s[3], xdd)
+            assert np.array_equal(got[1], want[0]) and np.array_equal(got[3], want[1])
+            assert np.array_equal(got[0], s[1]) and np.array_equal(got[2], s[3])

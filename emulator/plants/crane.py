@@ -30,8 +30,8 @@ import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
-from shapegen.dynamics.multibody import (batch_coefficients, container_relative_x_m, payload_accelerations,
-                                         velocity_jump)
+from shapegen.dynamics.multibody import (StackedAccelerations, _coefficients, batch_coefficients,
+                                         container_relative_x_m, velocity_jump)
 from shapegen.dynamics.prescribed import lagged_piece
 
 #: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.18 at 50 ms): the
@@ -251,6 +251,90 @@ def integrate_rope_payload(params: CraneParameters, profiles, max_step_s: float,
     return PayloadBatch(t, sim.rope_angle_rad.T.copy(), sim.container_angle_rad.T.copy(), rel, profiles)
 
 
+#: Batches of up to this many runs integrate one run at a time in scalar Python arithmetic:
+#: numpy's per-call overhead (≈ 1 µs per operation on arrays of a few elements, ≈ 30 per
+#: evaluation) costs more than the arithmetic itself until a batch holds about this many runs.
+SCALAR_MEMBERS = 8
+_MEMBER_FIELDS = ("mt_l2", "mlr", "j_a", "mt_gl", "mgr", "mt_l", "mr")
+
+
+def _rk4_member(c, K, any_dv, dv, H, HH, H6, acc0, acc_mid, acc_end):
+    """One run of the batch RK4 in Python floats: [K, 2] of (φ, θ) at the steps' ends.
+
+    Every operation is the batch's own, operand for operand and in the same order (the lines
+    of :func:`~shapegen.dynamics.multibody._accelerations` and
+    :func:`~shapegen.dynamics.multibody.velocity_jump`, the same RK4 combination): IEEE
+    products, sums and quotients of doubles are the same in Python and numpy, and so are
+    ``math.sin``/``math.cos`` and numpy's float64 sin/cos (both the C library's), so the run is bit for
+    bit the one the batch computes (``tests/test_dynamics_multibody.py`` checks it)."""
+    mt_l2, mlr, j_a, mt_gl, mgr, mt_l, mr = c
+    mass_det = mt_l2 * j_a
+    sin, cos = math.sin, math.cos
+
+    def acc(phi, dphi, theta, dtheta, xdd):
+        d = phi - theta
+        cd, sd = cos(d), sin(d)
+        m12 = mlr * cd
+        r1 = mt_l * cos(phi) * xdd - mlr * sd * dtheta * dtheta - mt_gl * sin(phi)
+        r2 = mr * cos(theta) * xdd + mlr * sd * dphi * dphi - mgr * sin(theta)
+        det = mass_det - m12 * m12
+        return (j_a * r1 - m12 * r2) / det, (mt_l2 * r2 - m12 * r1) / det
+
+    dv, H, HH, H6 = dv.tolist(), H.tolist(), HH.tolist(), H6.tolist()
+    acc0, acc_mid, acc_end = acc0.tolist(), acc_mid.tolist(), acc_end.tolist()
+    jumps = any_dv.tolist()
+    p = dp = th = dth = 0.0
+    out = [None] * K
+    for k in range(K):
+        if jumps[k]:
+            m12 = mlr * cos(p - th)
+            b1, b2 = mt_l * cos(p) * dv[k], mr * cos(th) * dv[k]
+            det = mass_det - m12 * m12
+            dp = dp + (j_a * b1 - m12 * b2) / det
+            dth = dth + (mt_l2 * b2 - m12 * b1) / det
+        h, hh, am = H[k], HH[k], acc_mid[k]
+        a1p, a1t = acc(p, dp, th, dth, acc0[k])
+        k1 = (dp, a1p, dth, a1t)
+        s = (p + hh * k1[0], dp + hh * k1[1], th + hh * k1[2], dth + hh * k1[3])
+        a2p, a2t = acc(*s, am)
+        k2 = (s[1], a2p, s[3], a2t)
+        s = (p + hh * k2[0], dp + hh * k2[1], th + hh * k2[2], dth + hh * k2[3])
+        a3p, a3t = acc(*s, am)
+        k3 = (s[1], a3p, s[3], a3t)
+        s = (p + h * k3[0], dp + h * k3[1], th + h * k3[2], dth + h * k3[3])
+        a4p, a4t = acc(*s, acc_end[k])
+        k4 = (s[1], a4p, s[3], a4t)
+        h6 = H6[k]
+        p = p + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+        dp = dp + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+        th = th + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+        dth = dth + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+        out[k] = (p, th)
+    return np.array(out, float).reshape(K, 2)
+
+
+def _rk4_batch(params, R, K, any_dv, DV, H, HH, H6, acc0, acc_mid, acc_end, out):
+    """The whole batch in lockstep, one numpy pass per stage, into ``out`` [K+1, 2, R]."""
+    deriv = StackedAccelerations(params, R)
+    y = np.zeros((4, R))                        # rows: φ, φ̇, θ, θ̇
+    k1, k2, k3, k4, ys, tmp = (np.empty((4, R)) for _ in range(6))
+    for k in range(K):
+        if any_dv[k]:
+            y = velocity_jump(params, y.T, DV[:, k]).T
+        h, hh = H[:, k], HH[:, k]
+        a2 = acc_mid[:, k]
+        deriv(y, acc0[:, k], k1)
+        deriv(np.add(y, np.multiply(hh, k1, out=tmp), out=ys), a2, k2)
+        deriv(np.add(y, np.multiply(hh, k2, out=tmp), out=ys), a2, k3)
+        deriv(np.add(y, np.multiply(h, k3, out=tmp), out=ys), acc_end[:, k], k4)
+        np.add(k2, k3, out=tmp)                 # k1 + 2 (k2 + k3) + k4, in this order
+        np.multiply(2.0, tmp, out=tmp)
+        np.add(k1, tmp, out=tmp)
+        np.add(tmp, k4, out=tmp)
+        y = y + np.multiply(H6[:, k], tmp, out=tmp)
+        out[k + 1] = y[0::2]
+
+
 def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEFAULT_MAX_STEP_S,
                       model: str = "multibody", hoist=None) -> PayloadBatch:
     """Integrate the nonlinear payload for a batch of acceleration profiles (one per run).
@@ -286,7 +370,6 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
     any_dv = np.any(DV != 0.0, axis=0)
     any_exp = bool(np.any(B != 0.0))
 
-    y = np.zeros((4, R))                        # rows: φ, φ̇, θ, θ̇
     out = np.zeros((K + 1, 2, R))
     t_out = np.zeros((K + 1, R))
 
@@ -297,26 +380,16 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
         return A + B * np.exp(-(T0 + c * H - TP) * inv_tau[:, None])
     acc0, acc_mid, acc_end = stage(0.0), stage(0.5), stage(1.0)
 
-    def deriv(s, a):
-        d = np.empty_like(s)
-        d[0], d[2] = s[1], s[3]
-        d[1], d[3] = payload_accelerations(params, s[0], s[1], s[2], s[3], a)
-        return d
-
-    for k in range(K):
-        if any_dv[k]:
-            y = velocity_jump(params, y.T, DV[:, k]).T
-        h = H[:, k]
-        hh = 0.5 * h
-        a1, a2, a4 = acc0[:, k], acc_mid[:, k], acc_end[:, k]
-        k1 = deriv(y, a1)
-        k2 = deriv(y + hh * k1, a2)
-        k3 = deriv(y + hh * k2, a2)
-        k4 = deriv(y + h * k3, a4)
-        y = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        out[k + 1, 0] = y[0]
-        out[k + 1, 1] = y[2]
-        t_out[k + 1] = T0[:, k] + h
+    t_out[1:] = (T0 + H).T
+    HH, H6 = 0.5 * H, H / 6.0
+    if R <= SCALAR_MEMBERS:
+        coef = _coefficients(params)
+        for r in range(R):
+            member = [float(np.broadcast_to(getattr(coef, f), (R,))[r]) for f in _MEMBER_FIELDS]
+            out[1:, :, r] = _rk4_member(member, K, any_dv, DV[r], H[r], HH[r], H6[r], acc0[r], acc_mid[r],
+                                        acc_end[r])
+    else:
+        _rk4_batch(params, R, K, any_dv, DV, H, HH, H6, acc0, acc_mid, acc_end, out)
     out_phi, out_th, t_out = out[:, 0].T, out[:, 1].T, t_out.T
     if per_run:
         rel = np.array([container_relative_x_m(p, out_phi[r], out_th[r]) for r, p in enumerate(cranes)])

@@ -124,6 +124,52 @@ def _accelerations(c: _Coefficients, phi, dphi, theta, dtheta, xdd, lib):
     return (c.j_a * r1 - m12 * r2) / det, (c.mt_l2 * r2 - m12 * r1) / det
 
 
+class StackedAccelerations:
+    """The right-hand side d/dt [φ, φ̇, θ, θ̇] of a batch for fixed-step loops (state ``[4, R]``,
+    rows φ, φ̇, θ, θ̇, one column per member), written into a caller's buffer.
+
+    Why: an RK4 loop over a few members pays numpy's per-call overhead, not arithmetic, and
+    :func:`payload_accelerations` makes ~35 calls per evaluation. This makes ~20 by stacking the
+    two rows of each line of :func:`_accelerations` (the sines and cosines of φ, θ, δ in one call
+    each; r₁ and r₂ as one [2, R] expression) and by computing the constant M_t ℓ² j_A once. Every
+    element is the same IEEE product, sum or quotient of the same operands in the same order —
+    −((m ℓ R sin δ) θ̇) θ̇ is ((−m ℓ R sin δ) θ̇) θ̇, x − y is x + (−y) — so the result is bit for
+    bit :func:`payload_accelerations`'s (a test compares them).
+    """
+
+    def __init__(self, params, members: int):
+        c = _coefficients(params)
+
+        def row(v):
+            return np.broadcast_to(np.asarray(v, float), (members,)).copy()
+        self._mlr = row(c.mlr)
+        self._cos_coef = np.stack([row(c.mt_l), row(c.mr)])        # × cos φ, cos θ, × ẍ
+        self._sin_coef = np.stack([row(c.mt_gl), row(c.mgr)])      # × sin φ, sin θ
+        self._inertia = np.stack([row(c.j_a), row(c.mt_l2)])       # × r₁, r₂
+        self._mass_det = row(c.mt_l2 * c.j_a)
+        self._angles = np.empty((3, members))                       # φ, θ, δ
+        self._coupling = np.empty((2, members))                     # −m ℓ R sin δ, m ℓ R sin δ
+
+    def __call__(self, s, xdd, out):
+        """``out`` ← d/dt ``s`` under the trolley accelerations ``xdd`` [R]; returns ``out``."""
+        ang = self._angles
+        ang[0] = s[0]
+        ang[1] = s[2]
+        np.subtract(s[0], s[2], out=ang[2])
+        sn, cs = np.sin(ang), np.cos(ang)
+        m12 = self._mlr * cs[2]
+        cp = self._coupling
+        np.multiply(self._mlr, sn[2], out=cp[1])
+        np.negative(cp[1], out=cp[0])
+        rates = s[3::-2]                                            # θ̇, φ̇
+        r = (self._cos_coef * cs[:2]) * xdd + (cp * rates) * rates - self._sin_coef * sn[:2]
+        det = self._mass_det - m12 * m12
+        out[0] = s[1]
+        out[2] = s[3]
+        np.divide(self._inertia * r - m12 * r[::-1], det, out=out[1::2])
+        return out
+
+
 def velocity_jump(params: CraneParameters, state, dv_m_s):
     """State just after an impulsive trolley velocity step ``dv_m_s`` (exact, not a ramp).
 

@@ -3,21 +3,22 @@ hoisting during travel and the hoist-length schedule. (The paper-layout maps are
 :mod:`shapegen.report.dynamics_plots`, the emulated traces in :mod:`emulator.trace`.)
 
 Each function takes the numbers the step computed and returns the figure (the step writes it
-with :func:`shapegen.report.figures.save_png`, which lays it out once and draws it once); none
-computes physics except V(f) of a command, which is what the figure is of.
+with :func:`shapegen.report.figures.save_png`); none computes physics except V(f) of a command,
+which is what the figure is of. Their margins are fixed (:func:`~shapegen.report.figures.fixed_margins`,
+in inches: what constrained layout chose for them, plus a little), not a layout engine's.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from shapegen.report.figures import pyplot
+from shapegen.report.figures import fixed_margins, pyplot
 
 
 def modes_figure(lin_rows, mb_rows, bands_hz):
     """f1 and f2 against ℓ, one colour per R: lines linear, markers multibody, bands shaded."""
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     offsets = sorted({r["offset_m"] for r in lin_rows})
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
     for i, (ax, key) in enumerate(zip(axes, ("f1_hz", "f2_hz"))):
@@ -35,6 +36,7 @@ def modes_figure(lin_rows, mb_rows, bands_hz):
     axes[0].legend(fontsize=7)
     axes[0].set_title("global pendular mode f1")
     axes[1].set_title("spreader–container ringing f2")
+    fixed_margins(fig, left=0.7, right=0.06, bottom=0.48, top=0.27, wgap=0.72)
     return fig
 
 
@@ -45,7 +47,7 @@ def commands_figure(commands: dict, bands_hz, vtol: float, damping: float):
     plt = pyplot()
     hi = max(b[1] for b in bands_hz)
     f = np.linspace(0.2 * min(b[0] for b in bands_hz), 1.5 * hi, 3000)
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 6.2), constrained_layout=True,
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 6.2),
                                   gridspec_kw={"height_ratios": [2, 1.2]})
     for lo, up in bands_hz:
         ax.axvspan(lo, up, color="tab:orange", alpha=0.15)
@@ -64,6 +66,7 @@ def commands_figure(commands: dict, bands_hz, vtol: float, damping: float):
     ax2.set_yticks([])
     ax2.set_ylabel("drive ON/OFF")
     ax2.legend(fontsize=8, loc="lower right")
+    fixed_margins(fig, left=0.56, right=0.06, bottom=0.48, top=0.1, hgap=0.52)
     return fig
 
 
@@ -76,7 +79,7 @@ def maneuvers_figure(plt, rows, names):
     command. Each panel's legend names both encodings, so either panel reads alone."""
     from matplotlib.lines import Line2D
 
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     offsets = sorted({r["offset_m"] for r in rows})
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
     shaped_styles = [ls for ls, _ in MANEUVER_STYLES[1:len(names) + 1]]
@@ -108,6 +111,7 @@ def maneuvers_figure(plt, rows, names):
     ax2.set_xlabel("hoisting length ℓ (m)")
     ax2.set_ylabel("reduction (%)")
     ax2.grid(alpha=0.3)
+    fixed_margins(fig, left=0.7, right=0.06, bottom=0.48, top=0.29, wgap=0.6)   # top: the style legends
     return fig
 
 
@@ -115,7 +119,7 @@ def hoisting_figure(res: dict, first_length_m: float, last_length_m: float, band
     """Left: residual per command, hoisting (bars) vs the rope held (markers); right: the
     frozen-length frequencies along the hoist profile over the design bands."""
     plt = pyplot()
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     rows = res["rows"]
     names = list(dict.fromkeys(r["command"] for r in rows))
     offsets = sorted({r["offset_m"] for r in rows})
@@ -144,6 +148,7 @@ def hoisting_figure(res: dict, first_length_m: float, last_length_m: float, band
     ax2.set_ylabel("frozen-length frequency (Hz)")
     ax2.legend(fontsize=7)
     ax2.grid(alpha=0.3)
+    fixed_margins(fig, left=0.7, right=0.06, bottom=0.48, top=0.06, wgap=0.64)
     return fig
 
 
@@ -180,5 +185,5 @@ def schedule_figure(segments, fallback, rows):
     ax3.set_ylabel("scheduled / fixed residual")
     ax3.set_title("(c) the criterion per configuration")
     ax3.legend(fontsize=7)
-    fig.tight_layout()
+    fixed_margins(fig, left=0.78, right=0.16, bottom=0.6, top=0.37, wgap=1.02)
     return fig
