@@ -94,7 +94,10 @@ DEMO_SCHEDULE = dict(envelope=((10.0, 30.0), (1.295, 3.295)), vtol=0.05, min_int
 @pytest.fixture(scope="session")
 def demo_hoist_schedule(tmp_path_factory):
     """``demo_hoist_schedule(segments="auto", **kw)``: the demo's schedule (:data:`DEMO_SCHEDULE`),
-    designed once per session for each set of arguments (a copy each call)."""
+    designed once per session for each set of arguments (a copy each call). Its segment designs
+    go through the result store as the demo's do (``cache=True``: the same bits), so the quick
+    demos and ``design --schedule hoist --tick-us 1000`` of the session look up the fallback
+    and the two-segment split instead of searching them again, or this finds theirs."""
     import copy
 
     from shapegen.dynamics.crane import CraneParameters
@@ -110,7 +113,8 @@ def demo_hoist_schedule(tmp_path_factory):
                 lambda: design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
                                         segments=segments, max_segments=d["max_segments"],
                                         band_margin_pct=d["band_margin_pct"],
-                                        maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"], **kw))
+                                        maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"],
+                                        cache=True, **kw))
         return copy.deepcopy(designed[key])
     return schedule
 

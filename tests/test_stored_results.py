@@ -26,6 +26,24 @@ def store(tmp_path, monkeypatch):
     return root
 
 
+@pytest.fixture(scope="module")
+def computed():
+    """CASE designed without the store, on the 1 ms grid and off it (deterministic: once)."""
+    return {"grid": design_band_command(*CASE, tick_s=1e-3), "plain": design_band_command(*CASE)}
+
+
+@pytest.fixture(scope="module")
+def stored_plain(tmp_path_factory):
+    """(the store entry of CASE off the grid, as its name and text; the design it returned)."""
+    root = tmp_path_factory.mktemp("stored") / "cache"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(cachedir.ENV_DIR, str(root))
+        mp.delenv(cachedir.ENV_RESULTS, raising=False)
+        good = design_band_command(*CASE, cache=True)
+    (entry,) = _entries(root)
+    return entry.name, entry.read_text(), good
+
+
 def _float_hex(obj):
     if isinstance(obj, dict):
         return {k: _float_hex(v) for k, v in obj.items()}
@@ -44,8 +62,8 @@ def _entries(root):
     return sorted((root / "results").glob("*.json"))
 
 
-def test_a_hit_is_the_computed_design_bit_for_bit_and_skips_the_search(store, monkeypatch):
-    computed = design_band_command(*CASE, tick_s=1e-3)                  # no cache
+def test_a_hit_is_the_computed_design_bit_for_bit_and_skips_the_search(store, monkeypatch, computed):
+    computed = computed["grid"]                                         # no cache
     first = design_band_command(*CASE, tick_s=1e-3, cache=True)         # miss: computed, stored
     assert len(_entries(store)) == 1
     assert _exact(first) == _exact(computed)
@@ -85,10 +103,15 @@ def test_stored_says_whether_the_cached_design_would_be_a_lookup(store, monkeypa
 
 
 @pytest.mark.parametrize("damage", ["truncate", "payload", "garbage"])
-def test_a_corrupt_entry_is_recomputed_never_used(store, monkeypatch, damage):
-    good = design_band_command(*CASE, cache=True)
+def test_a_corrupt_entry_is_recomputed_never_used(store, monkeypatch, damage, stored_plain, computed):
+    name, text, good = stored_plain                 # what design_band_command(*CASE, cache=True) stored
+    assert _exact(good) == _exact(computed["plain"])
+    entry = store / "results" / name
+    for d in (store, entry.parent):
+        d.mkdir(mode=0o700)                         # private, as the store makes them
+    entry.write_text(text)
+    assert _exact(design_band_command(*CASE, cache=True)) == _exact(good)   # the entry is in use
     (entry,) = _entries(store)
-    text = entry.read_text()
     if damage == "truncate":
         entry.write_text(text[: len(text) // 2])
     elif damage == "payload":      # a well-formed entry whose payload no longer matches its hash
