@@ -282,3 +282,29 @@ def test_the_stage_sum_is_tensordots_product_bit_for_bit():
             w = rng.normal(size=(13, 13))[stages, :stages]
             k = rng.normal(size=(13, batch, 6))[:stages]
             assert _stage_sum(w, k).tobytes() == np.tensordot(w, k, 1).tobytes()
+
+
+@pytest.mark.parametrize("model", ["masoud", "masoud-articulated"])
+def test_the_scalar_constraint_terms_are_the_batch_terms_bit_for_bit(model, monkeypatch):
+    """A batch of a few members evaluates Φ, its Jacobian, Φ_t and γ member by member in Python
+    floats, a larger one in one numpy pass: the same expressions, so the same bits, for one
+    crane and for a batch of different cranes, at any pose, speed and hoisting state."""
+    from shapegen.dynamics import constrained
+    rng = np.random.default_rng(11)
+    for cranes in ([CraneParameters(20.0, 2.5)],
+                   [CraneParameters(float(ell), float(r), trolley_rope_spacing_m=float(w))
+                    for ell, r, w in zip((10.0, 22.0, 30.0), (1.3, 2.2, 3.3), (3.0, 4.0, 5.0))]):
+        sy = M.build(model, cranes).system
+        B = len(cranes)
+        for _ in range(10):
+            q = rng.normal(0.0, 1.0, (B, sy.n))
+            v = rng.normal(0.0, 0.5, (B, sy.n))
+            u, ud, udd, L, Ld, Ldd = (rng.normal(0.0, 1.0, B) for _ in range(6))
+            L = 10.0 + np.abs(L) * 10.0
+            monkeypatch.setattr(constrained, "SCALAR_MEMBERS", 8)
+            scalar = sy._jacobian_values(q, v, u, ud, udd, L, Ld, Ldd), sy.constraints(q, u, L)
+            monkeypatch.setattr(constrained, "SCALAR_MEMBERS", 0)
+            batch = sy._jacobian_values(q, v, u, ud, udd, L, Ld, Ldd), sy.constraints(q, u, L)
+            for a, b in zip([*scalar[0], scalar[1]], [*batch[0], batch[1]]):
+                assert a.shape == b.shape and np.array_equal(a, b)
+            assert np.abs(batch[0][2]).max() > 0          # γ is not trivially zero

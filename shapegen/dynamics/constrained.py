@@ -61,6 +61,11 @@ import numpy as np
 from shapegen.dynamics.prescribed import RopeLength, TrolleyMotion
 
 
+#: Batches of up to this many members evaluate the constraint terms member by member in Python
+#: floats (:meth:`PlanarSystem._scalar_terms`); larger ones in one numpy pass over the batch.
+SCALAR_MEMBERS = 8
+
+
 # ---------------------------------------------------------------------------------------------
 # The system: topology fixed, parameters batched
 # ---------------------------------------------------------------------------------------------
@@ -140,6 +145,13 @@ class PlanarSystem:
         self._flat_D = (n + rows) * N + cols                  # D block
         self._flat_DT = cols * N + (n + rows)                 # −Dᵀ block
         self._jrows, self._jcols = rows, cols
+        self._work, self._rhs = {}, {}           # per batch size: KKT and right-hand side buffers
+        # Per member, per constraint point: (x, y, θ index, s_x, s_y), and the rope anchors, as
+        # Python floats for the scalar kernel (_scalar_terms).
+        self._member_points = [[(int(i), int(j), int(k), float(x), float(y))
+                                for i, j, k, x, y in zip(self._ix, self._iy, self._it, sx, sy)]
+                               for sx, sy in zip(self.sx, self.sy)]
+        self._member_anchors = self.rope_anchor.tolist()
 
     # -- kinematics ---------------------------------------------------------------------------
     def _points(self, q):
@@ -159,6 +171,8 @@ class PlanarSystem:
 
     def constraints(self, q, u, L):
         """Φ(q, t) [B, nc]: rope rows (|d|² − L²)/(2L) (m), joint rows (m)."""
+        if q.shape[0] <= SCALAR_MEMBERS:
+            return self._scalar_terms(q, q, u, u, u, L, L, L, constraints=True)
         px, py, _, _ = self._points(q)
         nr = self.nr
         dx = px[:, :nr] - (u[:, None] + self.rope_anchor)
@@ -177,8 +191,12 @@ class PlanarSystem:
         gaps = np.hypot(px[:, nr::2] - px[:, nr + 1::2], py[:, nr::2] - py[:, nr + 1::2])
         return rope, gaps
 
-    def _jacobian_values(self, q, v, u, ud, udd, L, Ld, Ldd, need_gamma=True):
-        """Variable Jacobian entries [B, E] (order of ``_flat_D``), Φ_t [B, nc], γ [B, nc]."""
+    def _jacobian_values(self, q, v, u, ud, udd, L, Ld, Ldd, need_gamma=True, need_phit=True):
+        """Variable Jacobian entries [B, E] (order of ``_flat_D``), Φ_t [B, nc] (None unless
+        ``need_phit``), γ [B, nc] (None unless ``need_gamma``)."""
+        if q.shape[0] <= SCALAR_MEMBERS:
+            return self._scalar_terms(q, v, u, ud, udd, L, Ld, Ldd, need_gamma=need_gamma,
+                                      need_phit=need_phit)
         px, py, ax, ay = self._points(q)
         nr = self.nr
         dx = px[:, :nr] - (u[:, None] + self.rope_anchor)
@@ -197,8 +215,10 @@ class PlanarSystem:
         vals[:, o + 1::4] = jx[:, 0::2]
         vals[:, o + 2::4] = jy[:, 1::2]
         vals[:, o + 3::4] = -jx[:, 1::2]
-        phit = np.zeros((Bq, self.nc))
-        phit[:, :nr] = -dx * ud[:, None] * inv - Ld[:, None]
+        phit = None
+        if need_phit:
+            phit = np.zeros((Bq, self.nc))
+            phit[:, :nr] = -dx * ud[:, None] * inv - Ld[:, None]
         if not need_gamma:
             return vals, phit, None
         w = v[:, self._it]
@@ -214,28 +234,110 @@ class PlanarSystem:
         gamma[:, nr + 1::2] = jy[:, 0::2] * jw2[:, 0::2] - jy[:, 1::2] * jw2[:, 1::2]
         return vals, phit, gamma
 
+    def _scalar_terms(self, q, v, u, ud, udd, L, Ld, Ldd, need_gamma=True, need_phit=True,
+                      constraints=False):
+        """:meth:`_jacobian_values` (or, with ``constraints``, :meth:`constraints`) member by
+        member in Python floats, for a batch of a few members.
+
+        Why: these systems have a handful of points, so the numpy form spends ~1 µs of call
+        overhead per operation on arrays of a few elements, ~50 operations per evaluation; the
+        same arithmetic on floats costs a tenth. Every value is the numpy form's expression,
+        operand for operand and in the same order (``x ** 2`` as ``x * x``, which is what numpy
+        computes for it), and ``math.sin``/``math.cos`` are the C library's, as numpy's float64
+        ones, so the bits are the same (``tests/test_dynamics_masoud.py`` compares the two)."""
+        cos, sin = math.cos, math.sin
+        nr = self.nr
+        Q, V = q.tolist(), v.tolist()
+        U, UD, UDD, LL, LD, LDD = u.tolist(), ud.tolist(), udd.tolist(), L.tolist(), Ld.tolist(), Ldd.tolist()
+        many = self.B > 1
+        vals_rows, phit_rows, gamma_rows = [], [], []
+        for b, (qb, vb) in enumerate(zip(Q, V)):
+            pts = []
+            for ix, iy, it, sx, sy in self._member_points[b if many else 0]:
+                th = qb[it]
+                c, sn = cos(th), sin(th)
+                ax = c * sx - sn * sy
+                ay = sn * sx + c * sy
+                pts.append((qb[ix] + ax, qb[iy] + ay, ax, ay))
+            anchors = self._member_anchors[b if many else 0]
+            ub, Lb = U[b], LL[b]
+            if constraints:
+                row = []
+                for k in range(nr):
+                    px, py = pts[k][0], pts[k][1]
+                    dx = px - (ub + anchors[k])
+                    row.append((dx * dx + py * py - Lb * Lb) / (2.0 * Lb))
+                for k in range(nr, len(pts), 2):
+                    row += [pts[k][0] - pts[k + 1][0], pts[k][1] - pts[k + 1][1]]
+                vals_rows.append(row)
+                continue
+            inv = 1.0 / Lb
+            vals, phit, gamma = [], [], []
+            udb, uddb, Ldb, Lddb = UD[b], UDD[b], LD[b], LDD[b]
+            for k in range(nr):
+                px, py, ax, ay = pts[k]
+                dx = px - (ub + anchors[k])
+                vals += [dx * inv, py * inv, (py * ax - dx * ay) * inv]
+                if need_phit:
+                    phit.append(-dx * udb * inv - Ldb)
+                if need_gamma:
+                    _, _, it, _, _ = self._member_points[0][k]
+                    w = vb[it]
+                    ddx = vb[self._member_points[0][k][0]] - ay * w - udb
+                    ddy = vb[self._member_points[0][k][1]] + ax * w
+                    gamma.append((-(ddx * ddx + ddy * ddy) + w * w * (dx * ax + py * ay) + dx * uddb
+                                  + Ldb * Ldb + Lb * Lddb) * inv)
+            for k in range(nr, len(pts), 2):
+                _, _, xa, ya = pts[k]
+                _, _, xb, yb = pts[k + 1]
+                vals += [-ya, xa, yb, -xb]
+                if need_phit:
+                    phit += [0.0, 0.0]
+                if need_gamma:
+                    wa, wb = vb[self._member_points[0][k][2]], vb[self._member_points[0][k + 1][2]]
+                    wa2, wb2 = wa * wa, wb * wb
+                    gamma += [xa * wa2 - xb * wb2, ya * wa2 - yb * wb2]
+            vals_rows.append(vals)
+            phit_rows.append(phit)
+            gamma_rows.append(gamma)
+        if constraints:
+            return np.array(vals_rows, float).reshape(len(Q), self.nc)
+        return (np.array(vals_rows, float).reshape(len(Q), self._flat_D.size),
+                np.array(phit_rows, float).reshape(len(Q), self.nc) if need_phit else None,
+                np.array(gamma_rows, float).reshape(len(Q), self.nc) if need_gamma else None)
+
     def jacobian(self, q, u, L):
         """D = ∂Φ/∂q [B, nc, n]."""
         z = np.zeros(q.shape[0])
-        vals, _, _ = self._jacobian_values(q, q, u, z, z, L, z, z, need_gamma=False)
+        vals, _, _ = self._jacobian_values(q, q, u, z, z, L, z, z, need_gamma=False, need_phit=False)
         D = self._D_const[:q.shape[0]].copy()
         D[:, self._jrows, self._jcols] = vals
         return D
 
-    def _solve(self, vals, rhs):
-        """One batched LU solve of the KKT matrix [M −Dᵀ; D 0] with D's entries ``vals``."""
+    def _kkt_with(self, vals):
+        """The KKT matrix [M −Dᵀ; D 0] with D's entries ``vals``, in a work buffer kept per batch
+        size: only the variable entries are written (the rest is the template's and no solve
+        writes into its input), which saves a copy of the template at every evaluation."""
         Bq = vals.shape[0]
-        K = self._kkt[:Bq].copy()
+        K = self._work.get(Bq)
+        if K is None:
+            K = self._work[Bq] = self._kkt[:Bq].copy()
         Kf = K.reshape(Bq, -1)
         Kf[:, self._flat_D] = vals
         Kf[:, self._flat_DT] = -vals
-        return np.linalg.solve(K, rhs[..., None])[..., 0]
+        return K
+
+    def _solve(self, vals, rhs):
+        """One batched LU solve of the KKT matrix [M −Dᵀ; D 0] with D's entries ``vals``."""
+        return np.linalg.solve(self._kkt_with(vals), rhs[..., None])[..., 0]
 
     def accelerations(self, q, v, u, ud, udd, L, Ld, Ldd):
         """q̈ [B, n] and λ [B, nc] from eq. (16)."""
-        vals, _, gamma = self._jacobian_values(q, v, u, ud, udd, L, Ld, Ldd)
-        rhs = np.empty((q.shape[0], self.n + self.nc))
-        rhs[:, :self.n] = self.h_ext[:q.shape[0]]
+        vals, _, gamma = self._jacobian_values(q, v, u, ud, udd, L, Ld, Ldd, need_phit=False)
+        rhs = self._rhs.get(q.shape[0])          # [hᵉ; γ]: hᵉ written once per batch size
+        if rhs is None:
+            rhs = self._rhs[q.shape[0]] = np.empty((q.shape[0], self.n + self.nc))
+            rhs[:, :self.n] = self.h_ext[:q.shape[0]]
         rhs[:, self.n:] = gamma
         sol = self._solve(vals, rhs)
         return sol[:, :self.n], sol[:, self.n:]
@@ -245,7 +347,7 @@ class PlanarSystem:
         z = np.zeros(q.shape[0])
         rhs = np.zeros((q.shape[0], self.n + self.nc))
         for _ in range(newton):
-            vals, _, _ = self._jacobian_values(q, q, u, z, z, L, z, z, need_gamma=False)
+            vals, _, _ = self._jacobian_values(q, q, u, z, z, L, z, z, need_gamma=False, need_phit=False)
             rhs[:, self.n:] = -self.constraints(q, u, L)
             q = q + self._solve(vals, rhs)[:, :self.n]
         return q
@@ -272,12 +374,7 @@ class PlanarSystem:
         rhs = np.zeros((q.shape[0], self.n + self.nc, 2))
         rhs[:, self.n:, 0] = -self.constraints(q, u, L)
         rhs[:, self.n:, 1] = -(np.einsum("bij,bj->bi", D, v) + phit)
-        Bq = q.shape[0]
-        K = self._kkt[:Bq].copy()
-        Kf = K.reshape(Bq, -1)
-        Kf[:, self._flat_D] = vals
-        Kf[:, self._flat_DT] = -vals
-        sol = np.linalg.solve(K, rhs)
+        sol = np.linalg.solve(self._kkt_with(vals), rhs)
         return q + sol[:, :self.n, 0], v + sol[:, :self.n, 1]
 
     def project(self, q, v, u, ud, L, Ld, newton: int = 1):
