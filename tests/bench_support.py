@@ -52,9 +52,43 @@ def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART
     """The rendered firmware ``fw`` + ``driver`` (drivers/uart_controller.c; a scheduled tree:
     drivers/schedule_controller.c) as one executable in ``d``; with ``sanitize`` under
     AddressSanitizer and UBSan, where any UB aborts the process (-fno-sanitize-recover). None
-    when the sanitizer runtime cannot be linked."""
+    when the sanitizer runtime cannot be linked.
+
+    ``d`` is a ``tmp_path_factory.mktemp`` directory: the executable is built once per test
+    session for the same sources and flags, even across xdist workers and modules (the
+    security, sanitizer and schedule tests build Table 4's and the schedule's), in the
+    session's shared-fixtures directory under a lock; ``d`` keeps a copy."""
+    import fcntl
+    import hashlib
     san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
     sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [driver]
+    key = hashlib.sha256(repr(san).encode())
+    for where, files in (("fw", sorted(fw.glob("*.[ch]"))), ("host", sorted((fw / "host").glob("*.[ch]"))),
+                         ("driver", [driver, *sorted(driver.parent.glob("*.h"))])):
+        for f in files:
+            key.update(f"{where}/{f.name}:{f.stat().st_size}:".encode() + f.read_bytes())
+    base = d.parent
+    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shared-fixtures"
+    shared.mkdir(exist_ok=True)
+    built = shared / f"uart-controller-{key.hexdigest()[:24]}"
+    with open(built.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not built.is_dir():
+            tmp = shared / f"{built.name}.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+            exe = _compile_uart_controller(fw, tmp, san, sources)
+            if exe is None:
+                (tmp / "link-failed").write_text("the sanitizer runtime cannot be linked\n")
+            tmp.replace(built)
+    if (built / "link-failed").exists():
+        return None
+    exe = d / "controller"
+    shutil.copy2(built / "controller", exe)
+    return exe
+
+
+def _compile_uart_controller(fw: Path, d: Path, san: list, sources: list) -> Path | None:
     cmd = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1", *san,
            f"-I{fw}", f"-I{fw / 'host'}", "-c"]
     objs = []
@@ -67,7 +101,7 @@ def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART
     exe = d / "controller"
     proc = subprocess.run(["gcc", *san[:1], *map(str, objs), "-o", str(exe)], capture_output=True, text=True)
     if proc.returncode != 0:
-        assert sanitize, proc.stderr
+        assert san, proc.stderr
         return None
     return exe
 
