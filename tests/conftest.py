@@ -125,6 +125,23 @@ def demo_schedule_pair(demo_hoist_schedule):
         yield pair
 
 
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test():
+    """Every process a test (or its function-scoped fixtures) started through
+    :func:`proc_support.spawn` is stopped, with its process group, when the test ends, however
+    it ends (a module-scoped fixture's server is started before this mark and stops in its own
+    finaliser)."""
+    import proc_support
+    first = proc_support.mark()
+    yield
+    proc_support.stop_started_since(first)
+
+
+def pytest_sessionfinish(session):
+    import proc_support
+    proc_support.stop_all()
+
+
 #: pytest-timeout's per-test limit (pyproject) and the longest a test's own subprocess may run:
 #: a subprocess must time out (and be killed by subprocess.run) before pytest kills the test,
 #: or it outlives the test run.

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from bench_support import ideal_run_edges, reference_ticks, render, time_compressed_shaper
-from proc_support import stop_process
+from proc_support import spawn, stop_process
 from shapegen.bench import protocol as P
 from shapegen.shaping.grid import min_safe_hold
 
@@ -32,8 +32,8 @@ class Server:
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         argv = argv or [sys.executable, "-m", "shapegen", "emulate", "--serve", "--plant", "lab", "--firmware", str(fw_dir),
                         "--eeprom", str(eeprom)]
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=stdin,
-                                     stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+        self.proc = spawn(argv, stdout=subprocess.PIPE, stdin=stdin, stderr=subprocess.PIPE, text=True,
+                          cwd=ROOT, env=env)
         ready, _, _ = select.select([self.proc.stdout], [], [], 60)
         line = self.proc.stdout.readline() if ready else ""
         if not line.startswith("PORT "):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from proc_support import spawn, stop_process
 from shapegen.firmware.build.host import have_host_compiler
 
 pytestmark = pytest.mark.skipif(not have_host_compiler(), reason="needs a host C compiler")
@@ -41,9 +42,9 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
     assert sg_in("design", "--shaper", "um-zv", "--freq", 1.0, "--out", shaper).returncode == 0
     crane = ["--plant", "crane", "--length", 20, "--offset", 2]
     env_err = open(tmp_path / "serve.err", "w")
-    srv = subprocess.Popen([sys.executable, "-m", "shapegen", "emulate", str(shaper), "--serve",
-                            "--target", "psoc5lp", *map(str, crane)],
-                           stdout=subprocess.PIPE, stderr=env_err, text=True, env=ENV)
+    srv = spawn([sys.executable, "-m", "shapegen", "emulate", str(shaper), "--serve",
+                 "--target", "psoc5lp", *map(str, crane)],
+                stdout=subprocess.PIPE, stderr=env_err, text=True, env=ENV)
     try:
         line = srv.stdout.readline()
         assert line.startswith("PORT "), line
@@ -63,8 +64,7 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
         assert m, log
         served_pp_m = float(m.group(1))
     finally:
-        srv.terminate()
-        srv.wait(20)
+        stop_process(srv, grace_s=20)
         env_err.close()
     ref = json.loads(sg_in("emulate", shaper, *crane, "--hold", tr["hold_s"], "--json").stdout)
     assert served_pp_m == pytest.approx(ref["residual_pp_m"], abs=1.5e-3)   # printed to 1 mm

@@ -19,7 +19,7 @@ from shapegen.firmware.render import render_tree
 
 sys.path.insert(0, str(Path(__file__).parent))
 from cdp_client import CHROMIUM, Browser  # noqa: E402
-from proc_support import stop_process  # noqa: E402
+from proc_support import spawn, stop_process  # noqa: E402
 
 pytest.importorskip("websockets")
 pytest.importorskip("pymodbus")
@@ -33,28 +33,41 @@ BANNER = ("document.getElementById('banner').className.includes('on') && "
 
 
 class Rig:
-    """serve + hmi + browser; ``set(name, level)`` moves the emulated machine's inputs."""
+    """serve + hmi + browser; ``set(name, level)`` moves the emulated machine's inputs. A context
+    manager; a failure while it starts (a browser that never shows the page) stops what had
+    started, each process with its own process group."""
 
     def __init__(self, fw: Path, target: str, extra=()):
         self.procs = []
-        self.serve = self._start([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(fw),
-                                  "--target", target, "--serve", "--plant", "none", *extra], stdin=True)
-        lines = [self.serve.stdout.readline().split() for _ in range(2 if target == "psoc5lp" else 1)]
-        self.ports = {k: v for k, v in lines}
-        assert "MODBUS" in self.ports, lines
-        self.hmi = self._start([sys.executable, "-m", "shapegen", "hmi", "--port", self.ports["MODBUS"],
-                                "--listen", "127.0.0.1:0"])
-        head = self.hmi.stdout.readline().split()
-        assert head[0] == "HMI", head
-        self.url = head[1]
-        self.browser = Browser()
-        self.browser.goto(self.url)
-        self.browser.wait_for("window.__hmi && window.__hmi.updates > 2 && window.__hmi.last.connected",
-                              timeout_s=30)
+        self.browser = None
+        try:
+            self.serve = self._start([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(fw),
+                                      "--target", target, "--serve", "--plant", "none", *extra], stdin=True)
+            lines = [self.serve.stdout.readline().split() for _ in range(2 if target == "psoc5lp" else 1)]
+            self.ports = {k: v for k, v in lines}
+            assert "MODBUS" in self.ports, lines
+            self.hmi = self._start([sys.executable, "-m", "shapegen", "hmi", "--port", self.ports["MODBUS"],
+                                    "--listen", "127.0.0.1:0"])
+            head = self.hmi.stdout.readline().split()
+            assert head[0] == "HMI", head
+            self.url = head[1]
+            self.browser = Browser()
+            self.browser.goto(self.url)
+            self.browser.wait_for("window.__hmi && window.__hmi.updates > 2 && window.__hmi.last.connected",
+                                  timeout_s=30)
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     def _start(self, cmd, stdin=False):
-        p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True,
-                             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL)
+        p = spawn(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True,
+                  stdin=subprocess.PIPE if stdin else subprocess.DEVNULL)
         self.procs.append(p)
         return p
 
@@ -67,7 +80,7 @@ class Rig:
         return self.browser.eval("window.__hmi.last")
 
     def close(self):
-        if getattr(self, "browser", None):
+        if self.browser is not None:
             self.browser.close()
         for p in reversed(self.procs):
             stop_process(p)
@@ -81,8 +94,7 @@ def fw(request, tmp_path_factory):
 
 
 def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_follows(fw, tmp_path):
-    rig = Rig(*fw)
-    try:
+    with Rig(*fw) as rig:
         b = rig.browser
         for _ in range(2):                    # teach the learned hold
             rig.set("joy_fwd", 1)
@@ -118,8 +130,6 @@ def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_foll
             assert px.shape[:2] == (480, 800)
         red = mpimg.imread(tmp_path / "estop.png")[:40, :, :3]
         assert (red[..., 0] > 0.6).mean() > 0.5 and (red[..., 1] < 0.2).mean() > 0.3   # the banner
-    finally:
-        rig.close()
 
 
 def test_hmi_rejects_bad_options_in_one_line(cli):
@@ -141,14 +151,14 @@ def test_hmi_over_the_bench_link_follows_a_maneuver(tmp_path):
     render_tree([0.0, 0.3, 0.5], [1.0, -1.0, 1.0], {}, "psoc5lp", 1000, out)
     procs = []
     try:
-        serve = subprocess.Popen([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(out),
-                                  "--target", "psoc5lp", "--serve", "--plant", "none"], cwd=ROOT,
-                                 stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
+        serve = spawn([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(out),
+                       "--target", "psoc5lp", "--serve", "--plant", "none"], cwd=ROOT,
+                      stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
         procs.append(serve)
         ports = dict(serve.stdout.readline().split() for _ in range(2))
-        hmi = subprocess.Popen([sys.executable, "-m", "shapegen", "hmi", "--port", ports["PORT"],
-                                "--protocol", "bench", "--listen", "127.0.0.1:0"], cwd=ROOT,
-                               stdout=subprocess.PIPE, text=True)
+        hmi = spawn([sys.executable, "-m", "shapegen", "hmi", "--port", ports["PORT"],
+                     "--protocol", "bench", "--listen", "127.0.0.1:0"], cwd=ROOT,
+                    stdout=subprocess.PIPE, text=True)
         procs.append(hmi)
         url = hmi.stdout.readline().split()[1]
 
@@ -189,8 +199,7 @@ def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, 
     fw = psoc_schedule_tree(doc, tmp_path / "fw", source="s.json")
     lo, hi = doc["segments"][1]["hoisting_length_m"]
     mm = int(round((lo + hi) * 500))
-    rig = Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}"))
-    try:
+    with Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}")) as rig:
         b = rig.browser
         b.wait_for("window.__hmi.last.segment === 2", timeout_s=10)
         v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))
@@ -219,5 +228,64 @@ def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, 
         b.wait_for("document.getElementById('segment').textContent === '2'", timeout_s=5)
         assert b.eval("document.getElementById('hoist').textContent") == f"{mm / 1000:.3f}"
         assert b.eval("document.getElementById('hoist-unit').hidden") is False
-    finally:
-        rig.close()
+
+
+# ---- a failing HMI test leaves no process behind ---------------------------------------------
+
+_FAILING_RIGS = '''
+import signal, time
+import pytest
+from cdp_client import Browser
+from shapegen.firmware.render import render_tree
+from test_hmi_browser import Rig
+
+@pytest.fixture
+def fw(tmp_path):
+    render_tree([0.0, 0.3, 0.5], [1.0, -1.0, 1.0], {}, "psoc5lp", 1000, tmp_path / "fw")
+    return tmp_path / "fw"
+
+def test_the_browser_never_shows_the_page(fw, monkeypatch):
+    def never(self, expression, **kw):
+        raise TimeoutError("the page never came up (on purpose)")
+    monkeypatch.setattr(Browser, "wait_for", never)
+    Rig(fw, "psoc5lp")
+
+@pytest.mark.timeout(120)
+def test_times_out_inside_the_rig(fw):
+    with Rig(fw, "psoc5lp") as rig:
+        assert rig.browser.eval("window.__hmi.last.connected")
+        # pytest-timeout's own SIGALRM handler, fired now instead of after 120 s
+        signal.setitimer(signal.ITIMER_REAL, 0.2)
+        time.sleep(60)
+'''
+
+
+def test_a_failing_hmi_test_leaves_no_process_behind(tmp_path):
+    """The serve process, the HMI and the browser with all its helpers are gone when a test
+    fails while the rig starts (the page never comes up) or times out while it runs: a pytest
+    run of two such tests, every process of it marked by an environment variable its
+    descendants inherit, leaves no process with that mark."""
+    import os
+    import uuid
+
+    from proc_support import marked_processes
+    (tmp_path / "test_failing_rigs.py").write_text(_FAILING_RIGS)
+    mark = f"SG_ORPHAN_PROBE={uuid.uuid4().hex}"
+    env = {**os.environ, mark.split("=")[0]: mark.split("=")[1],
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+    env.pop("PYTEST_ADDOPTS", None)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-p", "conftest", "-p", "no:cacheprovider",
+                          "-o", "addopts=", "-q", "-n", "0", "--rootdir", str(tmp_path), str(tmp_path)],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 1 and "2 failed" in run.stdout, run.stdout[-3000:] + run.stderr[-2000:]
+    assert "never came up (on purpose)" in run.stdout and "Failed: Timeout" in run.stdout, run.stdout[-3000:]
+    deadline = time.monotonic() + 10
+    while (left := marked_processes(mark, "environ")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    names = []
+    for pid in left:
+        try:
+            names.append(Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")[:120].decode())
+        except OSError:
+            pass
+    assert not left, names
