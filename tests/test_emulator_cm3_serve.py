@@ -97,9 +97,21 @@ def test_a_main_loop_without_bench_link_poll_is_a_bench_timeout(fw_umei, tmp_pat
 
 @pytest.fixture(scope="module")
 def fw_sched(tmp_path_factory, hoist_schedule):
-    from schedule_support import psoc_schedule_tree
+    """The 3-segment schedule rendered by ``shapegen render --hoist-max-age-ms 35``: one ARM
+    image for every test below (each runs its own serve process on its own EEPROM file). The
+    file is named sched3.json and given relative, so the tree is byte for byte the
+    ``psoc_schedule_tree(doc, max_age_ms=35)`` of test_bench_schedule.py and the build cache
+    holds its host build once."""
+    import json
+
+    from conftest import run_cli_inprocess
     doc = hoist_schedule(3)
-    return doc, psoc_schedule_tree(doc, tmp_path_factory.mktemp("fws") / "fw")
+    d = tmp_path_factory.mktemp("fws")
+    (d / "sched3.json").write_text(json.dumps(doc))
+    r = run_cli_inprocess("render", "sched3.json", "--target", "psoc5lp", "--out", "fw",
+                          "--hoist-max-age-ms", "35", cwd=d)
+    assert r.returncode == 0, r.stderr
+    return doc, d / "fw"
 
 
 def _mid_lengths(doc) -> list[float]:
@@ -142,7 +154,7 @@ def test_the_arm_image_reads_the_hoist_encoder_and_selects_the_segment_of_each_l
         srv.proc.stdin.write(f"hoist_mm {int(round(lengths[1] * 1000))}\n")
         srv.proc.stdin.flush()
         assert _status_until(srv.port, lambda s: s["segment"] == 2)["segment"] == 2
-        srv.proc.stdin.write("hoist_off\n")                        # no more frames: stale after 20 ms
+        srv.proc.stdin.write("hoist_off\n")                        # no more frames: stale after 35 ms
         srv.proc.stdin.flush()
         st = _status_until(srv.port, lambda s: s["segment"] == 0)
         assert st["segment"] == 0 and st["schedule"]["fallback_reason"] == "stale reading", st
@@ -164,21 +176,15 @@ def test_a_hoist_encoder_fault_on_the_arm_image_runs_the_fallback(fw_sched, tmp_
 
 
 def test_the_arm_image_reports_its_compiled_in_max_age_before_and_after_a_schedule_upload(
-        hoist_schedule, tmp_path):
+        fw_sched, hoist_schedule, tmp_path):
     """The same C on the ARM image: identify, status and verify report the staleness limit the
     tree was rendered with (35 ms = 35 ticks); a schedule uploaded over the link keeps it; the
     encoder's silence turns the reading stale and the fallback takes over."""
     import json
     import subprocess
-    doc3 = hoist_schedule(3)
-    sched3 = tmp_path / "s3.json"
-    sched3.write_text(json.dumps(doc3))
+    doc3, fw = fw_sched
     sched2 = tmp_path / "s2.json"
     sched2.write_text(json.dumps(hoist_schedule(2)))
-    fw = tmp_path / "fw"
-    r = subprocess.run([sys.executable, "-m", "shapegen", "render", str(sched3), "--target", "psoc5lp",
-                        "--out", str(fw), "--hoist-max-age-ms", "35"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
     length = _mid_lengths(doc3)[1]
     srv = Server(None, None, stdin=subprocess.PIPE,
                  argv=[sys.executable, "-m", "shapegen", "emulate", "--serve", "--firmware", str(fw),

@@ -37,9 +37,10 @@ class Rig:
     manager; a failure while it starts (a browser that never shows the page) stops what had
     started, each process with its own process group."""
 
-    def __init__(self, fw: Path, target: str, extra=()):
+    def __init__(self, fw: Path, target: str, extra=(), browser: Browser | None = None):
         self.procs = []
         self.browser = None
+        self._own_browser = browser is None       # a module's browser is the module's to close
         try:
             self.serve = self._start([sys.executable, "-m", "shapegen", "emulate", "--firmware", str(fw),
                                       "--target", target, "--serve", "--plant", "none", *extra], stdin=True)
@@ -51,7 +52,7 @@ class Rig:
             head = self.hmi.stdout.readline().split()
             assert head[0] == "HMI", head
             self.url = head[1]
-            self.browser = Browser()
+            self.browser = Browser() if browser is None else browser
             self.browser.goto(self.url)
             self.browser.wait_for("window.__hmi && window.__hmi.updates > 2 && window.__hmi.last.connected",
                                   timeout_s=30)
@@ -81,9 +82,22 @@ class Rig:
 
     def close(self):
         if self.browser is not None:
-            self.browser.close()
+            if self._own_browser:
+                self.browser.close()
+            else:                                   # off this rig's page before its HMI stops
+                try:
+                    self.browser.goto("about:blank")
+                except Exception:  # noqa: BLE001 - a broken browser: the module's finaliser stops it
+                    pass
         for p in reversed(self.procs):
             stop_process(p)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """One Chromium for the module's rigs (each navigates it to its own HMI page)."""
+    with Browser() as b:
+        yield b
 
 
 @pytest.fixture(scope="module", params=["psoc5lp", "s7-200"])
@@ -93,8 +107,8 @@ def fw(request, tmp_path_factory):
     return out, request.param
 
 
-def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_follows(fw, tmp_path):
-    with Rig(*fw) as rig:
+def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_follows(fw, browser, tmp_path):
+    with Rig(*fw, browser=browser) as rig:
         b = rig.browser
         for _ in range(2):                    # teach the learned hold
             rig.set("joy_fwd", 1)
@@ -187,7 +201,7 @@ def test_hmi_over_the_bench_link_follows_a_maneuver(tmp_path):
             stop_process(p)
 
 
-def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, hoist_schedule):
+def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, hoist_schedule, browser):
     """A scheduled controller's segment, hoist reading and fallback reach the page through the
     Modbus registers: in ``/state.json`` and on the rendered page, for a length in a segment,
     then under an encoder fault (the fallback)."""
@@ -196,10 +210,10 @@ def test_the_page_shows_the_segment_and_hoist_length_read_over_modbus(tmp_path, 
 
     from schedule_support import psoc_schedule_tree
     doc = hoist_schedule(3)
-    fw = psoc_schedule_tree(doc, tmp_path / "fw", source="s.json")
+    fw = psoc_schedule_tree(doc, tmp_path / "fw")         # the tree (and host build) of test_bench_schedule.py
     lo, hi = doc["segments"][1]["hoisting_length_m"]
     mm = int(round((lo + hi) * 500))
-    with Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}")) as rig:
+    with Rig(fw, "psoc5lp", extra=("--length", f"{mm / 1000:.3f}"), browser=browser) as rig:
         b = rig.browser
         b.wait_for("window.__hmi.last.segment === 2", timeout_s=10)
         v = json.load(urllib.request.urlopen(rig.url + "state.json", timeout=5))

@@ -269,7 +269,7 @@ def test_docs_table_is_the_register_map():
 def sched_tree(tmp_path_factory, hoist_schedule):
     from schedule_support import psoc_schedule_tree
     doc = hoist_schedule(3)
-    return doc, psoc_schedule_tree(doc, tmp_path_factory.mktemp("mbs") / "fw", source="s.json")
+    return doc, psoc_schedule_tree(doc, tmp_path_factory.mktemp("mbs") / "fw")   # test_bench_schedule.py's tree: one host build
 
 
 def test_a_scheduled_controller_reports_segment_hoist_length_and_fallback(sched_tree, tmp_path):
