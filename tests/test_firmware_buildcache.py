@@ -28,6 +28,16 @@ def root(tmp_path, monkeypatch):
     return d
 
 
+def entries(root: Path, kind: str) -> dict:
+    """The cache's entries of one kind: key -> entry document."""
+    out = {}
+    for e in (root / "entries").glob("*.json"):
+        doc = json.loads(e.read_text())
+        if doc.get("kind") == kind:
+            out[e.stem] = doc
+    return out
+
+
 class Counting:
     """A build that concatenates its inputs (so a wrong input set shows) and counts runs."""
 
@@ -133,8 +143,11 @@ def test_a_tree_hits_wherever_it_is_rendered(tmp_path, root):
         (tmp_path / where).parent.mkdir(parents=True, exist_ok=True)
         render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / where)
     a = hostbuild.build_host_library(tmp_path / "one")
+    objects = entries(root, "host-obj")
     b = hostbuild.build_host_library(tmp_path / "two" / "deeper")
-    assert a == b and len(list((root / "entries").glob("*.json"))) == 1
+    assert a == b and len(entries(root, "host-lib-sg")) == 1
+    assert len(objects) == len(hostbuild.generated_sources(tmp_path / "one")) == 12
+    assert entries(root, "host-obj") == objects                # nothing compiled for the second
     core = hostbuild.load_core(a)
     assert core.sg_core_sizeof() > 0
     # an edited source is another entry, built from the edited bytes
@@ -142,7 +155,9 @@ def test_a_tree_hits_wherever_it_is_rendered(tmp_path, root):
         (tmp_path / "one" / "shaper_table.c").read_text()
         + "int sg_edit_probe(void);\nint sg_edit_probe(void) { return 7; }\n")
     c = hostbuild.build_host_library(tmp_path / "one")
-    assert c != a and len(list((root / "entries").glob("*.json"))) == 2
+    assert c != a and len(entries(root, "host-lib-sg")) == 2
+    new = {k: d for k, d in entries(root, "host-obj").items() if k not in objects}
+    assert [d["unit"] for d in new.values()] == ["inc0/shaper_table.c"]    # the one edited unit
     import ctypes
     assert ctypes.CDLL(str(c)).sg_edit_probe() == 7
 

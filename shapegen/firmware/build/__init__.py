@@ -14,10 +14,8 @@ import tempfile
 from pathlib import Path
 
 from shapegen.errors import UserError
-from shapegen.firmware.build import cache as buildcache
 from shapegen.firmware.build import cortexm3
-from shapegen.firmware.build.host import (HOST_CC, STRICT_FLAGS, build_inputs, include_dirs, real_paths,
-                                          run_host_cc)
+from shapegen.firmware.build.host import LIB_COMPILE_FLAGS, HostBuildError, include_dirs, link_host, run_host_cc
 from shapegen.firmware.render import MANIFEST, check_manifest_numbers, load_manifest
 
 # The contract's keys (../shared/docs/interfaces.md), then the whole-ISR figures: the two
@@ -29,26 +27,17 @@ RESULT_KEYS = ("host_ok", "cortex_m3_ok", "text_bytes", "data_bytes", "bss_bytes
                "tick_isr_total_worst_instructions", "fir_isr_total_worst_instructions")
 
 
-class _HostBuildFailed(Exception):
-    pass
-
-
 def host_build(tree: Path, work: Path) -> tuple[bool, str]:
     """Compile and link the whole tree (main.c and host/ included) on the host; the
-    executable comes from the build cache when this content was built before."""
+    executable comes from the build cache when this content was built before (and its
+    objects when the units were)."""
     sources = sorted(tree.glob("*.c")) + sorted((tree / "host").glob("*.c"))
-    inputs, rel_sources, rel_includes, places = build_inputs(sources, include_dirs(tree))
-    flags = [*STRICT_FLAGS, "-O2", *(f"-I{i}" for i in rel_includes)]
-
-    def link(src: Path, out: Path) -> None:
-        proc = run_host_cc([*flags, *rel_sources, "-o", str(out)], cwd=src)
-        if proc.returncode != 0:
-            raise _HostBuildFailed(real_paths(proc.stderr, places))
-
     try:
-        buildcache.get_or_build("host-exe", inputs, flags, link, tools=[HOST_CC], suffix=".firmware-host")
-    except _HostBuildFailed as exc:
-        return False, str(exc)
+        # The library's compile flags (-fPIC links into an executable too): the executable
+        # shares every object but main.o with the tree's host library.
+        link_host("host-exe", sources, include_dirs(tree), LIB_COMPILE_FLAGS, [], suffix=".firmware-host")
+    except HostBuildError as exc:
+        return False, exc.log
     return True, ""
 
 

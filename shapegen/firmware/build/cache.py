@@ -25,7 +25,12 @@ What it guarantees (docs/security.md):
 * **Bounded.** After each store the least recently used entries are removed until the blobs
   fit ``$SHAPEGEN_CACHE_MAX_MB`` (default 256 MB); a hit refreshes its entry's time.
 
-The API is :func:`get_or_build`.
+The API is :func:`get_or_build`. Under a library or an image there is a second layer,
+:func:`objects`: every translation unit is an entry of its own, keyed by its source, the
+headers it includes (found as gcc finds them, :func:`include_closure`), the flags and the
+compiler, so two trees that differ in one generated header share the objects of the units
+that do not include it; the artifact is then linked from the objects. The artifact's own key
+(all inputs) is still looked up first: a warm hit costs one hash.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ import functools
 import hashlib
 import json
 import os
+import posixpath
+import re
 import shutil
 import subprocess
 import tempfile
@@ -176,9 +183,26 @@ def _unlink(path: Path) -> None:
         pass
 
 
+def read_verified(key: str, root: Path | str | None = None) -> bytes | None:
+    """The artifact of ``key`` as bytes, hashed as read (no window between the check and the
+    use, and an eviction by another process after the read cannot take it away); None when
+    absent or corrupt (the entry is dropped then)."""
+    blob = lookup(key, root)
+    if blob is None:
+        return None
+    try:
+        data = blob.read_bytes()
+    except OSError:
+        return None
+    if _sha256(data) != blob.name[:64]:
+        return None
+    return data
+
+
 def store(key: str, artifact: Path, suffix: str = "", root: Path | str | None = None,
-          meta: Mapping | None = None) -> Path:
-    """Put ``artifact`` (a file) into the cache as ``key``; returns the cached path."""
+          meta: Mapping | None = None, evict_after: bool = True) -> Path:
+    """Put ``artifact`` (a file) into the cache as ``key``; returns the cached path.
+    ``evict_after=False`` leaves the bound to the caller's one :func:`evict` after a batch."""
     entries, blobs = _entry_dirs(cache_root(root))
     digest = _file_sha256(artifact)
     blob = blobs / f"{digest}{suffix}"
@@ -186,7 +210,8 @@ def store(key: str, artifact: Path, suffix: str = "", root: Path | str | None = 
         _write_atomic(blobs, blob.name, src=artifact)
     doc = {"sha256": digest, "suffix": suffix, "size": blob.stat().st_size, **(meta or {})}
     _write_atomic(entries, f"{key}.json", json.dumps(doc, sort_keys=True).encode())
-    evict(root)
+    if evict_after:
+        evict(root)
     return blob
 
 
@@ -241,6 +266,140 @@ def get_or_build(kind: str, inputs: Mapping[str, bytes], flags: Sequence[str],
         if not out.is_file():
             raise RuntimeError(f"{kind} build produced no {out.name}")
         return store(key, out, suffix, root, {"kind": kind})
+
+
+# ----------------------------------------------------------------------------- objects
+# A unit's object depends on its source, the headers the preprocessor opens, the flags and
+# the compiler. The headers are found by reading the #include lines the way gcc resolves them;
+# where that reading could miss a dependency, the unit is keyed on every input instead.
+
+_SPLICE = re.compile(rb"\\\r?\n")
+_COMMENT_OR_LITERAL = re.compile(rb'//[^\n]*|/\*.*?(?:\*/|\Z)|"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'',
+                                 re.S)
+_DIRECTIVE = re.compile(rb"^[ \t\f\v]*(?:#|%:)[ \t\f\v]*(include_next|include|import)\b[ \t\f\v]*(.*)$", re.M)
+_HEADER_NAME = re.compile(rb'(?:"([^"\n]+)"|<([^>\n]+)>)')
+_DEPENDENCY = re.compile(rb"__has_include|\bdependency\b")
+
+
+def _strip_comment(m: re.Match) -> bytes:
+    text = m.group(0)
+    return b"\n" * text.count(b"\n") if text.startswith(b"/") else text
+
+
+@functools.lru_cache(maxsize=4096)
+def include_directives(text: bytes) -> tuple | None:
+    """The ``#include`` lines of a C file, in order, as (quoted, header name) pairs; None when
+    one cannot be read without the preprocessor: a macro (``#include NAME``), ``#include_next``
+    or ``#import``, ``__has_include`` or ``#pragma GCC dependency`` (a dependency on a file no
+    include names), a trigraph (``??=`` is ``#``). Directives inside ``#if 0`` and comments of
+    other kinds count too: a header too many costs a recompile, never a wrong object."""
+    text = _SPLICE.sub(b"", text)
+    if b"??" in text:
+        return None
+    text = _COMMENT_OR_LITERAL.sub(_strip_comment, text)
+    if _DEPENDENCY.search(text):
+        return None
+    out = []
+    for m in _DIRECTIVE.finditer(text):
+        name = _HEADER_NAME.match(m.group(2))
+        if m.group(1) != b"include" or name is None:
+            return None
+        out.append((name.group(1) is not None, (name.group(1) or name.group(2)).decode("utf-8", "surrogateescape")))
+    return tuple(out)
+
+
+def include_closure(unit: str, files: Mapping[str, bytes],
+                    include_dirs: Sequence[str]) -> tuple[list[str], list[str]] | None:
+    """The files of ``files`` that ``unit`` includes, directly or through a header, found as
+    gcc finds them: ``"x"`` in the including file's own directory, then in ``include_dirs`` in
+    order; ``<x>`` in ``include_dirs`` only (names relative to the build's work directory).
+
+    Returns (the names found, sorted; the names found nowhere in ``files``, sorted: system
+    headers, which the compiler's identity covers), or None when an include cannot be
+    resolved statically (:func:`include_directives`)."""
+    found, system, todo = set(), set(), [unit]
+    while todo:
+        name = todo.pop()
+        directives = include_directives(bytes(files[name]))
+        if directives is None:
+            return None
+        here = posixpath.dirname(name)
+        for quoted, header in directives:
+            where = ([here] if quoted else []) + list(include_dirs)
+            hit = None
+            if not header.startswith("/"):
+                hit = next((c for c in (posixpath.normpath(posixpath.join(d, header)) for d in where)
+                            if c in files), None)
+            if hit is None:
+                system.add(header)
+            elif hit not in found and hit != unit:
+                found.add(hit)
+                todo.append(hit)
+    return sorted(found), sorted(system)
+
+
+def object_key(kind: str, unit: str, files: Mapping[str, bytes], include_dirs: Sequence[str],
+               flags: Sequence[str], tools: Sequence[str] = (), digests: Mapping[str, str] | None = None) -> str:
+    """The key of ``unit``'s object: its source and the headers it includes (every input when
+    they cannot be found statically), the include directories, flags, compilers, templates."""
+    digests = digests or {}
+    closure = include_closure(unit, files, include_dirs)
+    used, system = ([n for n in files if n != unit], ["*"]) if closure is None else closure
+    doc = {"schema": SCHEMA, "kind": kind, "unit": _check_name(unit),
+           "inputs": sorted((_check_name(n), digests.get(n) or _sha256(bytes(files[n]))) for n in [unit, *used]),
+           "system": system, "include_dirs": [str(d) for d in include_dirs],
+           "flags": [str(f) for f in flags],
+           "tools": [tool_identity(t) for t in tools],
+           "templates": templates_version()}
+    return _sha256(json.dumps(doc, sort_keys=True).encode())
+
+
+def objects(kind: str, files: Mapping[str, bytes], units: Sequence[str], include_dirs: Sequence[str],
+            flags: Sequence[str], compile_fn: Callable[[list], Mapping[str, Path]], *,
+            tools: Sequence[str] = (), suffix: str = ".o", root: Path | str | None = None) -> dict:
+    """The object of every unit (a name in ``files``), from the cache or compiled on a miss.
+
+    ``compile_fn(missing)`` compiles the units that missed (in one compiler run where it can,
+    :func:`compile_in_batches`) from a copy of ``files`` and returns unit -> object file; it
+    raises on a compiler error, and then nothing is stored. Returns unit -> object bytes, read
+    and verified (a corrupt entry is a miss, rebuilt), in the order of ``units``.
+    """
+    digests = {n: _sha256(bytes(b)) for n, b in files.items()}
+    keys = {u: object_key(kind, u, files, include_dirs, flags, tools, digests) for u in units}
+    got = {u: data for u in units if (data := read_verified(keys[u], root)) is not None}
+    missing = [u for u in units if u not in got]
+    if missing:
+        built = compile_fn(missing)
+        for u in missing:
+            got[u] = Path(built[u]).read_bytes()
+        for u in missing:
+            store(keys[u], built[u], suffix, root, {"kind": kind, "unit": u}, evict_after=False)
+        evict(root)
+    return {u: got[u] for u in units}
+
+
+def compile_in_batches(units: Sequence[str], work: Path,
+                       run: Callable[[list], None]) -> dict:
+    """Compile ``units`` (names relative to ``work``) with as few compiler processes as their
+    file names allow: ``run(group)`` runs ``cc -c *group`` in ``work``, which leaves
+    ``<stem>.o`` there; each group's objects move to a folder of their own before the next
+    group (two units named alike go to different groups). Returns unit -> object file."""
+    groups: list[list[str]] = []
+    for u in units:
+        stem = PurePosixPath(u).stem
+        g = next((g for g in groups if all(PurePosixPath(v).stem != stem for v in g)), None)
+        if g is None:
+            groups.append(g := [])
+        g.append(u)
+    out = {}
+    for i, group in enumerate(groups):
+        run(group)
+        dest = Path(tempfile.mkdtemp(prefix=f".objects{i}-", dir=work))
+        for u in group:
+            obj = f"{PurePosixPath(u).stem}.o"
+            os.replace(work / obj, dest / obj)
+            out[u] = dest / obj
+    return out
 
 
 def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from shapegen.errors import UserError
-from shapegen.firmware.build.host import STRICT_FLAGS
+from shapegen.firmware.build.host import STRICT_FLAGS, real_paths
 from shapegen.firmware.psoc5lp import render_template, template_dir
 
 ARM_CC = os.environ.get("SHAPEGEN_ARM_CC", "arm-none-eabi-gcc")
@@ -171,7 +171,9 @@ class CortexSources:
     define and the symbols kept, so the sources are compiled once per define set, and a file
     is recompiled for a define only if its text names the macro (or a header does, which
     recompiles all): one compile of the tree, then one link per image. Linked images go
-    through the build cache, keyed by these sources' content.
+    through the build cache, keyed by these sources' content, and so do the objects, each
+    keyed by its source and the headers it includes: another tree that differs in
+    shaper_table.h compiles only the units that include it.
     """
 
     def __init__(self, tree: Path, manifest: dict, work: Path):
@@ -197,22 +199,38 @@ class CortexSources:
         return self._src_dir
 
     def _compile(self, defines: tuple, names: list) -> dict:
+        """The objects of ``names`` for ``defines`` in a folder of their own: from the build
+        cache (each unit keyed by its source and the headers it includes, so trees that differ
+        in a header share the objects of the units that do not include it), the misses
+        compiled in one run."""
+        from shapegen.firmware.build import cache as buildcache
+
         src = self._materialise()
         out = self.work / f"obj{len(self._objects)}"
         out.mkdir(parents=True, exist_ok=True)
-        cmd = [ARM_CC, *TARGET_FLAGS, *(f"-D{d}" for d in defines), f"-I{src / 'cm3'}",
-               f"-I{src / 'tree'}", "-c", *(str(src / n) for n in names)]
         if len({Path(n).name for n in names}) != len(names):
             raise RuntimeError("two Cortex-M3 sources share a file name")
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=out)
-        except OSError:
-            raise UserError(f"Cortex-M3 build: {ARM_CC} not found (install gcc-arm-none-eabi)") from None
-        if proc.returncode != 0:
-            first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip())
-            raise BuildError(f"Cortex-M3 build failed: {first.strip()}", proc.stderr)
-        self.compiles += 1
-        return {n: out / (Path(n).stem + ".o") for n in names}
+        flags = [*TARGET_FLAGS, *(f"-D{d}" for d in defines), "-Icm3", "-Itree"]
+
+        def run(group):
+            try:
+                proc = subprocess.run([ARM_CC, *flags, "-c", *group], capture_output=True, text=True, cwd=src)
+            except OSError:
+                raise UserError(f"Cortex-M3 build: {ARM_CC} not found (install gcc-arm-none-eabi)") from None
+            if proc.returncode != 0:
+                log = real_paths(proc.stderr, {"tree": self.tree})
+                first = next((ln for ln in log.splitlines() if "error" in ln), log.strip())
+                raise BuildError(f"Cortex-M3 build failed: {first.strip()}", log)
+            self.compiles += 1
+
+        objs = buildcache.objects("cm3-obj", self.inputs, names, ["cm3", "tree"], flags,
+                                  lambda missing: buildcache.compile_in_batches(missing, src, run),
+                                  tools=[ARM_CC])
+        paths = {}
+        for n, data in objs.items():
+            paths[n] = out / (Path(n).stem + ".o")
+            paths[n].write_bytes(data)
+        return paths
 
     def objects(self, defines=()) -> list:
         """The object files for ``defines``, in link order (compiled on first need)."""

@@ -3,7 +3,10 @@ target build, as a shared library for ctypes (tests, the emulator, the virtual b
 
 The library comes from the build cache (:mod:`shapegen.firmware.build.cache`), keyed by the
 content of every source and header, the flags and the compiler: repeated loads of the same
-tree, wherever it is rendered, cost one hash and no compiler run.
+tree, wherever it is rendered, cost one hash and no compiler run. On a miss it is linked from
+the objects of its units, each cached by its own source and the headers it includes: a tree
+that differs from one built before in a generated header recompiles only the units that
+include that header (in one ``gcc -c`` run).
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from shapegen.firmware.build import cache as buildcache
 
 HOST_CC = os.environ.get("SHAPEGEN_HOST_CC", "gcc")
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
-_LIB_FLAGS = ("-O2", "-fPIC", "-shared")
+LIB_COMPILE_FLAGS = ("-O2", "-fPIC")
+_LIB_FLAGS = (*LIB_COMPILE_FLAGS, "-shared")
 
 
 def cache_dir() -> Path:
@@ -91,6 +95,64 @@ def _first_error(stderr: str) -> str:
     return next((ln for ln in stderr.splitlines() if "error" in ln), stderr.strip()).strip()
 
 
+class HostBuildError(UserError):
+    """A host compile or link error: the message is its first diagnostic line, ``log`` all of
+    it, both with the user's paths."""
+
+    def __init__(self, message: str, log: str = ""):
+        super().__init__(message)
+        self.log = log
+
+
+def _failed(proc: subprocess.CompletedProcess, places: dict) -> HostBuildError:
+    log = real_paths(proc.stderr, places)
+    return HostBuildError(f"host build failed: {_first_error(log)}", log)
+
+
+def host_objects(work: Path, inputs: dict, units: Sequence[str], rel_includes: Sequence[str],
+                 flags: Sequence[str], places: dict, root: Path | None = None) -> list[Path]:
+    """The objects of ``units`` compiled with ``flags`` (``-c`` added), from the cache or by one
+    ``gcc -c`` run over the units that miss in ``work`` (a copy of ``inputs``); written under
+    ``work`` and returned in the order of ``units``."""
+    def compile_missing(missing):
+        def run(group):
+            proc = run_host_cc([*flags, "-c", *group], cwd=work)
+            if proc.returncode != 0:
+                raise _failed(proc, places)
+        return buildcache.compile_in_batches(missing, work, run)
+
+    objs = buildcache.objects("host-obj", inputs, units, rel_includes, flags, compile_missing,
+                              tools=[HOST_CC], root=root)
+    paths = []
+    for u, data in objs.items():
+        # beside its source, so that a linker message names the user's file (real_paths)
+        p = work / f"{u}.o"
+        p.write_bytes(data)
+        paths.append(p)
+    return paths
+
+
+def link_host(kind: str, sources: Sequence[Path], includes: Sequence[Path], compile_flags: Sequence[str],
+              link_flags: Sequence[str], suffix: str, root: Path | None = None) -> Path:
+    """``sources`` compiled with ``compile_flags`` (the strict flags, ``-D`` and ``-I`` of the
+    include directories added) and linked with ``link_flags`` into a cached artifact.
+
+    The artifact's key (every input, the flags) is looked up first; on a miss the objects come
+    from :func:`host_objects`. A compiler or linker error is a :class:`HostBuildError`.
+    """
+    inputs, rel_sources, rel_includes, places = build_inputs(sources, includes)
+    cflags = [*STRICT_FLAGS, *compile_flags, *(f"-I{i}" for i in rel_includes)]
+    key_flags = [*cflags, "link:", *link_flags]
+
+    def build(work: Path, out: Path) -> None:
+        objs = host_objects(work, inputs, rel_sources, rel_includes, cflags, places, root)
+        proc = run_host_cc([*link_flags, *(str(o.relative_to(work)) for o in objs), "-o", str(out)], cwd=work)
+        if proc.returncode != 0:
+            raise _failed(proc, places)
+
+    return buildcache.get_or_build(kind, inputs, key_flags, build, tools=[HOST_CC], suffix=suffix, root=root)
+
+
 def compile_shared(sources: Sequence[Path], includes: Sequence[Path], out_dir: Path | None = None,
                    defines: Iterable[str] = (), name: str = "sg") -> Path:
     """Compile ``sources`` into a shared library through the build cache; returns its path.
@@ -98,16 +160,9 @@ def compile_shared(sources: Sequence[Path], includes: Sequence[Path], out_dir: P
     ``out_dir`` is the cache root to use instead of the user's (tests). A compiler error is
     a UserError carrying the compiler's first diagnostic line (nothing is cached then).
     """
-    inputs, rel_sources, rel_includes, places = build_inputs(sources, includes)
-    flags = [*STRICT_FLAGS, *_LIB_FLAGS, *(f"-D{d}" for d in defines), *(f"-I{i}" for i in rel_includes)]
-
-    def build(work: Path, out: Path) -> None:
-        proc = run_host_cc([*flags, *rel_sources, "-o", str(out)], cwd=work)
-        if proc.returncode != 0:
-            raise UserError(f"host build failed: {_first_error(real_paths(proc.stderr, places))}")
-
-    return buildcache.get_or_build(f"host-lib-{name}", inputs, flags, build, tools=[HOST_CC],
-                                   suffix=f".{name}.so", root=out_dir)
+    return link_host(f"host-lib-{name}", sources, includes,
+                     [*LIB_COMPILE_FLAGS, *(f"-D{d}" for d in defines)], list(_LIB_FLAGS),
+                     suffix=f".{name}.so", root=out_dir)
 
 
 def build_host_library(src_dir, extra_sources=(), out_dir=None) -> Path:
