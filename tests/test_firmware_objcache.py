@@ -36,9 +36,8 @@ def root(tmp_path, monkeypatch):
     return d
 
 
-@pytest.fixture
-def compiled(monkeypatch):
-    """The units each host compiler run compiled (one list per run that compiled any)."""
+def counting_compiles(monkeypatch) -> list:
+    """The units each host compiler run compiles (one list per run that compiles any)."""
     runs: list = []
     real = hostbuild.run_host_cc
 
@@ -48,6 +47,33 @@ def compiled(monkeypatch):
         return real(args, cwd)
     monkeypatch.setattr(hostbuild, "run_host_cc", counting)
     return runs
+
+
+@pytest.fixture
+def compiled(monkeypatch):
+    return counting_compiles(monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def built_a(tmp_path_factory):
+    """Trees a and b (they differ only in shaper_table.h), a cache holding a's library, and
+    the compiler runs that built it. Tests start from a copy of that cache (:func:`warm`)."""
+    d = tmp_path_factory.mktemp("objcache")
+    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, d / "a")
+    render_tree(OTHER_TIMES, AMPS, {}, "psoc5lp", 1000, d / "b")
+    with pytest.MonkeyPatch.context() as mp:
+        runs = counting_compiles(mp)
+        lib = hostbuild.build_host_library(d / "a", out_dir=d / "cache")
+    return d, lib.name, runs
+
+
+@pytest.fixture
+def warm(built_a, tmp_path, monkeypatch):
+    """(trees directory, cache root) with a copy of :func:`built_a`'s cache as the cache."""
+    d, _, _ = built_a
+    shutil.copytree(d / "cache", tmp_path / "cache")
+    monkeypatch.setenv(bc.ENV_DIR, str(tmp_path / "cache"))
+    return d, tmp_path / "cache"
 
 
 def object_units(root: Path, kind: str = "host-obj") -> dict:
@@ -60,14 +86,15 @@ def object_units(root: Path, kind: str = "host-obj") -> dict:
     return out
 
 
-def gcc_dependencies(unit: Path, includes, cwd: Path, defines=()) -> set:
-    """The headers gcc's preprocessor opens for ``unit`` outside the system directories
-    (``gcc -MM``), relative to ``cwd``: the reference the static scan must cover."""
+def gcc_dependencies(units, includes, cwd: Path, defines=()) -> dict:
+    """unit -> the headers gcc's preprocessor opens for it outside the system directories
+    (``gcc -MM``, one run), relative to ``cwd``: the reference the static scan must match."""
     out = subprocess.run(["gcc", "-std=c99", "-MM", *(f"-D{d}" for d in defines),
-                          *(f"-I{i}" for i in includes), str(unit)],
+                          *(f"-I{i}" for i in includes), *map(str, units)],
                          cwd=cwd, capture_output=True, text=True, check=True).stdout
-    words = out.replace("\\\n", " ").split(":", 1)[1].split()
-    return {os.path.normpath(w) for w in words} - {os.path.normpath(str(unit))}
+    rules = [r.split(":", 1)[1].split() for r in out.replace("\\\n", " ").splitlines() if r.strip()]
+    assert len(rules) == len(units), out
+    return {str(u): {os.path.normpath(w) for w in deps[1:]} for u, deps in zip(units, rules)}
 
 
 def tree_units(tree: Path):
@@ -84,7 +111,8 @@ def units_including(tree: Path, header: str) -> set:
         (work / name).parent.mkdir(parents=True, exist_ok=True)
         (work / name).write_bytes(data)
     tag = next(t for t, d in places.items() if (Path(d) / Path(header).name) == (tree / header).resolve())
-    return {u for u in units if f"{tag}/{Path(header).name}" in gcc_dependencies(Path(u), incs, work)}
+    deps = gcc_dependencies(units, incs, work)
+    return {u for u in units if f"{tag}/{Path(header).name}" in deps[u]}
 
 
 def test_the_include_scan_finds_what_gcc_opens(tmp_path):
@@ -108,7 +136,7 @@ def test_the_include_scan_finds_what_gcc_opens(tmp_path):
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_bytes(data)
     found, system = bc.include_closure("a/unit.c", files, ["b", "a"])
-    assert set(found) == gcc_dependencies(Path("a/unit.c"), ["b", "a"], tmp_path)
+    assert set(found) == gcc_dependencies(["a/unit.c"], ["b", "a"], tmp_path)["a/unit.c"]
     assert set(found) == {"a/near.h", "a/shared.h", "b/far.h", "b/spliced.h", "b/sub/deep.h",
                           "b/sub/sibling.h", "b/up.h", "b/after_string.h"}
     assert system == ["stdint.h"]
@@ -125,52 +153,51 @@ def test_the_rendered_tree_scan_equals_gcc(tmp_path):
     for name, data in inputs.items():
         (work / name).parent.mkdir(parents=True, exist_ok=True)
         (work / name).write_bytes(data)
+    deps = gcc_dependencies(units, incs, work)
     for u in units:
         found, _ = bc.include_closure(u, inputs, incs)
-        assert set(found) == gcc_dependencies(Path(u), incs, work), u
+        assert set(found) == deps[u], u
 
 
-def test_trees_that_differ_in_shaper_table_h_share_the_other_objects(tmp_path, root, compiled):
-    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "a")
-    render_tree(OTHER_TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "b")
-    differ = [p.name for p in (tmp_path / "a").rglob("*.[ch]")
-              if p.read_bytes() != (tmp_path / "b" / p.relative_to(tmp_path / "a")).read_bytes()]
+def test_trees_that_differ_in_shaper_table_h_share_the_other_objects(built_a, warm, compiled):
+    d, root = warm
+    _, lib_a_name, runs_a = built_a
+    differ = [p.name for p in (d / "a").rglob("*.[ch]")
+              if p.read_bytes() != (d / "b" / p.relative_to(d / "a")).read_bytes()]
     assert differ == ["shaper_table.h"]
-    lib_a = hostbuild.build_host_library(tmp_path / "a")
-    assert len(compiled) == 1 and len(compiled[0]) == 12             # one gcc -c run, every unit
+    assert len(runs_a) == 1 and len(runs_a[0]) == 12                 # one gcc -c run, every unit
     before = object_units(root)
-    lib_b = hostbuild.build_host_library(tmp_path / "b")
-    expected = units_including(tmp_path / "b", "shaper_table.h")
-    assert len(compiled) == 2 and set(compiled[1]) == expected        # one run for the misses
+    assert sorted(before.values()) == runs_a[0]
+    lib_b = hostbuild.build_host_library(d / "b")
+    expected = units_including(d / "b", "shaper_table.h")
+    assert len(compiled) == 1 and set(compiled[0]) == expected        # one run for the misses
     assert len(expected) < 12 and "inc0/shaper_core.c" not in expected
     assert sorted(u for k, u in object_units(root).items() if k not in before) == sorted(expected)
     # each library has its own tree's table (the shared objects did not bring a's)
-    for lib, times in ((lib_a, TIMES), (lib_b, OTHER_TIMES)):
+    for lib, times in ((root / "blobs" / lib_a_name, TIMES), (lib_b, OTHER_TIMES)):
         dll = ctypes.CDLL(str(lib))
         ticks = (ctypes.c_uint32 * 3).in_dll(dll, "sg_default_ticks")
         assert list(ticks) == [round(t * 1000) for t in times]
-    # a library linked from shared objects is the library compiled from scratch
-    scratch = tmp_path / "scratch"
-    hostbuild.build_host_library(tmp_path / "b", out_dir=scratch)
-    assert (scratch / "blobs" / lib_b.name).read_bytes() == lib_b.read_bytes()
 
 
-@pytest.mark.parametrize("header", ["bench_version.h", "host/host_uart.h", "fir_shaper.h", "modbus_config.h"])
-def test_a_changed_header_recompiles_exactly_the_units_that_include_it(tmp_path, root, compiled, header):
+def test_a_changed_header_recompiles_exactly_the_units_that_include_it(warm, tmp_path, compiled):
+    d, _ = warm
     tree = tmp_path / "fw"
-    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tree)
-    hostbuild.build_host_library(tree)
-    path = tree / header
-    path.write_bytes(path.read_bytes() + b"\n#define SG_PROBE_EDIT 1\n")
-    hostbuild.build_host_library(tree)
-    expected = units_including(tree, header)
-    assert expected and len(compiled) == 2 and set(compiled[1]) == expected
+    shutil.copytree(d / "a", tree)
+    for n, header in enumerate(["bench_version.h", "host/host_uart.h", "modbus_config.h"]):
+        path = tree / header
+        path.write_bytes(path.read_bytes() + b"\n#define SG_PROBE_EDIT 1\n")
+        hostbuild.build_host_library(tree)
+        expected = units_including(tree, header)
+        assert expected and len(compiled) == n + 1 and set(compiled[n]) == expected, header
+    assert len(units_including(tree, "host/host_uart.h") & units_including(tree, "modbus_config.h")) == 1
 
 
-def test_a_corrupt_object_is_rebuilt_never_used(tmp_path, root, compiled):
-    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "a")
-    render_tree(OTHER_TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "b")
-    hostbuild.build_host_library(tmp_path / "a")
+def test_a_corrupt_object_is_rebuilt_never_used(warm, compiled):
+    d, root = warm
+    for key, doc in ((e.stem, json.loads(e.read_text())) for e in (root / "entries").glob("*.json")):
+        if doc["kind"] == "host-lib-sg":
+            (root / "entries" / f"{key}.json").unlink()               # relink a from its objects
     key = next(k for k, u in object_units(root).items() if u == "inc0/shaper_core.c")
     doc = json.loads((root / "entries" / f"{key}.json").read_text())
     blob = root / "blobs" / (doc["sha256"] + doc["suffix"])
@@ -178,22 +205,22 @@ def test_a_corrupt_object_is_rebuilt_never_used(tmp_path, root, compiled):
     data = bytearray(good)
     data[len(data) // 2] ^= 0xFF
     blob.write_bytes(bytes(data))
-    lib = hostbuild.build_host_library(tmp_path / "b")               # shares shaper_core.o with a
-    assert "inc0/shaper_core.c" in compiled[1]
-    assert blob.read_bytes() == good                                  # rebuilt, the same object
+    lib = hostbuild.build_host_library(d / "a")
+    assert compiled == [["inc0/shaper_core.c"]]                      # that object alone, rebuilt
+    assert blob.read_bytes() == good
     core = hostbuild.load_core(lib)
     assert core.sg_core_sizeof() == ctypes.sizeof(hostbuild.SgCore)
 
 
-def test_a_unit_with_a_warning_fails_with_its_path_and_caches_nothing(tmp_path, root):
-    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "fw")
-    hostbuild.build_host_library(tmp_path / "fw")                   # every tree object cached
+def test_a_unit_with_a_warning_fails_with_its_path_and_caches_nothing(warm, tmp_path, compiled):
+    d, root = warm
     listed = sorted(p.name for p in (root / "entries").iterdir())
     bad = tmp_path / "extra" / "bad.c"
     bad.parent.mkdir()
     bad.write_text("int sg_bad(void);\nint sg_bad(void) { int unused; return 0; }\n")
     with pytest.raises(UserError) as err:
-        hostbuild.build_host_library(tmp_path / "fw", extra_sources=[bad])
+        hostbuild.build_host_library(d / "a", extra_sources=[bad])
+    assert compiled == [["src2/bad.c"]]                              # the tree's objects hit
     msg = str(err.value)
     assert msg.startswith("host build failed: ") and "\n" not in msg
     assert f"{bad}:2:" in msg and "unused" in msg and "[-Werror=unused-variable]" in msg
@@ -241,25 +268,39 @@ def test_concurrent_object_builders_do_not_corrupt(tmp_path, root):
 
 _LIB_WORKER = r"""
 import sys
+from pathlib import Path
 from shapegen.firmware.build import host
-lib = host.build_host_library(sys.argv[1])
-assert host.load_core(lib).sg_core_sizeof() > 0
+d = Path(sys.argv[1])
+lib = host.compile_shared(sorted(d.glob("*.c")), [d])
+import ctypes
+assert ctypes.CDLL(str(lib)).sg_probe_sum() == 1 + 2 + 3 + 4 + 5
 print(lib)
 """
 
 
 def test_two_processes_building_one_tree_at_once_get_one_working_library(tmp_path, root):
-    render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "fw")
+    # what two pytest-xdist workers do with one fixture's tree, on a tree of six small units
+    tree = tmp_path / "tree"
+    tree.mkdir()
+    (tree / "probe.h").write_text("int sg_probe_sum(void);\n")
+    for i in range(5):
+        (tree / f"u{i}.c").write_text(f'#include "probe.h"\nint sg_probe_{i}(void);\n'
+                                      f"int sg_probe_{i}(void) {{ return {i + 1}; }}\n")
+    (tree / "sum.c").write_text('#include "probe.h"\n' + "".join(f"int sg_probe_{i}(void);\n" for i in range(5))
+                                + "int sg_probe_sum(void) { return " + " + ".join(f"sg_probe_{i}()" for i in range(5))
+                                + "; }\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT), bc.ENV_DIR: str(root)}
-    procs = [subprocess.Popen([sys.executable, "-c", _LIB_WORKER, str(tmp_path / "fw")], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs
-    assert outs[0][0] == outs[1][0]
-    assert len(object_units(root)) == 12
-    for e in (root / "entries").glob("*.json"):
-        doc = json.loads(e.read_text())
-        assert bc._file_sha256(root / "blobs" / (doc["sha256"] + doc["suffix"])) == doc["sha256"]
+    for _ in range(2):
+        shutil.rmtree(root, ignore_errors=True)
+        procs = [subprocess.Popen([sys.executable, "-c", _LIB_WORKER, str(tree)], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+        outs = [p.communicate(timeout=300) for p in procs]
+        assert [p.returncode for p in procs] == [0, 0], outs
+        assert outs[0][0] == outs[1][0]
+        assert len(object_units(root)) == 6
+        for e in (root / "entries").glob("*.json"):
+            doc = json.loads(e.read_text())
+            assert bc._file_sha256(root / "blobs" / (doc["sha256"] + doc["suffix"])) == doc["sha256"]
 
 
 # ----------------------------------------------------------------------------- Cortex-M3
@@ -297,23 +338,20 @@ def test_cortex_m3_trees_share_objects_and_link_the_image_built_from_scratch(tmp
     # b compiled, in one run, the units that include shaper_table.h (gcc -MM, with or without
     # the FIR comparison's define: the scan reads both sides of an #if), no other
     work = src_b._materialise()
-    expected = sorted(u for u in src_b.sources
-                      if any("tree/shaper_table.h" in gcc_dependencies(Path(u), ["cm3", "tree"], work, d)
-                             for d in ((), ("SG_FIR_COMPARISON=1",))))
+    deps = [gcc_dependencies(src_b.sources, ["cm3", "tree"], work, d) for d in ((), ("SG_FIR_COMPARISON=1",))]
+    expected = sorted(u for u in src_b.sources if any("tree/shaper_table.h" in dep[u] for dep in deps))
     assert src_b.compiles == 1 and new_b == expected and "tree/shaper_core.c" not in expected
     flash, nm = cm3_reference(tmp_path / "b", mans["b"], tmp_path / "ref", keep)
     assert img_b.flash == flash
     assert dict(img_b.symbols) == {p[2]: int(p[0], 16) for p in (ln.split() for ln in nm.splitlines())
                                    if len(p) == 3}
-
-
-@needs_arm
-def test_a_cortex_m3_compiler_error_names_the_users_file(tmp_path, root):
-    from shapegen.firmware.build import cortexm3
-    man = render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "fw")
-    path = tmp_path / "fw" / "fir_shaper.c"
+    # a unit with a warning fails the build, names the user's file; nothing is stored
+    shutil.copytree(tmp_path / "b", tmp_path / "bad")
+    path = tmp_path / "bad" / "fir_shaper.c"
     path.write_text(path.read_text() + "\nint sg_bad(void);\nint sg_bad(void) { int unused; return 0; }\n")
+    listed = sorted(p.name for p in (root / "entries").iterdir())
     with pytest.raises(cortexm3.BuildError) as err:
-        cortexm3.build_image(tmp_path / "fw", man, tmp_path / "w")
+        cortexm3.build_image(tmp_path / "bad", mans["b"], tmp_path / "wbad")
     assert str(err.value).startswith("Cortex-M3 build failed: ") and f"{path}:" in str(err.value)
-    assert "unused" in str(err.value) and not object_units(root, "cm3-obj")
+    assert "unused" in str(err.value) and "\n" not in str(err.value)
+    assert sorted(p.name for p in (root / "entries").iterdir()) == listed

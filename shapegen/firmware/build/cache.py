@@ -403,11 +403,30 @@ def compile_in_batches(units: Sequence[str], work: Path,
 
 
 def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
-    """Remove least recently used entries until the blobs fit ``max_bytes``; also drop blobs
-    no entry names and temporary files older than an hour. Returns the bytes kept."""
+    """Remove least recently used entries until the blobs fit ``max_bytes``; then also drop
+    blobs no entry names. Temporary files older than an hour always go. Returns the bytes
+    kept."""
     limit = _max_bytes() if max_bytes is None else max_bytes
     entries, blobs = _entry_dirs(cache_root(root))
     now = time.time()
+    # Within the bound (the usual case) nothing is read but the blobs' sizes: reading every
+    # entry after every store would cost more than the stores once objects are entries too.
+    # Orphan blobs count towards the bound, so they are swept by the first full pass.
+    total = 0
+    with os.scandir(blobs) as listing:
+        for p in listing:
+            try:
+                st = p.stat(follow_symlinks=False)
+            except OSError:
+                continue
+            if p.name.startswith(".tmp-"):
+                if now - st.st_mtime > _STALE_TMP_S:
+                    _unlink(Path(p.path))
+                continue
+            total += st.st_size
+    if total <= limit:
+        _sweep_work(root, now)
+        return total
     listed = []
     for e in entries.glob("*.json"):
         try:
@@ -449,6 +468,12 @@ def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
                 _unlink(blobs / name)
         except OSError:
             pass
+    _sweep_work(root, now)
+    return total
+
+
+def _sweep_work(root: Path | str | None, now: float) -> None:
+    """Remove build directories older than an hour (of a process that died mid-build)."""
     work = cache_root(root) / "work"
     if work.is_dir():
         for d in work.glob(".build-*"):
@@ -457,4 +482,3 @@ def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
                     shutil.rmtree(d, ignore_errors=True)
             except OSError:
                 pass
-    return total
