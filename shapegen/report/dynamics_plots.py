@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapegen.report.figures import pyplot as _pyplot, save_png
+from shapegen.report.figures import TITLE_Y, pyplot as _pyplot, save_png
 
 
 # Fixed subplot margins instead of tight_layout(): the layout pass costs a draw of its own
@@ -32,7 +32,7 @@ def plot_validity_map(vmap, path, option: str = "plot") -> None:
     ax.plot(vmap.boundary_rho(), vmap.mu, "w--", lw=1)
     ax.set_xlabel("ρ = ℓ/R")
     ax.set_ylabel("μ = m_s/m")
-    ax.set_title(f"small-angle validity (yellow: max|φ|, max|θ| ≤ {vmap.limit_deg:g}°)")
+    ax.set_title(f"small-angle validity (yellow: max|φ|, max|θ| ≤ {vmap.limit_deg:g}°)", y=TITLE_Y)
     ax = axes[1]
     worst = np.maximum(vmap.phi_max_deg, vmap.theta_max_deg)
     mesh = ax.pcolormesh(vmap.rho, vmap.mu, worst, cmap="inferno", shading="auto")
@@ -40,7 +40,7 @@ def plot_validity_map(vmap, path, option: str = "plot") -> None:
     fig.colorbar(mesh, ax=ax, label="max(|φ|, |θ|) under the unit impulse [°]")
     ax.set_xlabel("ρ = ℓ/R")
     ax.set_ylabel("μ = m_s/m")
-    ax.set_title("peak angle, linear model")
+    ax.set_title("peak angle, linear model", y=TITLE_Y)
     fig.subplots_adjust(**FIXED_MARGINS)
     _save(fig, path, option)
 
@@ -65,7 +65,7 @@ def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
         fig.colorbar(mesh, ax=ax, label=label)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        ax.set_title(label)
+        ax.set_title(label, y=TITLE_Y)
     if title:
         fig.suptitle(title)
     margins = dict(FIXED_MARGINS_2ROWS if with_err else FIXED_MARGINS)
@@ -93,7 +93,7 @@ def plot_residual_maps(rows, path, option: str = "plot") -> None:
         fig.colorbar(mesh, ax=ax, label="residual reduction [%]")
         ax.set_xlabel("hoisting length ℓ [m]")
         ax.set_ylabel("R [m]")
-        ax.set_title("(a) reduction by the shaper")
+        ax.set_title("(a) reduction by the shaper", y=TITLE_Y)
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
     for c, r in zip(colours, offsets):
         ax_lines.semilogy(lengths, [idx[(ell, r)]["unshaped_pp_m"] for ell in lengths], "-o",
@@ -105,7 +105,7 @@ def plot_residual_maps(rows, path, option: str = "plot") -> None:
     ax_lines.set_ylabel("residual peak-to-peak [m]")
     # panel letters only when there are two panels (without SHAPER there is no (a) map)
     ax_lines.set_title("(b) unshaped (solid) vs shaped (dashed)" if shaped
-                       else "residual sway of the unshaped maneuver")
+                       else "residual sway of the unshaped maneuver", y=TITLE_Y)
     ax_lines.grid(True, which="both", alpha=0.3)
     ax_lines.legend(fontsize=8)
     fig.subplots_adjust(**(FIXED_MARGINS if shaped else FIXED_MARGINS_SINGLE))
@@ -126,7 +126,7 @@ def plot_identification(entries, path, option: str = "plot") -> None:
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"{log.signal} ({log.unit})")
         ell = f", ℓ = {log.hoisting_length_m:g} m" if log.hoisting_length_m else ""
-        ax.set_title(f"{log.file}{ell}", fontsize=9)
+        ax.set_title(f"{log.file}{ell}", fontsize=9, y=TITLE_Y)
         ax.legend(fontsize=7, loc="upper right")
         ax.grid(alpha=0.3)
         trend = np.polyval(np.polyfit(log.t_s - log.t_s[0], log.values, 1), log.t_s - log.t_s[0])

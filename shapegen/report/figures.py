@@ -22,6 +22,13 @@ from pathlib import Path
 from shapegen.fileio import write_bytes_atomic
 
 DPI = 110
+#: Where an axes title sits (axes fraction), given to ``set_title(y=...)``: the height at which
+#: matplotlib's automatic placement leaves it when nothing rises above the axes (no tick labels
+#: or x label on top, no y offset text under the title: none of these figures has any), so the
+#: picture is the same. Left automatic, every draw would first run a tick pass over the y axis
+#: of the axes and of each twin to look for such an offset text (a tenth of a trace figure's
+#: drawing time).
+TITLE_Y = 1.0
 #: zlib level of the PNG encoding: 3 is as small as matplotlib's 6 on RGB line art (±2 %) and
 #: about 1.6× faster to encode; higher levels buy < 5 % of size for several times the time.
 PNG_COMPRESS_LEVEL = 3
