@@ -65,3 +65,19 @@ def test_simulate_sweep_integrators_agree():
     for r, d in zip(rk4, dop):
         assert r["unshaped_pp_m"] == pytest.approx(d["unshaped_pp_m"], abs=1e-6)
         assert r["shaped_pp_m"] == pytest.approx(d["shaped_pp_m"], abs=1e-6)
+
+
+def test_an_output_does_not_depend_on_the_other_output_instants():
+    # The dense outputs of a step are interpolated all at once: each must be bit for bit the
+    # value a lone output at that instant gets (same steps: the last instant fixes the end).
+    ps = [CraneParameters(hoisting_length_m=L, offset_m=R) for L in (10.0, 30.0) for R in (1.3, 3.3)]
+    y0 = np.zeros((4, 4))
+    t_end = 12.0
+    jt, dv = [0.0, 1.2, 5.0], [2.0, -1.0, -1.0]
+    rng = np.random.default_rng(2)
+    t_out = np.sort(np.concatenate([np.linspace(0.0, t_end, 2401), rng.uniform(0.0, t_end, 20), jt]))
+    dense = fixedstep.integrate(ps, y0, t_out, jt, dv)
+    for j in rng.choice(t_out.size - 1, 25, replace=False).tolist() + [0, 1]:
+        alone = fixedstep.integrate(ps, y0, [t_out[j], t_end], jt, dv)
+        assert np.array_equal(alone[:, 0], dense[:, j]), t_out[j]
+    assert np.ptp(dense[:, :, 0]) > 0.01

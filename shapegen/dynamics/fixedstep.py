@@ -94,19 +94,19 @@ def _segment(batch: _Batch, y, ta: float, tb: float, h_max: float, t_out, out, l
         k4 = batch.rhs(y + h * k3)
         y1 = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         f1 = batch.rhs(y1)
-        t1 = tb if k == n - 1 else t0 + h
-        j = lo
-        while j < hi and (t_out[j] < t1 or k == n - 1):
-            s = (t_out[j] - t0) / h
-            if s == 0.0:
-                out[:, j, :] = y.T
-            elif s == 1.0:
-                out[:, j, :] = y1.T
-            else:
-                s2, s3 = s * s, s * s * s
-                out[:, j, :] = ((2 * s3 - 3 * s2 + 1) * y + (s3 - 2 * s2 + s) * h * k1
-                                + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * f1).T
-            j += 1
+        # The outputs in [t0, t1) (the last step: all that are left), all at once: the Hermite
+        # weights of each instant are the same float operations as one instant at a time, so
+        # each output is bit for bit the one the per-instant loop wrote.
+        j = hi if k == n - 1 else lo + int(np.searchsorted(t_out[lo:hi], t0 + h, side="left"))
+        if j > lo:
+            s = (t_out[lo:j] - t0) / h
+            s2, s3 = s * s, s * s * s
+            w = ((2 * s3 - 3 * s2 + 1), (s3 - 2 * s2 + s) * h, (-2 * s3 + 3 * s2), (s3 - s2) * h)
+            block = (w[0][:, None, None] * y + w[1][:, None, None] * k1
+                     + w[2][:, None, None] * y1 + w[3][:, None, None] * f1)
+            block[s == 0.0] = y                  # the step's ends exactly, not interpolated
+            block[s == 1.0] = y1
+            out[:, lo:j, :] = block.transpose(2, 0, 1)
         lo = j
         y, k1 = y1, f1
     return y
