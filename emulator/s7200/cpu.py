@@ -317,20 +317,22 @@ class CPU:
         if cost == 0 and self.compiled:
             code.fast()
             return
-        # Without an instruction time the clock stands still inside the block (only the scan
-        # moves it), so an interrupt can fall due at an instruction boundary only after an
-        # instruction attached, detached or enabled one: the boundary check runs then.
-        seen = -1
+        # The next interrupt's time, kept between instruction boundaries: it changes when an
+        # instruction attaches, detaches or enables one (int_changes) and when interrupts run -
+        # here, or inside a CALLed subroutine, which only moves it later: the kept value is then
+        # early and costs one service_interrupts() that finds nothing due, never a missed one.
+        seen, nxt = -1, None
         while pc < n:
             r = code[pc]()
             self.executed += 1
             if cost:
                 self.t += cost
-            if preempt and (cost or self.int_changes != seen) and self.int_enabled and self.events:
-                seen = self.int_changes
-                nxt = self.next_interrupt_ns()
+            if preempt and self.int_enabled and self.events:
+                if self.int_changes != seen:
+                    seen, nxt = self.int_changes, self.next_interrupt_ns()
                 if nxt is not None and nxt <= self.t:
                     self.service_interrupts(self.t)
+                    nxt = self.next_interrupt_ns()
             if r is None:
                 pc += 1
             elif r == RETURN:
