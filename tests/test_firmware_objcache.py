@@ -146,6 +146,17 @@ def test_the_include_scan_finds_what_gcc_opens(tmp_path):
         assert bc.include_closure("u.c", {"u.c": text}, ["b"]) is None, text
 
 
+def test_an_object_key_covers_what_the_unit_reads_and_no_more():
+    files = {"s/u.c": b'#include "h.h"\n', "i/h.h": b"h", "i/other.h": b"o"}
+    key = lambda f, flags=("-Ii",): bc.object_key("k", "s/u.c", f, ["i"], list(flags))  # noqa: E731
+    assert key({**files, "i/other.h": b"changed"}) == key(files)          # not included: shared
+    assert key({**files, "i/h.h": b"changed"}) != key(files)
+    assert key(files, ("-Ii", "-DX=1")) != key(files)
+    # a forced include or another search directory: the scan does not see it, so every input counts
+    for flags in (("-Ii", "-include", "i/other.h"), ("-Ii", "-isystem", "i")):
+        assert key({**files, "i/other.h": b"changed"}, flags) != key(files, flags), flags
+
+
 def test_the_rendered_tree_scan_equals_gcc(tmp_path):
     render_tree(TIMES, AMPS, {}, "psoc5lp", 1000, tmp_path / "fw")
     inputs, units, incs, _ = tree_units(tmp_path / "fw")

@@ -338,12 +338,23 @@ def include_closure(unit: str, files: Mapping[str, bytes],
     return sorted(found), sorted(system)
 
 
+_OTHER_SEARCH = ("-include", "-imacros", "-iquote", "-isystem", "-idirafter", "-iprefix", "-iwithprefix",
+                 "--include", "-nostdinc", "-I-")
+
+
+def _search_is_known(flags: Sequence[str], include_dirs: Sequence[str]) -> bool:
+    """Whether the headers are searched only where :func:`include_closure` looks: no forced
+    include, no search directory other than ``include_dirs``."""
+    return not any(str(f).startswith(_OTHER_SEARCH) or (str(f).startswith("-I") and str(f)[2:] not in include_dirs)
+                   for f in flags)
+
+
 def object_key(kind: str, unit: str, files: Mapping[str, bytes], include_dirs: Sequence[str],
                flags: Sequence[str], tools: Sequence[str] = (), digests: Mapping[str, str] | None = None) -> str:
     """The key of ``unit``'s object: its source and the headers it includes (every input when
     they cannot be found statically), the include directories, flags, compilers, templates."""
     digests = digests or {}
-    closure = include_closure(unit, files, include_dirs)
+    closure = include_closure(unit, files, include_dirs) if _search_is_known(flags, include_dirs) else None
     used, system = ([n for n in files if n != unit], ["*"]) if closure is None else closure
     doc = {"schema": SCHEMA, "kind": kind, "unit": _check_name(unit),
            "inputs": sorted((_check_name(n), digests.get(n) or _sha256(bytes(files[n]))) for n in [unit, *used]),
