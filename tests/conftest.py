@@ -68,7 +68,8 @@ def _json_exact(value) -> bool:
 def hoist_schedule(tmp_path_factory):
     """``hoist_schedule(segments)``: the default crane's hoist-length schedule over ℓ 10–30 m,
     R 1.295–3.295 m at 5 % and ≥ 0.2 s, designed once per session for each segment count (a
-    copy each call: a test may change its own)."""
+    copy each call: a test may change its own); through the result store (``cache=True``, the
+    same bits), so the counts share their fallback's design."""
     import copy
 
     from shapegen.dynamics.crane import CraneParameters
@@ -79,7 +80,8 @@ def hoist_schedule(tmp_path_factory):
         if segments not in designed:
             designed[segments] = shared_across_workers(
                 tmp_path_factory, f"hoist_schedule:{segments}",
-                lambda: design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=segments))
+                lambda: design_schedule(CraneParameters(), (10, 30), (1.295, 3.295), 0.05, 0.2, segments=segments,
+                                        cache=True))
         return copy.deepcopy(designed[segments])
     return schedule
 

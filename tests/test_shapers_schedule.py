@@ -216,7 +216,8 @@ def test_each_segment_command_leaves_no_more_f1_residual_than_the_fallback(sched
 def test_without_dominance_a_segment_spends_its_whole_tolerance_where_the_fallback_does_not():
     # The cause of the criterion's failures before the dominance cap: the narrower-band command
     # meets 5 % but sits above the fixed command where the latter happens to be far inside it.
-    doc = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=3, dominance=None)
+    # (the fallback's design is the session's: the result store has it from hoist_schedule)
+    doc = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments=3, dominance=None, cache=True)
     tf, af = _command(doc["fallback"])
     worse = 0
     for seg in doc["segments"]:
