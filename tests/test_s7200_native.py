@@ -332,6 +332,41 @@ def test_emulate_cli_identical_both_ways(reference_dir, tmp_path, monkeypatch, c
     assert len(out["native"]["edges"]) >= 2 and out["native"]["residual_pp_m"] is not None
 
 
+_QUEUED_AT_ENI = """ORGANIZATION_BLOCK MAIN:OB1
+BEGIN
+Network 1
+LD     SM0.1
+MOVB   1, SMB34
+ATCH   INT_0, 10
+Network 2
+LD     SM0.0
+ENI
+MOVB   VB0, VB1
+DISI
+END_ORGANIZATION_BLOCK
+INTERRUPT_BLOCK INT_0:INT0
+BEGIN
+Network 1
+LD     SM0.0
+INCB   VB0
+END_INTERRUPT_BLOCK
+"""
+
+
+@pytest.mark.parametrize("instruction_us", [0.0, 1.0])
+@pytest.mark.parametrize("engine", ["native", "compiled", "reference"])
+def test_interrupts_queued_while_disabled_run_at_eni(engine, instruction_us):
+    """A 1 ms timed interrupt, enabled only from ENI to DISI inside each 3 ms scan: the events of
+    the disabled time queue (3 < the queue's 8) and run right after ENI, before the next
+    instruction copies their count; so scan k (at 3(k-1) ms) copies 3(k-1). (The ideal-CPU
+    compiled and native engines ran them at no boundary and never: 0 interrupts.)"""
+    r = run_listing(_QUEUED_AT_ENI, [], 0.0305, scan_ms=(3, 3), instruction_us=instruction_us,
+                    engine=engine)
+    assert r.engine == engine and r.scans == 11
+    assert (r.interrupts, r.interrupts_lost) == (30, 0)
+    assert (r.memory["V"][0], r.memory["V"][1]) == (30, 30)      # the last scan starts at 30 ms
+
+
 def test_unsupported_instruction_falls_back_to_the_interpreter_and_says_so(monkeypatch):
     import emulator.s7200.run as run_mod
     text = ("ORGANIZATION_BLOCK MAIN:OB1\nBEGIN\nNetwork 1\nLD SM0.0\nINCW VW0\n= Q0.0\n"

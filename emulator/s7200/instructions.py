@@ -767,6 +767,11 @@ def _eni(c, st, labels):
     def eni():
         if c.s & 1:
             c.enable_interrupts(True)
+            if c.instruction_ns == 0 and not c.in_interrupt:
+                # the interrupts queued while disabled run now, as at the instruction boundary
+                # after ENI (where the clock stands at this instant without an instruction
+                # time; the compiled engine's straight-line code has no boundaries)
+                c.service_interrupts(c.t)
     return eni
 
 

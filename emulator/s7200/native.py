@@ -231,7 +231,10 @@ class _Block:
         if mn == "DTCH":
             return [f"if {top} s7_pop_event(c, {int(ops[0])});"]
         if mn == "ENI":
-            return [f"if {top} c->int_enabled = 1;"]
+            # queued interrupts run at the boundary after ENI: S7_STEP's with an instruction
+            # time, here without one (the interpreter's rule, ENI in instructions.py)
+            return [f"if {top} {{ c->int_enabled = 1; if (!c->cost && P && c->nev && "
+                    f"s7_next_event(c)->next_ns <= c->t) s7_service_interrupts(c, c->t); }}"]
         if mn == "DISI":
             return [f"if {top} c->int_enabled = 0;"]
         raise Unsupported(f"line {line}: instruction {mn}")
