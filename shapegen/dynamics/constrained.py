@@ -250,6 +250,8 @@ class PlanarSystem:
         Q, V = q.tolist(), v.tolist()
         U, UD, UDD, LL, LD, LDD = u.tolist(), ud.tolist(), udd.tolist(), L.tolist(), Ld.tolist(), Ldd.tolist()
         many = self.B > 1
+        rope_idx = self._member_points[0][:nr]
+        joint_pairs = range(nr, len(rope_idx) + 2 * self.nj, 2)
         vals_rows, phit_rows, gamma_rows = [], [], []
         for b, (qb, vb) in enumerate(zip(Q, V)):
             pts = []
@@ -264,47 +266,48 @@ class PlanarSystem:
             if constraints:
                 row = []
                 for k in range(nr):
-                    px, py = pts[k][0], pts[k][1]
-                    dx = px - (ub + anchors[k])
+                    dx = pts[k][0] - (ub + anchors[k])
+                    py = pts[k][1]
                     row.append((dx * dx + py * py - Lb * Lb) / (2.0 * Lb))
-                for k in range(nr, len(pts), 2):
-                    row += [pts[k][0] - pts[k + 1][0], pts[k][1] - pts[k + 1][1]]
+                for k in joint_pairs:
+                    row += (pts[k][0] - pts[k + 1][0], pts[k][1] - pts[k + 1][1])
                 vals_rows.append(row)
                 continue
             inv = 1.0 / Lb
             vals, phit, gamma = [], [], []
             udb, uddb, Ldb, Lddb = UD[b], UDD[b], LD[b], LDD[b]
-            for k in range(nr):
+            hoist = Ldb * Ldb
+            for k, (ix, iy, it, _, _) in enumerate(rope_idx):
                 px, py, ax, ay = pts[k]
                 dx = px - (ub + anchors[k])
-                vals += [dx * inv, py * inv, (py * ax - dx * ay) * inv]
+                vals += (dx * inv, py * inv, (py * ax - dx * ay) * inv)
                 if need_phit:
                     phit.append(-dx * udb * inv - Ldb)
                 if need_gamma:
-                    _, _, it, _, _ = self._member_points[0][k]
                     w = vb[it]
-                    ddx = vb[self._member_points[0][k][0]] - ay * w - udb
-                    ddy = vb[self._member_points[0][k][1]] + ax * w
+                    ddx = vb[ix] - ay * w - udb
+                    ddy = vb[iy] + ax * w
                     gamma.append((-(ddx * ddx + ddy * ddy) + w * w * (dx * ax + py * ay) + dx * uddb
-                                  + Ldb * Ldb + Lb * Lddb) * inv)
-            for k in range(nr, len(pts), 2):
+                                  + hoist + Lb * Lddb) * inv)
+            for k in joint_pairs:
                 _, _, xa, ya = pts[k]
                 _, _, xb, yb = pts[k + 1]
-                vals += [-ya, xa, yb, -xb]
+                vals += (-ya, xa, yb, -xb)
                 if need_phit:
-                    phit += [0.0, 0.0]
+                    phit += (0.0, 0.0)
                 if need_gamma:
                     wa, wb = vb[self._member_points[0][k][2]], vb[self._member_points[0][k + 1][2]]
                     wa2, wb2 = wa * wa, wb * wb
-                    gamma += [xa * wa2 - xb * wb2, ya * wa2 - yb * wb2]
+                    gamma += (xa * wa2 - xb * wb2, ya * wa2 - yb * wb2)
             vals_rows.append(vals)
             phit_rows.append(phit)
             gamma_rows.append(gamma)
+        n_members = len(Q)
         if constraints:
-            return np.array(vals_rows, float).reshape(len(Q), self.nc)
-        return (np.array(vals_rows, float).reshape(len(Q), self._flat_D.size),
-                np.array(phit_rows, float).reshape(len(Q), self.nc) if need_phit else None,
-                np.array(gamma_rows, float).reshape(len(Q), self.nc) if need_gamma else None)
+            return np.array(vals_rows, float).reshape(n_members, self.nc)
+        return (np.array(vals_rows, float).reshape(n_members, self._flat_D.size),
+                np.array(phit_rows, float).reshape(n_members, self.nc) if need_phit else None,
+                np.array(gamma_rows, float).reshape(n_members, self.nc) if need_gamma else None)
 
     def jacobian(self, q, u, L):
         """D = ∂Φ/∂q [B, nc, n]."""
