@@ -70,9 +70,9 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
     assert served_pp_m == pytest.approx(ref["residual_pp_m"], abs=1.5e-3)   # printed to 1 mm
 
 
-def test_serve_rejects_a_bad_plant_option_in_one_line(tmp_path):
-    shaper = tmp_path / "umzv.json"
-    assert sg("design", "--shaper", "um-zv", "--freq", 1.0, "--out", shaper).returncode == 0
+def test_serve_rejects_a_bad_plant_option_in_one_line(tmp_path, cli):
+    shaper = tmp_path / "umzv.json"       # the input (in process); the refusal by a real serve process
+    assert cli("design", "--shaper", "um-zv", "--freq", "1.0", "--out", str(shaper), timeout=120).returncode == 0
     p = sg("emulate", shaper, "--serve", "--target", "psoc5lp", "--plant", "crane", "--offset", 0.5)
     assert p.returncode == 2 and p.stdout == ""
     assert len(p.stderr.strip().splitlines()) == 1 and "--offset" in p.stderr
