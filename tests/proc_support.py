@@ -6,12 +6,16 @@ in turn (a compiler, a browser's renderers and zygotes) is in its process group 
 daemonises into a session of its own) is found by a marker in its command line. Every spawned
 process is registered: conftest's autouse fixture stops what a test started when the test ends
 (passed, failed, timed out or broken in its setup) and a module's fixture stops its own server in
-its finaliser; whatever is still registered at the end of the session is stopped then.
+its finaliser; whatever is still registered at the end of the session is stopped then. And if
+the test process itself dies without running any of that (a worker killed outright), the kernel
+sends each spawned process SIGKILL (``setpriv --pdeathsig``, util-linux, where it exists).
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -25,9 +29,20 @@ def spawn(argv, *, marker: str | None = None, **popen_kw) -> subprocess.Popen:
     """``subprocess.Popen(argv, **popen_kw)`` as the leader of a new session (process group),
     registered to be stopped. ``marker``: a string only this process tree's command lines carry
     (a browser profile's directory), so that members which left the group are stopped too."""
-    proc = subprocess.Popen(argv, start_new_session=True, **popen_kw)
+    proc = subprocess.Popen([*_pdeathsig(), *argv], start_new_session=True, **popen_kw)
     _LIVE[proc] = marker
     return proc
+
+
+@functools.lru_cache(maxsize=None)
+def _pdeathsig() -> tuple[str, ...]:
+    """The argv prefix that has the kernel kill the process when this one dies (setpriv execs
+    the command in the same process, the death signal kept across exec), or () without it."""
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        return ()
+    probe = subprocess.run([setpriv, "--pdeathsig", "KILL", "--", "true"], capture_output=True)
+    return (setpriv, "--pdeathsig", "KILL", "--") if probe.returncode == 0 else ()
 
 
 def mark() -> int:
