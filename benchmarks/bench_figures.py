@@ -1,12 +1,13 @@
-"""The demo's figures: CPU time to write each PNG, savefig as before vs one layout pass.
+"""The demo's figures: CPU time to write each PNG, plain ``savefig`` vs ``png_bytes``.
 
 ``savefig`` on a figure with a layout engine (constrained layout, or the placeholder that
 ``tight_layout()`` leaves) first draws the whole figure with drawing disabled so the engine can
 place the axes, then draws it for real. ``shapegen.report.figures.png_bytes`` runs the engine
-once and removes it, so the figure is drawn once. This benchmark builds every demo figure that
-has a layout engine from a real demo output (the numbers of its results.json, one emulation of
-its firmware) and writes it both ways, checking that both PNGs decode to identical pixels
-(``png_bytes`` stores an opaque figure as RGB at zlib level 3: other bytes, the same picture).
+once and removes it, so the figure is drawn once, and encodes the pixels itself (an opaque
+figure as RGB at zlib level 3). The demo's own figures now have fixed margins (no engine at
+all), so for them the difference is the encoding. This benchmark builds the demo figures from
+a real demo output (the numbers of its results.json, one emulation of its firmware) and writes
+each both ways, checking that both PNGs decode to identical pixels.
 
 Run: ``python3 benchmarks/bench_figures.py [--from DEMO_DIR] [--repeats N]`` from the repository
 root; without ``--from`` it runs ``shapegen demo --quick`` into a temporary directory first.
@@ -34,7 +35,7 @@ from shapegen.report.figures import png_bytes, pyplot  # noqa: E402
 
 
 def _figures(demo: Path):
-    """(name, builder) for each demo figure with a layout engine, from the demo's own numbers."""
+    """(name, builder) for the demo's figures, from the demo's own numbers."""
     doc = json.loads((demo / "results.json").read_text())
     st = doc["steps"]
     m, sh, mv = st["modes"], st["shapers"], st["maneuvers"]
