@@ -9,8 +9,6 @@ from __future__ import annotations
 import ctypes
 from pathlib import Path
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -204,11 +202,6 @@ def test_a_stale_reading_at_the_press_runs_the_fallback(tree, schedule_doc):
     n = hold + fb[-1] + 20
     runs = [s.tick(fwd=k < hold) for k in range(n)]
     np.testing.assert_array_equal(np.array(runs), ideal_run(fb, 0, hold, n))
-
-
-def _render_cli(args, tmp_path):
-    return subprocess.run([sys.executable, "-m", "shapegen", "render", *args], capture_output=True,
-                          text=True, cwd=str(tmp_path))
 
 
 def test_cli_renders_a_schedule_and_refuses_too_many_tables(schedule_doc, tmp_path):
