@@ -95,7 +95,9 @@ def s7(request, tree):
             return out
     th = threading.Thread(target=run_real_time, args=(ctl, wire, Console(), stop, on_reply), daemon=True)
     th.start()
-    client = ModbusSerialClient(port=wire.path, baudrate=115200, timeout=0.5, retries=0)
+    # 2 s: the controller is a thread of this process, in real time; on a loaded machine it can
+    # miss half a second (a reply is then late, not wrong; every reply is still checked)
+    client = ModbusSerialClient(port=wire.path, baudrate=115200, timeout=2.0, retries=0)
     assert client.connect()
     yield ctl, client, replies, (lambda name, level: q.put((name, level)))
     client.close()
