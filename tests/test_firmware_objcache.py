@@ -182,13 +182,55 @@ def test_trees_that_differ_in_shaper_table_h_share_the_other_objects(built_a, wa
     lib_b = hostbuild.build_host_library(d / "b")
     expected = units_including(d / "b", "shaper_table.h")
     assert len(compiled) == 1 and set(compiled[0]) == expected        # one run for the misses
-    assert len(expected) < 12 and "inc0/shaper_core.c" not in expected
+    # the table's own unit and the FIR (its convolution is the table): not the bench link, the
+    # Modbus slave or the core, which take the tick from shaper_tick.h
+    assert expected == {"inc0/shaper_table.c", "inc0/fir_shaper.c"}
     assert sorted(u for k, u in object_units(root).items() if k not in before) == sorted(expected)
     # each library has its own tree's table (the shared objects did not bring a's)
     for lib, times in ((root / "blobs" / lib_a_name, TIMES), (lib_b, OTHER_TIMES)):
         dll = ctypes.CDLL(str(lib))
         ticks = (ctypes.c_uint32 * 3).in_dll(dll, "sg_default_ticks")
         assert list(ticks) == [round(t * 1000) for t in times]
+
+
+def changed_units(tree: Path, other: Path) -> set:
+    """The host units of ``tree`` that are, or include (gcc -MM), a file that differs in ``other``."""
+    inputs, units, incs, places = tree_units(tree)
+    real = {f"{t}/{p.relative_to(d).as_posix()}": p for t, d in places.items() for p in Path(d).glob("*.[ch]")}
+    differ = {n for n, p in real.items()
+              if p.read_bytes() != (other / p.relative_to(tree)).read_bytes()}
+    work = tree.parent / f"{tree.name}-deps"
+    shutil.rmtree(work, ignore_errors=True)
+    for name, data in inputs.items():
+        (work / name).parent.mkdir(parents=True, exist_ok=True)
+        (work / name).write_bytes(data)
+    deps = gcc_dependencies(units, incs, work)
+    return {u for u in units if u in differ or deps[u] & differ}
+
+
+def test_another_shaper_at_the_tick_compiles_the_table_another_tick_the_tick_units(warm, tmp_path, compiled):
+    d, _ = warm
+    # another shaper: another kind, source, count, CRC and provenance, the same 1 ms tick
+    five = [0.0, 0.2, 0.45, 0.8, 1.1]
+    render_tree(five, [1.0, -1.0, 1.0, -1.0, 1.0], {"kind": "um-ei"}, "psoc5lp", 1000, tmp_path / "other",
+                source="other.json")
+    assert (tmp_path / "other" / "shaper_tick.h").read_bytes() == (d / "a" / "shaper_tick.h").read_bytes()
+    assert "um-ei" in (tmp_path / "other" / "shaper_table.h").read_text()
+    hostbuild.build_host_library(tmp_path / "other")
+    assert compiled == [["inc0/fir_shaper.c", "inc0/shaper_table.c"]]
+    assert changed_units(tmp_path / "other", d / "a") == set(compiled[0])
+    # a's table at another tick: shaper_tick.h and modbus_config.h (t3.5 in ticks) change, and
+    # every unit that takes the tick recompiles, found by gcc, not by a list here
+    render_tree(TIMES, AMPS, {}, "psoc5lp", 500, tmp_path / "fast")
+    hostbuild.build_host_library(tmp_path / "fast")
+    expected = changed_units(tmp_path / "fast", d / "a")
+    assert len(compiled) == 2 and set(compiled[1]) == expected
+    assert {"inc0/bench_link.c", "inc0/bench_store.c", "inc0/bench_table.c", "inc0/bench_tick.c",
+            "inc0/modbus_slave.c", "inc0/shaper_table.c"} <= expected
+    assert "inc0/shaper_core.c" not in expected and "inc1/host_uart.c" not in expected
+    ticks = (ctypes.c_uint32 * 3).in_dll(ctypes.CDLL(str(hostbuild.build_host_library(tmp_path / "fast"))),
+                                         "sg_default_ticks")
+    assert len(compiled) == 2 and list(ticks) == [round(t * 2000) for t in TIMES]   # warm: no compile
 
 
 def test_a_changed_header_recompiles_exactly_the_units_that_include_it(warm, tmp_path, compiled):
@@ -351,7 +393,8 @@ def test_cortex_m3_trees_share_objects_and_link_the_image_built_from_scratch(tmp
     work = src_b._materialise()
     deps = [gcc_dependencies(src_b.sources, ["cm3", "tree"], work, d) for d in ((), ("SG_FIR_COMPARISON=1",))]
     expected = sorted(u for u in src_b.sources if any("tree/shaper_table.h" in dep[u] for dep in deps))
-    assert src_b.compiles == 1 and new_b == expected and "tree/shaper_core.c" not in expected
+    assert src_b.compiles == 1 and new_b == expected
+    assert expected == ["tree/fir_shaper.c", "tree/shaper_table.c"]   # not main.c, measure.c, bench_*.c
     flash, nm = cm3_reference(tmp_path / "b", mans["b"], tmp_path / "ref", keep)
     assert img_b.flash == flash
     assert dict(img_b.symbols) == {p[2]: int(p[0], 16) for p in (ln.split() for ln in nm.splitlines())

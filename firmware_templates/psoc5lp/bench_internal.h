@@ -16,7 +16,7 @@
 #include "bench_link.h"
 
 #include "project.h"       /* PSoC component APIs: UART, EEPROM (host: the host stubs) */
-#include "shaper_table.h"  /* SG_TICK_US */
+#include "shaper_tick.h"   /* SG_TICK_US (not shaper_table.h: a new table recompiles no bench file) */
 #include "bench_version.h" /* BENCH_FW_MAJOR/MINOR/PATCH, BENCH_FW_NAME: rendered */
 
 /* ---- component API names from the instance names ----------------------------------- */
@@ -29,7 +29,7 @@
 #ifdef SG_TICK_US
 #define BENCH_TICK_US SG_TICK_US
 #else
-#error "bench link: the tick period (SG_TICK_US in shaper_table.h) is not defined"
+#error "bench link: the tick period (SG_TICK_US in shaper_tick.h) is not defined"
 #endif
 #endif
 

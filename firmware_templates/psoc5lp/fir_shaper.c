@@ -1,10 +1,21 @@
 /* fir_shaper.c - online FIR convolution of the joystick command (see fir_shaper.h). */
 #include "fir_shaper.h"
+#include "shaper_table.h"
 
+#define SG_FIR_HISTORY_TICKS (1ul << SG_FIR_HISTORY_LOG2)
+#define SG_FIR_HISTORY_BYTES (SG_FIR_HISTORY_TICKS / 8u)
 #define SG_FIR_MASK ((uint32_t)(SG_FIR_HISTORY_TICKS - 1u))
 
 static const uint32_t fir_delays[SG_TABLE_COUNT] = SG_TABLE_TICKS_INIT;
 static const int8_t fir_amplitudes[SG_TABLE_COUNT] = SG_TABLE_AMPLITUDES_INIT;
+
+struct fir_shaper {
+    uint8_t history[SG_FIR_HISTORY_BYTES]; /* u[k] at bit (k mod 2^LOG2) */
+    uint32_t k;                            /* tick counter, wraps at 2^32 */
+};
+
+/* Unreferenced (and dropped by --gc-sections) unless the FIR comparison is built. */
+fir_shaper_t g_fir;
 
 void fir_shaper_init(fir_shaper_t *f)
 {

@@ -15,15 +15,12 @@
 
 #include <stdint.h>
 #include <stdbool.h>
-#include "shaper_table.h"
 
-#define SG_FIR_HISTORY_TICKS (1ul << SG_FIR_HISTORY_LOG2)
-#define SG_FIR_HISTORY_BYTES (SG_FIR_HISTORY_TICKS / 8u)
-
-typedef struct {
-    uint8_t history[SG_FIR_HISTORY_BYTES]; /* u[k] at bit (k mod 2^LOG2) */
-    uint32_t k;                            /* tick counter, wraps at 2^32 */
-} fir_shaper_t;
+/* Incomplete here: the history's size is the table's (SG_FIR_HISTORY_LOG2), so the structure
+ * and its one instance g_fir are defined in fir_shaper.c, and a file that only calls the FIR
+ * (main.c, the measurement harness) does not depend on shaper_table.h. */
+typedef struct fir_shaper fir_shaper_t;
+extern fir_shaper_t g_fir;
 
 void fir_shaper_init(fir_shaper_t *f);
 

@@ -15,7 +15,7 @@
 #include "modbus_slave.h"
 
 #include "project.h"        /* the UART component API of MODBUS_UART_INSTANCE */
-#include "shaper_table.h"   /* SG_TICK_US, sg_default_table */
+#include "shaper_tick.h"    /* SG_TICK_US, sg_default_table (not the table's header) */
 #include "bench_version.h"  /* BENCH_FW_MAJOR/MINOR */
 #include "modbus_config.h"  /* rendered: instance, address, baud, t3.5, register map */
 
