@@ -28,7 +28,9 @@ _LIVE: dict[subprocess.Popen, str | None] = {}
 def spawn(argv, *, marker: str | None = None, **popen_kw) -> subprocess.Popen:
     """``subprocess.Popen(argv, **popen_kw)`` as the leader of a new session (process group),
     registered to be stopped. ``marker``: a string only this process tree's command lines carry
-    (a browser profile's directory), so that members which left the group are stopped too."""
+    (a browser profile's directory), so that members which left the group are stopped too.
+    Call it from the thread that lives as long as the process should (the test's main thread):
+    the parent-death signal follows the spawning thread."""
     proc = subprocess.Popen([*_pdeathsig(), *argv], start_new_session=True, **popen_kw)
     _LIVE[proc] = marker
     return proc
