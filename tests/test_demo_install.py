@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -151,7 +152,25 @@ def test_the_installed_package_renders_both_targets_as_the_checkout_does(venv, t
 def test_installed_package_runs_init_and_the_demo_from_its_template(venv, tmp_path, quick_demo):
     out0, default_results, _ = quick_demo
     venv, _ = venv
+    # The installed copy's stores and builds are keyed by content only (no install path, no
+    # config file name), so it must find everything the checkout's demo stored. It runs on a
+    # copy of that cache (hard links where possible): what it adds is its own, not another
+    # worker's, and a key that depended on where the package lives shows up as a new entry.
+    from shapegen import cachedir
+    shared_cache = cachedir.default_root()
+    cache = tmp_path / "cache"
+
+    def link_or_copy(src, dst):
+        try:
+            os.link(src, dst)
+        except OSError:             # another file system
+            shutil.copy2(src, dst)
+    shutil.copytree(shared_cache, cache, copy_function=link_or_copy,
+                    ignore=shutil.ignore_patterns("work", ".tmp-*"))
+    os.chmod(cache, 0o700)
+    stored = {d: _listing(cache / d) for d in ("results", "entries")}
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    env[cachedir.ENV_DIR] = str(cache)
     work = tmp_path / "user"
     work.mkdir()
     bin_dir = venv / "bin"       # the venv's own interpreter and modules: see the render test
@@ -165,6 +184,15 @@ def test_installed_package_runs_init_and_the_demo_from_its_template(venv, tmp_pa
     assert results["config_file"] == "crane.toml"
     # the round trip: the template is the default, so every computed number is the same
     assert _same(_comparable(results), _comparable(default_results)) == []
+    # nothing recomputed: no result stored, nothing built (the warm demo only integrates step 3)
+    added = {d: sorted(_listing(cache / d) - names) for d, names in stored.items()}
+    if not cachedir.results_enabled():
+        del added["results"]
+    assert all(not names for names in added.values()), (added, proc.stderr[-3000:])
+
+
+def _listing(directory: Path) -> set[str]:
+    return {p.name for p in directory.glob("*.json")} if directory.is_dir() else set()
 
 
 def test_broken_config_stops_the_demo_before_any_output(tmp_path):
