@@ -26,7 +26,7 @@ pytest.importorskip("pymodbus")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (.ci/install)")
 
 ROOT = Path(__file__).resolve().parents[1]
-HOLD_S = 1.2
+HOLD_S = 0.8       # the countdown's subject, not the hold's length: above the 0.5 s command
 CUE = "document.getElementById('cue-label').textContent"
 BANNER = ("document.getElementById('banner').className.includes('on') && "
           "document.getElementById('banner').textContent")
@@ -110,11 +110,14 @@ def fw(request, tmp_path_factory):
 def test_countdown_reaches_zero_at_the_release_instant_and_the_estop_banner_follows(fw, browser, tmp_path):
     with Rig(*fw, browser=browser) as rig:
         b = rig.browser
+        done = b.eval("window.__hmi.last.maneuvers")
         for _ in range(2):                    # teach the learned hold
             rig.set("joy_fwd", 1)
             time.sleep(HOLD_S)
             rig.set("joy_fwd", 0)
-            time.sleep(0.9)
+            done += 1                         # the release's shaped stop over, not a fixed wait
+            b.wait_for(f"window.__hmi.last.maneuvers >= {done} && window.__hmi.last.state == 'idle'",
+                       timeout_s=5)
         learned, _ = b.wait_for("window.__hmi.last.state == 'idle' && window.__hmi.last.learned_s")
         assert abs(learned - HOLD_S) < 0.3       # the emulated machine under load: input latency varies
         t_press = rig.set("joy_fwd", 1)

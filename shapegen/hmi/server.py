@@ -132,4 +132,10 @@ async def serve_page(source, host: str, port: int, rate_hz: float = 20.0, ready=
         await asyncio.Future()               # until cancelled
     finally:
         poller.stop.set()
-        await server_cm.__aexit__(None, None, None)
+        # Tell the open pages "going away", then stop without waiting for the rest: a browser's
+        # idle pre-connection (a TCP socket that has sent no request yet) would otherwise hold
+        # the server's close for the library's 10 s open_timeout after Ctrl-C.
+        server.close()
+        pages = [asyncio.ensure_future(ws.wait_closed()) for ws in list(clients)]
+        if pages:
+            await asyncio.wait(pages, timeout=2.0)
