@@ -88,7 +88,7 @@ def wait_state(port, states, timeout_s):
         st = bench(port, "status")
         if st["state"] in states:
             return st
-        time.sleep(0.25)
+        time.sleep(0.1)
     raise AssertionError(f"controller never reached {states}")
 
 
@@ -98,9 +98,10 @@ def fw_umei(tmp_path_factory, reference_dir):
 
 
 def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path, reference_dir):
-    # Table 4's 25 toggles at a quarter of their times: the same two upload chunks and edge
-    # pattern, a 1.95 s safe hold instead of 7.8 s of wall clock each way.
-    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 4, tmp_path / "t4q.csv")
+    # Table 4's 25 toggles at a sixth of their times: the same two upload chunks and edge
+    # pattern (toggles still >= 12 ticks apart), a 1.3 s safe hold instead of 7.8 s of wall
+    # clock each way.
+    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 6, tmp_path / "t4s.csv")
     ticks = reference_ticks(t4)
     srv = Server(fw_umei, tmp_path / "ee.bin")
     try:
@@ -115,14 +116,14 @@ def test_identify_upload_verify_press_release_trace_over_a_pty(fw_umei, tmp_path
         assert bench(srv.port, "arm")["armed"]
         pressed = bench(srv.port, "press")
         assert pressed["outputs"]["dir_fwd"] and pressed["state"] == "pressed"
-        time.sleep(2.25)                                    # beyond the 1.950 s safe hold
+        time.sleep(1.6)                                     # beyond the 1.300 s safe hold
         bench(srv.port, "release")
         st = wait_state(srv.port, {"idle", "dead_time"}, 20)
         tr = bench(srv.port, "trace", "--vcd", str(tmp_path / "t.vcd"), "--plot", str(tmp_path / "t.png"))
         hold = round(tr["hold_s"] / 1e-3)
-        # released after the 2.25 s sleep; the controller's clock may lag the wall clock a
+        # released after the 1.6 s sleep; the controller's clock may lag the wall clock a
         # little on a loaded machine (it catches up, but host events land late)
-        assert min_safe_hold(ticks) == 1950 <= hold < 6250
+        assert min_safe_hold(ticks) == 1300 <= hold < 5600
         got = [(e["tick"], e["level"]) for i, e in enumerate(tr["edges"])
                if e["level"] != (tr["edges"][i - 1]["level"] if i else 0)]
         assert got == ideal_run_edges(ticks, hold)

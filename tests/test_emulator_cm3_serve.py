@@ -32,9 +32,10 @@ def fw_umei(tmp_path_factory, reference_dir):
 
 def test_bench_upload_verify_press_release_trace_and_eeprom_against_the_arm_image(
         fw_umei, tmp_path, reference_dir):
-    # Table 4's 25 toggles at a quarter of their times (bench_support.time_compressed_shaper):
-    # the same chunks and edge pattern, 2 s of wall clock each way instead of 7.8 s.
-    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 4, tmp_path / "t4q.csv")
+    # Table 4's 25 toggles at a sixth of their times (bench_support.time_compressed_shaper):
+    # the same chunks and edge pattern (toggles still >= 12 ticks apart), 1.3 s of wall clock
+    # each way instead of 7.8 s.
+    t4 = time_compressed_shaper(reference_dir / "table_4_convolved_command.csv", 6, tmp_path / "t4s.csv")
     ticks = reference_ticks(t4)
     ee = tmp_path / "ee.bin"
     srv = arm_server(fw_umei, ee)
@@ -46,12 +47,12 @@ def test_bench_upload_verify_press_release_trace_and_eeprom_against_the_arm_imag
         assert bench(srv.port, "verify", str(t4))["ok"]
         assert bench(srv.port, "arm")["armed"]
         assert bench(srv.port, "press")["state"] == "pressed"
-        time.sleep(2.25)                                    # beyond the 1.950 s safe hold
+        time.sleep(1.6)                                     # beyond the 1.300 s safe hold
         bench(srv.port, "release")
         wait_state(srv.port, {"idle", "dead_time"}, 30)
         tr = bench(srv.port, "trace")
         hold = round(tr["hold_s"] / 1e-3)
-        assert min_safe_hold(ticks) == 1950 <= hold < 8250
+        assert min_safe_hold(ticks) == 1300 <= hold < 7600
         got = [(e["tick"], e["level"]) for i, e in enumerate(tr["edges"])
                if e["level"] != (tr["edges"][i - 1]["level"] if i else 0)]
         assert got == ideal_run_edges(ticks, hold)
