@@ -110,17 +110,22 @@ def test_every_register_during_maneuvers_matches_the_core(loop):
         words.append(r.registers)
         seen_states.add(r.registers[0])
     presses = 0
-    # two shaped maneuvers: the learned hold forms as their running mean (0.85 s, neither
-    # hold), and the second one's cue counts down to the first's learned 0.8 s and past it
-    for hold_s in (0.8, 0.9):
+    dead = 1 << M.FLAG_BITS["dead_time"]
+    settled = lambda regs: regs[0] == 0 and not regs[1] & dead   # noqa: E731 - idle, no dead time
+    # two shaped maneuvers: the learned hold forms as their running mean (0.65 s, neither
+    # hold), and the second one's cue counts down to the first's learned 0.6 s and past it
+    # (both above the command's 0.5 s minimum safe hold)
+    for hold_s in (0.6, 0.7):
         lp.call(lambda: vc.set_inputs(joy_fwd=1))
         presses += 1
         t_end = time.monotonic() + hold_s
         while time.monotonic() < t_end:
             read_all()
         lp.call(lambda: vc.set_inputs(joy_fwd=0))
-        t_end = time.monotonic() + 0.9           # release transition, standstill, dead time
-        while time.monotonic() < t_end:
+        t_end = time.monotonic() + 5.0           # release transition, standstill, dead time
+        read_all()
+        while not settled(words[-1]):
+            assert time.monotonic() < t_end, words[-1]
             read_all()
     lp.call(lambda: vc.set_inputs(safety=0))    # an E-stop
     read_all()
@@ -138,7 +143,7 @@ def test_every_register_during_maneuvers_matches_the_core(loop):
     assert {0, 1, 2, 3, 4} <= seen_states
     last = M.decode(words[-1])
     assert last["maneuvers"] == presses and last["estops"] == 1
-    assert abs(last["learned_s"] - 0.85) < 0.06 and last["learned_s"] > 0
+    assert abs(last["learned_s"] - 0.65) < 0.06 and last["learned_s"] > 0
     # the cue counted down to zero and raised release_now while held past it
     cues = [w[M.BY_NAME["release_cue"].address] for w in words]
     assert max(cues) > 0 and any(w[M.BY_NAME["release_now"].address] for w in words)

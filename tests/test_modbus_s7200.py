@@ -116,11 +116,16 @@ def test_every_register_during_maneuvers_matches_the_plc_memory(s7):
             r = client.read_holding_registers(0, count=N, device_id=1)
             assert not r.isError(), r
             words.append(r.registers)
-    for hold in (0.8, 0.9):
+    dead = 1 << M.FLAG_BITS["dead_time"]
+    for hold in (0.6, 0.7):                     # above the 0.5 s minimum safe hold
         set_input("joy_fwd", 1)
         read_all(time.monotonic() + hold)
         set_input("joy_fwd", 0)
-        read_all(time.monotonic() + 0.9)
+        t_end = time.monotonic() + 5.0          # release transition, standstill, dead time
+        read_all(time.monotonic() + 0.05)
+        while not (words[-1][0] == 0 and not words[-1][1] & dead):
+            assert time.monotonic() < t_end, words[-1]
+            read_all(time.monotonic() + 0.01)
     set_input("safety", 0)
     read_all(time.monotonic() + 0.1)
     set_input("safety", 1)
@@ -132,7 +137,7 @@ def test_every_register_during_maneuvers_matches_the_plc_memory(s7):
             assert regs[M.BY_NAME[name].address] == value, (name, regs, want)
     assert {0, 1, 2, 3, 4} <= {w[0] for w in words}
     last = M.decode(words[-1])
-    assert last["maneuvers"] == 2 and last["estops"] == 1 and abs(last["learned_s"] - 0.85) < 0.06
+    assert last["maneuvers"] == 2 and last["estops"] == 1 and abs(last["learned_s"] - 0.65) < 0.06
 
 
 def test_library_exceptions_and_what_the_listing_does_with_writes(s7):
