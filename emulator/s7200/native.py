@@ -430,11 +430,12 @@ def build(source: str) -> ctypes.CDLL:
     digest = hashlib.sha256(source.encode()).hexdigest()
     if digest in _LIBS:
         return _LIBS[digest]
-    # -Og: half the compile time of -O1 (0.3 s instead of 0.7 s of gcc for the Table 4 listing)
-    # at 1.4-2x its run time, still 3900x real time or more on the ideal CPU (bench_s7200.py): a
-    # listing compiles once per machine, but every fresh cache - CI, a new user, the test
-    # suite's two dozen listings - pays it, while a run takes milliseconds next to the plant's
-    flags = [*STRICT_FLAGS, "-Og", "-fPIC", "-shared"]
+    # -O1: within 30 % of -O2's speed at half its compile time (a listing compiles once per
+    # machine, but every fresh cache - CI, a new user - pays it). -Og halves the compile again
+    # (0.3 s instead of 0.7 s for the Table 4 listing) but runs 1.4-2x slower, and with 1 us per
+    # instruction that is 926x real time, below issue 11's 1000x (bench_s7200.py): the run is
+    # what every Monte Carlo repeats, the compile is once per listing.
+    flags = [*STRICT_FLAGS, "-O1", "-fPIC", "-shared"]
 
     def run_cc(work: Path, out: Path) -> None:
         proc = run_host_cc([*flags, "listing.c", "-o", str(out)], cwd=work)
