@@ -1,6 +1,6 @@
 """The performance targets of issue 11, each measured and printed next to its target.
 
-    python3 benchmarks/bench_targets.py [--full] [--skip-demo]
+    python3 benchmarks/bench_targets.py [--full] [--skip-demo] [--fresh] [--suite]
 
 Figures are CPU seconds (user + system, children included), not wall time: the 2-core machines
 this runs on are shared, and CPU time is what a loaded machine does not inflate (much). Each line
@@ -16,7 +16,10 @@ says PASS or MISS against the target:
   a first run);
 - with ``--fresh`` a first run into an empty cache directory (``--full --fresh``: the full demo,
   ≤ 40 s wall, the issue's first run on a fresh install; matplotlib's font cache is built by
-  ``.ci/install``).
+  ``.ci/install``; its CPU time is printed without a target);
+- with ``--suite`` the README's test command (``python3 -m pytest -n 2 -q``) into an empty cache
+  directory, CI's condition: ≤ 180 s wall on an idle 2-core machine (a wall-time target, so run it
+  on an idle machine; its CPU time is printed beside it).
 """
 
 from __future__ import annotations
@@ -136,12 +139,28 @@ def bench_demo(quick: bool, fresh: bool = False):
         wall = time.perf_counter() - w0
         timing = json.loads((Path(tmp) / "out" / "results.json").read_text())["timing_s"]
     name = f"demo {'--quick' if quick else '(full)'}, {'empty' if fresh else 'warm'} cache"
-    if fresh and not quick:
-        line(f"{name}: first run, wall", wall, "s wall", "<= 40 s", wall <= 40.0)
-    target = 12.0 if quick else 30.0
-    line(f"{name}", cpu, "s CPU", f"<= {target:g} s", cpu <= target)
+    if fresh:
+        # the issue's first-run target is wall time; the CPU targets are for the demo a user reruns
+        if not quick:
+            line(f"{name}: first run, wall", wall, "s wall", "<= 40 s", wall <= 40.0)
+        print(f"{name + ': CPU':58s} {cpu:10.3f} s CPU    (no target: it builds, designs and measures everything)")
+    else:
+        target = 12.0 if quick else 30.0
+        line(f"{name}", cpu, "s CPU", f"<= {target:g} s", cpu <= target)
     print(f"    wall {wall:.1f} s, load {os.getloadavg()[0]:.1f}; steps (wall s): "
           + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()))
+
+
+def bench_suite():
+    """The README's test command on an empty cache directory (CI's condition): wall ≤ 180 s."""
+    with tempfile.TemporaryDirectory(prefix="bench-suite-") as tmp:
+        env = {**os.environ, "SHAPEGEN_CACHE_DIR": tmp}
+        w0 = time.perf_counter()
+        cpu, r = child_cpu([sys.executable, "-m", "pytest", "-n", "2", "-q", "-p", "no:cacheprovider"], env=env)
+        wall = time.perf_counter() - w0
+    summary = r.stdout.strip().splitlines()[-1] if r.stdout.strip() else ""
+    line("test suite, -n 2, empty cache", wall, "s wall", "<= 180 s", wall <= 180.0)
+    print(f"    {summary}; {cpu:.1f} s CPU, load {os.getloadavg()[0]:.1f} at the end")
 
 
 def main():
@@ -150,6 +169,8 @@ def main():
     ap.add_argument("--skip-demo", action="store_true", help="leave out the demo runs")
     ap.add_argument("--fresh", action="store_true",
                     help="also a first run into an empty cache directory (with --full: the full demo)")
+    ap.add_argument("--suite", action="store_true",
+                    help="also the test suite into an empty cache directory (minutes; run it idle)")
     args = ap.parse_args()
     table4 = str(reference_dir() / "table_4_convolved_command.csv")
     print(f"cpus: {os.cpu_count()}, load average: {os.getloadavg()[0]:.2f} (figures are CPU time)")
@@ -163,6 +184,8 @@ def main():
         bench_demo(quick=True)
         if args.full:
             bench_demo(quick=False)
+    if args.suite:
+        bench_suite()
 
 
 if __name__ == "__main__":
