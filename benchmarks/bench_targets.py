@@ -101,9 +101,12 @@ def bench_s7(table4):
                         cpus.append(time.process_time() - c0)
                     span = float(em.level_times_s[-1]) + 20.0
                     c = sorted(cpus)[1]
-                    name = "native" if engine == "native" else "interpreter"
-                    line(f"S7-200 {strategy} run, {name}, {span:.0f} s emulated (median of 3)", span / c,
-                         "x real", ">= 1000x", span / c >= 1000)
+                    name = f"S7-200 {strategy} run, {engine if engine == 'native' else 'interpreter'}, " \
+                           f"{span:.0f} s emulated (median of 3)"
+                    if engine == "native":      # the engine emulate runs: the target's
+                        line(name, span / c, "x real", ">= 1000x", span / c >= 1000)
+                    else:                       # the reference, for the ratio
+                        print(f"{name:58s} {span / c:10.3f} x real   (the reference interpreter: no target)")
     finally:
         if saved is None:
             os.environ.pop("SHAPEGEN_S7_ENGINE", None)
