@@ -8,7 +8,6 @@ cannot count is a UserError, as is a table longer than the core's SG_TABLE_CAPAC
 
 from __future__ import annotations
 
-import functools
 
 import math
 import re
@@ -201,14 +200,7 @@ def modbus_context(opts: PsocOptions, tick_us: int) -> dict:
 def render_template(rel: str, context: dict, root: Path | None = None) -> str:
     """Render one C template; strings are C-escaped unless a marker filter validated them
     (:mod:`shapegen.firmware.templating`)."""
-    return _environment(Path(root or template_dir())).get_template(rel).render(**context)
-
-
-@functools.lru_cache(maxsize=8)
-def _environment(root: Path):
-    # one environment per template root: jinja2 then compiles each template once per process
-    # (a tree renders ~10 of them; it still reloads a template whose file changed)
-    return c_environment(root)
+    return c_environment(Path(root or template_dir())).get_template(rel).render(**context)
 
 
 def render_psoc5lp(out_dir: Path, table: ToggleTable, opts: PsocOptions,

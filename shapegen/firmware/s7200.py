@@ -24,7 +24,6 @@ S7-200 facts that bound what can be rendered (S7-200 Programmable Controller Sys
 
 from __future__ import annotations
 
-import functools
 import math
 import re
 from dataclasses import dataclass
@@ -77,13 +76,6 @@ IO_DEFAULTS = {
 }
 
 _BIT_RE = re.compile(r"^([IQ])(\d{1,2})\.([0-7])$")
-
-
-@functools.lru_cache(maxsize=8)
-def _environment(root: Path):
-    # one environment per template root, as for the PSoC: jinja2 then compiles each listing
-    # template once per process, not once per render (it still reloads a changed file)
-    return stl_environment(root)
 
 
 def _templates_dir() -> Path:
@@ -185,7 +177,7 @@ def render_listing(toggle_ticks, tick_us: int, provenance: dict | None, strategy
         raise UserError(f"dead time: {dead} ticks is outside 0..{TIMER_MAX_COUNT}")
     symbols = [{"name": k.upper(), "address": io[k], "comment": f"{v[1]}: {v[2]}"}
                for k, v in IO_DEFAULTS.items()]
-    env = _environment(_templates_dir())   # strings escaped unless a marker validated them
+    env = stl_environment(_templates_dir())   # strings escaped unless a marker validated them
     timer_p, timer_r = TON_TIMERS[tick_ms]
     v_max = prov.get("v_max_quantised")
     text = env.get_template("shaper.awl.j2").render(

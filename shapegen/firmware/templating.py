@@ -21,6 +21,8 @@ STL markers: ``|stl_operand`` (an S7-200 operand such as I0.3, T32, VW100),
 
 from __future__ import annotations
 
+import functools
+
 import re
 from pathlib import Path
 
@@ -141,6 +143,9 @@ STL_MARKERS = {"stl_operand": stl_operand, "stl_int": stl_int, "stl_signed": stl
                "stl_hex": stl_hex, "stl_mnemonic": stl_mnemonic}
 
 
+# One environment per template root (lru_cache): jinja2 then compiles each template once per
+# process, not once per render (a tree renders ~10 of them; it still reloads a changed file).
+@functools.lru_cache(maxsize=8)
 def c_environment(root: Path) -> jinja2.Environment:
     """Templates of C sources under ``root``: every expression C-escaped unless marked."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(root)), undefined=jinja2.StrictUndefined,
@@ -150,6 +155,7 @@ def c_environment(root: Path) -> jinja2.Environment:
     return env
 
 
+@functools.lru_cache(maxsize=8)
 def stl_environment(root: Path) -> jinja2.Environment:
     """Templates of STL listings under ``root``: every expression STL-escaped unless marked."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(root)), undefined=jinja2.StrictUndefined,

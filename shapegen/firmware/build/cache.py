@@ -150,8 +150,9 @@ def _entry_dirs(root: Path) -> tuple[Path, Path]:
     return private_dir(root / "entries"), private_dir(root / "blobs")
 
 
-def lookup(key: str, root: Path | str | None = None) -> Path | None:
-    """The verified artifact of ``key``, or None (absent, or corrupt: then it is dropped)."""
+def _verified(key: str, root: Path | str | None, keep_bytes: bool) -> tuple[Path, bytes | None] | None:
+    """(blob, its bytes when ``keep_bytes``) of ``key``'s artifact, hashed once as read; None
+    when absent or corrupt (the entry is dropped then)."""
     entries, blobs = _entry_dirs(cache_root(root))
     entry = entries / f"{key}.json"
     try:
@@ -160,7 +161,8 @@ def lookup(key: str, root: Path | str | None = None) -> Path | None:
         if len(digest) != 64 or "/" in suffix or not all(c in "0123456789abcdef" for c in digest):
             raise ValueError("malformed entry")
         blob = blobs / f"{digest}{suffix}"
-        if _file_sha256(blob) != digest:
+        data = blob.read_bytes() if keep_bytes else None
+        if (_sha256(data) if keep_bytes else _file_sha256(blob)) != digest:
             raise ValueError("content does not match its hash")
     except FileNotFoundError:
         if entry.exists():            # the entry is there, its blob is not
@@ -173,7 +175,13 @@ def lookup(key: str, root: Path | str | None = None) -> Path | None:
         os.utime(entry)               # LRU: a hit is a use
     except OSError:
         pass
-    return blob
+    return blob, data
+
+
+def lookup(key: str, root: Path | str | None = None) -> Path | None:
+    """The verified artifact of ``key``, or None (absent, or corrupt: then it is dropped)."""
+    hit = _verified(key, root, keep_bytes=False)
+    return None if hit is None else hit[0]
 
 
 def _unlink(path: Path) -> None:
@@ -187,16 +195,8 @@ def read_verified(key: str, root: Path | str | None = None) -> bytes | None:
     """The artifact of ``key`` as bytes, hashed as read (no window between the check and the
     use, and an eviction by another process after the read cannot take it away); None when
     absent or corrupt (the entry is dropped then)."""
-    blob = lookup(key, root)
-    if blob is None:
-        return None
-    try:
-        data = blob.read_bytes()
-    except OSError:
-        return None
-    if _sha256(data) != blob.name[:64]:
-        return None
-    return data
+    hit = _verified(key, root, keep_bytes=True)
+    return None if hit is None else hit[1]
 
 
 def store(key: str, artifact: Path, suffix: str = "", root: Path | str | None = None,
@@ -423,7 +423,7 @@ def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
     # Within the bound (the usual case) nothing is read but the blobs' sizes: reading every
     # entry after every store would cost more than the stores once objects are entries too.
     # Orphan blobs count towards the bound, so they are swept by the first full pass.
-    total = 0
+    sizes: dict[str, int] = {}
     with os.scandir(blobs) as listing:
         for p in listing:
             try:
@@ -434,7 +434,8 @@ def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
                 if now - st.st_mtime > _STALE_TMP_S:
                     _unlink(Path(p.path))
                 continue
-            total += st.st_size
+            sizes[p.name] = st.st_size
+    total = sum(sizes.values())
     if total <= limit:
         _sweep_work(root, now)
         return total
@@ -446,17 +447,6 @@ def evict(root: Path | str | None = None, max_bytes: int | None = None) -> int:
         except (OSError, ValueError, KeyError, TypeError):
             _unlink(e)
     listed.sort(key=lambda x: x[0], reverse=True)      # newest first
-    sizes: dict[str, int] = {}
-    for p in blobs.iterdir():
-        try:
-            st = p.stat()
-        except OSError:
-            continue
-        if p.name.startswith(".tmp-"):
-            if now - st.st_mtime > _STALE_TMP_S:
-                _unlink(p)
-            continue
-        sizes[p.name] = st.st_size
     kept, dropped, total = set(), set(), 0
     for _, e, blob in listed:
         if blob not in sizes:

@@ -103,14 +103,17 @@ def have_toolchain() -> bool:
     return all(shutil.which(t) for t in (ARM_CC, ARM_SIZE, ARM_NM, ARM_OBJCOPY))
 
 
-def _run(cmd, what: str) -> str:
+def _run(cmd, what: str, cwd: Path | None = None, places: dict | None = None) -> str:
+    """``cmd``'s stdout; a BuildError with its first error line on failure (``places``: tag ->
+    directory, to show the user's paths in the log instead of the build copy's)."""
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
     except OSError:
         raise UserError(f"{what}: {cmd[0]} not found (install gcc-arm-none-eabi)") from None
     if proc.returncode != 0:
-        first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip())
-        raise BuildError(f"{what} failed: {first.strip()}", proc.stderr)
+        log = real_paths(proc.stderr, places) if places else proc.stderr
+        first = next((ln for ln in log.splitlines() if "error" in ln), log.strip())
+        raise BuildError(f"{what} failed: {first.strip()}", log)
     return proc.stdout
 
 
@@ -213,14 +216,7 @@ class CortexSources:
         flags = [*TARGET_FLAGS, *(f"-D{d}" for d in defines), "-Icm3", "-Itree"]
 
         def run(group):
-            try:
-                proc = subprocess.run([ARM_CC, *flags, "-c", *group], capture_output=True, text=True, cwd=src)
-            except OSError:
-                raise UserError(f"Cortex-M3 build: {ARM_CC} not found (install gcc-arm-none-eabi)") from None
-            if proc.returncode != 0:
-                log = real_paths(proc.stderr, {"tree": self.tree})
-                first = next((ln for ln in log.splitlines() if "error" in ln), log.strip())
-                raise BuildError(f"Cortex-M3 build failed: {first.strip()}", log)
+            _run([ARM_CC, *flags, "-c", *group], "Cortex-M3 build", cwd=src, places={"tree": self.tree})
             self.compiles += 1
 
         objs = buildcache.objects("cm3-obj", self.inputs, names, ["cm3", "tree"], flags,
