@@ -37,12 +37,12 @@ def _cpu() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
-def _design(args, **kw):
+def _design(args, ratio):
     cpu0, wall0 = _cpu(), time.perf_counter()
     doc = design_schedule(CraneParameters(), (10.0, 30.0), (1.295, 3.295), 0.05, 0.2, segments="auto",
                           max_segments=args.max_segments, workers=args.workers,
-                          dominance=None if args.ratio is None else (args.ratio, 0.0002),
-                          tick_s=None if args.tick_us is None else args.tick_us * 1e-6, **kw)
+                          dominance=None if ratio is None else (ratio, 0.0002),
+                          tick_s=None if args.tick_us is None else args.tick_us * 1e-6)
     return doc, _cpu() - cpu0, time.perf_counter() - wall0
 
 
@@ -83,7 +83,7 @@ def main() -> int:
     ap.add_argument("--ratio", type=float, default=1.0,
                     help="the dominance cap's ratio (V ≤ ratio·V_fixed + 0.0002 in f1)")
     args = ap.parse_args()
-    doc, cpu, wall = _design(args)
+    doc, cpu, wall = _design(args, args.ratio)
     print(f"fallback (full envelope): {doc['fallback']['toggles']} toggles, {doc['fallback']['duration_s']:.3f} s")
     for r in doc["pareto"]:
         print(f"  {r['segments']} segments, {r['boundaries'].split(' ')[0]}: worst {r['worst_duration_s']:.3f} s, "
@@ -96,9 +96,7 @@ def main() -> int:
               f"{s['duration_s']:.3f} s, worst V " + " / ".join(f"{100 * w['worst_v']:.2f} %"
                                                                for w in s["worst_v_per_band"])
               + ("" if cap is None else f", worst V / cap in f1 {cap:.3f}"))
-    ratio, args.ratio = args.ratio, None
-    plain, cpu_plain, _ = _design(args)
-    args.ratio = ratio
+    plain, cpu_plain, _ = _design(args, None)
     print(f"  without the dominance cap: {len(plain['segments'])} segments, worst {plain['worst_duration_s']:.3f} s, "
           f"mean {plain['mean_duration_s']:.3f} s ({cpu_plain:.1f} s CPU)")
     checks = [("worst segment duration ≤ 7.5 s", doc["worst_duration_s"] <= 7.5, f"{doc['worst_duration_s']:.3f} s"),

@@ -110,7 +110,9 @@ def config_settings(cfg, strategy: str | None = None) -> EmulationSettings:
 def config_params(cfg) -> dict:
     """The emulator parameters a configuration names (``[drive] emulator_params_file``)."""
     pfile = cfg["drive.emulator_params_file"]
-    return P.load_params(cfg.resolve_path(pfile) if pfile else None)
+    if not pfile:
+        return P.load_params(None)
+    return P.load_params(cfg.resolve_path(pfile), cfg.where("drive", "emulator_params_file"))
 
 
 def setup_from_config(cfg, tick_s: float, strategy: str | None = None) -> Setup:

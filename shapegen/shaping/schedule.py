@@ -146,7 +146,6 @@ class _SegmentDesigner:
         self.common, self.say = common, say
         self.memo: dict = {}
         self.pool = None
-        self.computed = 0          # designs searched (not found in the memo or the store)
 
     def close(self):
         if self.pool is not None:
@@ -181,7 +180,6 @@ class _SegmentDesigner:
             results = [self._here(kw) for _, kw, _ in todo]
         for (key, _, _), res in zip(todo, results):
             self.memo[key] = res
-        self.computed += len(todo)
         return [self.memo[k] for k in keys]
 
     def _here(self, kw):
@@ -458,7 +456,7 @@ def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], l
         edges = edges_m(segs)
         x0 = math.log(edges[b])
         far = 0.5 * (math.log(edges[k]) + math.log(edges[k + 1]))   # the worst segment's middle
-        best = (durs[k], edges[b], None)
+        best = (durs[k], None)        # (the longer of the pair, their segments) of the best position
         near, g_near = x0, durs[k] - durs[j]      # g: worst minus neighbour, > 0 where it starts
         x = 0.5 * (near + far)
         for _step in range(BISECTION_STEPS):
@@ -468,7 +466,7 @@ def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], l
             new, = design([edges[:b] + [pos] + edges[b + 1:]])
             pair = max(new[k]["duration_s"], new[j]["duration_s"])
             if pair < best[0] - DURATION_TOL_S:
-                best = (pair, pos, new)
+                best = (pair, new)
             if new[k]["duration_s"] >= durs[k] - DURATION_TOL_S:
                 break           # shrinking did not shorten it: its length is set by what it still holds
             g = new[k]["duration_s"] - new[j]["duration_s"]
@@ -479,10 +477,10 @@ def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], l
                 far = x
                 x_next = _secant(near, g_near, x, g, x)
             x = x_next
-        if best[2] is None:
+        if best[1] is None:
             stuck.add(b)
             continue
-        segs = best[2]
+        segs = best[1]
         stuck.discard(b - 1)
         stuck.discard(b + 1)
     return segs

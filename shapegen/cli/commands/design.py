@@ -236,14 +236,12 @@ def _machine_check(cfg, doc: dict, vtol: float) -> dict | None:
     lab rig, whose actuator is the DC motor, not a speed drive."""
     import sys
 
-    from emulator.params import default_params, load_params, speed_drive
+    from emulator.params import speed_drive
     from emulator.schedule_study import machine_check
+    from emulator.setup import config_params
     if cfg["rig.kind"] != "crane":
         return None
-    pf = cfg["drive.emulator_params_file"]
-    params = load_params(cfg.resolve_path(pf), cfg.where("drive", "emulator_params_file")) if pf \
-        else default_params()
-    drive = speed_drive(params, cfg["maneuver.trolley_speed_m_s"])
+    drive = speed_drive(config_params(cfg), cfg["maneuver.trolley_speed_m_s"])
     check = machine_check(doc, drive, vtol, cfg["drive.relay_operate_ms"] * 1e-3,
                           cfg["drive.relay_release_ms"] * 1e-3)
     if check["failures"]:

@@ -21,9 +21,14 @@ def emulation_setup(run: Run, strategy: str | None = None):
 def _cases(run: Run) -> list[tuple[str, str | None]]:
     """(target, S7-200 strategy) of each emulated maneuver: --quick the configured S7-200
     strategy only, the full demo the other one too."""
-    s7_main = run.cfg["controller.s7_timing"]
-    s7_other = "scan" if s7_main == "interrupt" else "interrupt"
+    s7_main, s7_other = _strategies(run.cfg)
     return [("psoc5lp", None), ("s7-200", s7_main)] + ([] if run.quick else [("s7-200", s7_other)])
+
+
+def _strategies(cfg) -> tuple[str, str]:
+    """(the configured S7-200 strategy, the other one)."""
+    s7_main = cfg["controller.s7_timing"]
+    return s7_main, "scan" if s7_main == "interrupt" else "interrupt"
 
 
 def _compile_controllers(run: Run, names: list[str]) -> None:
@@ -67,8 +72,7 @@ def run(run: Run, s: Section, out: View) -> None:
     # shapegen's command only; the full demo adds the other strategy and both commands.
     runs = QUICK_RUNS if run.quick else cfg["disturbances.monte_carlo_runs"]
     seed = cfg["disturbances.seed"]
-    s7_main = cfg["controller.s7_timing"]
-    s7_other = "scan" if s7_main == "interrupt" else "interrupt"
+    s7_main, s7_other = _strategies(cfg)
     cases = _cases(run)
     mc_commands = ["shapegen"] if run.quick and "shapegen" in run.commands else list(run.commands)
     out.data.update({"seed": seed, "runs": runs, "single": {}, "monte_carlo": {},
