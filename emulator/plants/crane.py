@@ -30,8 +30,8 @@ import numpy as np
 
 from shapegen.dynamics.crane import CraneParameters
 from shapegen.errors import UserError
-from shapegen.dynamics.multibody import (StackedAccelerations, _coefficients, batch_coefficients,
-                                         container_relative_x_m, velocity_jump)
+from shapegen.dynamics.multibody import (StackedAccelerations, _accelerations, _Coefficients,
+                                         batch_coefficients, container_relative_x_m, velocity_jump)
 from shapegen.dynamics.prescribed import lagged_piece
 
 #: Default RK4 step bound. The payload's fastest mode is ≈ 0.56 Hz (ω h ≈ 0.18 at 50 ms): the
@@ -255,30 +255,20 @@ def integrate_rope_payload(params: CraneParameters, profiles, max_step_s: float,
 #: numpy's per-call overhead (≈ 1 µs per operation on arrays of a few elements, ≈ 30 per
 #: evaluation) costs more than the arithmetic itself until a batch holds about this many runs.
 SCALAR_MEMBERS = 8
-_MEMBER_FIELDS = ("mt_l2", "mlr", "j_a", "mt_gl", "mgr", "mt_l", "mr")
 
 
 def _rk4_member(c, K, any_dv, dv, H, HH, H6, acc0, acc_mid, acc_end):
     """One run of the batch RK4 in Python floats: [K, 2] of (φ, θ) at the steps' ends.
 
-    Every operation is the batch's own, operand for operand and in the same order (the lines
-    of :func:`~shapegen.dynamics.multibody._accelerations` and
+    ``c`` is the run's scalar coefficients (:meth:`~shapegen.dynamics.multibody._Coefficients.of`).
+    Every operation is the batch's own, operand for operand and in the same order (the batch's
+    :func:`~shapegen.dynamics.multibody._accelerations` with ``math`` for ``numpy``, its
     :func:`~shapegen.dynamics.multibody.velocity_jump`, the same RK4 combination): IEEE
     products, sums and quotients of doubles are the same in Python and numpy, and so are
     ``math.sin``/``math.cos`` and numpy's float64 sin/cos (both the C library's), so the run is bit for
-    bit the one the batch computes (``tests/test_dynamics_multibody.py`` checks it)."""
-    mt_l2, mlr, j_a, mt_gl, mgr, mt_l, mr = c
-    mass_det = mt_l2 * j_a
-    sin, cos = math.sin, math.cos
-
+    bit the one the batch computes (``tests/test_emulator_plants.py`` checks it)."""
     def acc(phi, dphi, theta, dtheta, xdd):
-        d = phi - theta
-        cd, sd = cos(d), sin(d)
-        m12 = mlr * cd
-        r1 = mt_l * cos(phi) * xdd - mlr * sd * dtheta * dtheta - mt_gl * sin(phi)
-        r2 = mr * cos(theta) * xdd + mlr * sd * dphi * dphi - mgr * sin(theta)
-        det = mass_det - m12 * m12
-        return (j_a * r1 - m12 * r2) / det, (mt_l2 * r2 - m12 * r1) / det
+        return _accelerations(c, phi, dphi, theta, dtheta, xdd, math)
 
     dv, H, HH, H6 = dv.tolist(), H.tolist(), HH.tolist(), H6.tolist()
     acc0, acc_mid, acc_end = acc0.tolist(), acc_mid.tolist(), acc_end.tolist()
@@ -286,12 +276,8 @@ def _rk4_member(c, K, any_dv, dv, H, HH, H6, acc0, acc_mid, acc_end):
     p = dp = th = dth = 0.0
     out = [None] * K
     for k in range(K):
-        if jumps[k]:
-            m12 = mlr * cos(p - th)
-            b1, b2 = mt_l * cos(p) * dv[k], mr * cos(th) * dv[k]
-            det = mass_det - m12 * m12
-            dp = dp + (j_a * b1 - m12 * b2) / det
-            dth = dth + (mt_l2 * b2 - m12 * b1) / det
+        if jumps[k]:        # a few steps of a run: the batch's own function
+            p, dp, th, dth = velocity_jump(c, np.array((p, dp, th, dth)), dv[k]).tolist()
         h, hh, am = H[k], HH[k], acc_mid[k]
         a1p, a1t = acc(p, dp, th, dth, acc0[k])
         k1 = (dp, a1p, dth, a1t)
@@ -383,9 +369,8 @@ def integrate_payload(params: CraneParameters, profiles, max_step_s: float = DEF
     t_out[1:] = (T0 + H).T
     HH, H6 = 0.5 * H, H / 6.0
     if R <= SCALAR_MEMBERS:
-        coef = _coefficients(params)
         for r in range(R):
-            member = [float(np.broadcast_to(getattr(coef, f), (R,))[r]) for f in _MEMBER_FIELDS]
+            member = _Coefficients.of(cranes[r] if per_run else cranes)
             out[1:, :, r] = _rk4_member(member, K, any_dv, DV[r], H[r], HH[r], H6[r], acc0[r], acc_mid[r],
                                         acc_end[r])
     else:
