@@ -6,7 +6,6 @@ the session's base temp dir; the others wait on an flock and reuse it.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import subprocess
 import sys
@@ -20,12 +19,10 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="session")
 def quick_demo(tmp_path_factory):
     """(out dir, stdout JSON, stderr) of ``shapegen demo --quick`` on the default crane."""
-    base = tmp_path_factory.getbasetemp()
-    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shapegen-quick-demo"
-    shared.mkdir(exist_ok=True)
+    from conftest import session_dir, session_lock
+    shared = session_dir(tmp_path_factory.getbasetemp(), "shapegen-quick-demo")
     out = shared / "out"
-    with open(shared / "lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with session_lock(shared / "lock"):
         done = shared / "done.json"
         if not done.exists():
             proc = subprocess.run([sys.executable, "-m", "shapegen", "demo", "--quick", "--json",

@@ -58,8 +58,9 @@ def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART
     session for the same sources and flags, even across xdist workers and modules (the
     security, sanitizer and schedule tests build Table 4's and the schedule's), in the
     session's shared-fixtures directory under a lock; ``d`` keeps a copy."""
-    import fcntl
     import hashlib
+
+    from conftest import session_dir, session_lock
     san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"] if sanitize else []
     sources = sorted(fw.glob("*.c")) + sorted((fw / "host").glob("*.c")) + [driver]
     key = hashlib.sha256(repr(san).encode())
@@ -67,12 +68,9 @@ def build_uart_controller(fw: Path, d: Path, sanitize: bool, driver: Path = UART
                          ("driver", [driver, *sorted(driver.parent.glob("*.h"))])):
         for f in files:
             key.update(f"{where}/{f.name}:{f.stat().st_size}:".encode() + f.read_bytes())
-    base = d.parent
-    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shared-fixtures"
-    shared.mkdir(exist_ok=True)
+    shared = session_dir(d.parent, "shared-fixtures")
     built = shared / f"uart-controller-{key.hexdigest()[:24]}"
-    with open(built.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with session_lock(built.with_suffix(".lock")):
         if not built.is_dir():
             tmp = shared / f"{built.name}.tmp"
             shutil.rmtree(tmp, ignore_errors=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -30,25 +31,40 @@ def table4(reference_dir):
     return data[:, 1], data[:, 0]
 
 
+def session_dir(base_temp: Path, name: str) -> Path:
+    """A directory every xdist worker of this test session sees: next to the workers' base
+    temp dirs (``base_temp``: a worker's, or the session's without xdist)."""
+    root = base_temp.parent if base_temp.name.startswith("popen-gw") else base_temp
+    d = root / name
+    d.mkdir(exist_ok=True)
+    return d
+
+
+@contextlib.contextmanager
+def session_lock(path: Path):
+    """An exclusive flock on ``path`` (created): one worker at a time computes what the
+    others then read."""
+    import fcntl
+    with open(path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def shared_across_workers(tmp_path_factory, key: str, compute):
     """``compute()`` once per test session, even across xdist workers: the first worker to ask
     stores the result as JSON next to the session's base temp dir (under an flock, so the
     others wait for it instead of computing it again) and every later ask reads it. Only a
     value JSON gives back exactly is shared (a tuple, a NaN or an array is computed per worker);
     the designs shared this way are deterministic, so which worker computed one cannot matter."""
-    import fcntl
     import hashlib
     import json
-    base = tmp_path_factory.getbasetemp()
-    shared = (base.parent if base.name.startswith("popen-gw") else base) / "shared-fixtures"
-    shared.mkdir(exist_ok=True)
+    shared = session_dir(tmp_path_factory.getbasetemp(), "shared-fixtures")
     path = shared / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with session_lock(path.with_suffix(".lock")):
         if path.exists():
             return json.loads(path.read_text())
         value = compute()
-        text = json.dumps(value, allow_nan=False) if _json_exact(value) else None
+        text = _json_exact_text(value)
         if text is not None:
             tmp = path.with_suffix(".tmp")
             tmp.write_text(text)
@@ -56,12 +72,14 @@ def shared_across_workers(tmp_path_factory, key: str, compute):
         return value
 
 
-def _json_exact(value) -> bool:
+def _json_exact_text(value) -> str | None:
+    """``value`` as JSON if JSON gives it back exactly, else None."""
     import json
     try:
-        return json.loads(json.dumps(value, allow_nan=False)) == value
+        text = json.dumps(value, allow_nan=False)
     except (TypeError, ValueError):
-        return False
+        return None
+    return text if json.loads(text) == value else None
 
 
 @pytest.fixture(scope="session")

@@ -47,19 +47,20 @@ def _pdeathsig() -> tuple[str, ...]:
     return (setpriv, "--pdeathsig", "KILL", "--") if probe.returncode == 0 else ()
 
 
-def mark() -> int:
-    """How many processes are registered now (for :func:`stop_started_since`)."""
-    return len(_LIVE)
+def mark() -> frozenset:
+    """The processes registered now (for :func:`stop_started_since`). A set, not a count: a
+    test may stop a process registered before its mark, which would shift positions."""
+    return frozenset(_LIVE)
 
 
-def stop_started_since(n: int) -> None:
-    """Stop every registered process after the first ``n``, the newest first."""
-    for proc in reversed(list(_LIVE)[n:]):
+def stop_started_since(before: frozenset) -> None:
+    """Stop every registered process not in ``before`` (a :func:`mark`), the newest first."""
+    for proc in reversed([p for p in _LIVE if p not in before]):
         stop_process(proc)
 
 
 def stop_all() -> None:
-    stop_started_since(0)
+    stop_started_since(frozenset())
 
 
 def _exited(pid: int) -> bool:

@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 
 from bench_support import (build_uart_controller, client_for, command_frame, ideal_run_edges, render,
                            power_cuts, run_edges, run_uart_controller, table_upload_records)
+from conftest import run_cli_inprocess
 from emulator.virtual_bench.controller import VirtualController
 from schedule_support import assert_runs_the_fallback, psoc_schedule_tree
 from shapegen.bench import protocol as P
@@ -684,13 +685,9 @@ def test_the_cli_uploads_verifies_and_reports_the_segment_and_refuses_in_one_lin
         assert plain["ok"] and plain["schedule"]["crc"] == up["crc"]
         assert plain["schedule"]["hoist_max_age_s"] == MAX_AGE_TICKS * 1e-3
         for action in ("status", "verify", "identify"):       # the text says it too
-            import contextlib
-            import io
-            from shapegen.cli import main
-            out = io.StringIO()
-            with contextlib.redirect_stdout(out):
-                assert main(["bench", "--port", srv.port, action]) == 0
-            assert f"hoist reading max age {MAX_AGE_TICKS} ticks (20.000 ms, compiled in)" in out.getvalue(), action
+            text = run_cli_inprocess("bench", "--port", srv.port, action)
+            assert text.returncode == 0, text.stderr
+            assert f"hoist reading max age {MAX_AGE_TICKS} ticks (20.000 ms, compiled in)" in text.stdout, action
         r = bench(srv.port, "verify", str(path3), check=False)
         assert r.returncode == 2 and "is not SCHEDULE" in r.stderr and r.stderr.count("\n") == 1
         # bad files: exit 2, one line naming the file and the segment, nothing sent

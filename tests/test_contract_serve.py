@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import run_cli
 from proc_support import spawn, stop_process
 from shapegen.firmware.build.host import have_host_compiler
 
@@ -26,11 +27,6 @@ pytestmark = pytest.mark.skipif(not have_host_compiler(), reason="needs a host C
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-
-
-def sg(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "shapegen", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout, env=ENV)
 
 
 def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
@@ -73,6 +69,7 @@ def test_serve_plant_crane_reports_the_emulate_figure(tmp_path, cli):
 def test_serve_rejects_a_bad_plant_option_in_one_line(tmp_path, cli):
     shaper = tmp_path / "umzv.json"       # the input (in process); the refusal by a real serve process
     assert cli("design", "--shaper", "um-zv", "--freq", "1.0", "--out", str(shaper), timeout=120).returncode == 0
-    p = sg("emulate", shaper, "--serve", "--target", "psoc5lp", "--plant", "crane", "--offset", 0.5)
+    p = run_cli("emulate", str(shaper), "--serve", "--target", "psoc5lp", "--plant", "crane", "--offset", "0.5",
+                timeout=120)
     assert p.returncode == 2 and p.stdout == ""
     assert len(p.stderr.strip().splitlines()) == 1 and "--offset" in p.stderr

@@ -71,7 +71,6 @@ def venv(tmp_path_factory):
         subprocess.run([str(py), "-m", "ensurepip", "-q"], check=True, timeout=120)
     # A copy of the checkout, so the install cannot see (or leave) anything in the working tree.
     src = root / "src"
-    import shutil
     junk = shutil.ignore_patterns(".git", *_JUNK, ".pytest_cache", ".hypothesis", ".benchmarks")
 
     def ignore(directory, names):
