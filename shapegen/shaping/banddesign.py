@@ -295,26 +295,31 @@ def design_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, dampi
     is returned as it is stored (plain lists and floats in the report), so a hit and a miss give
     the same data. ``SHAPEGEN_RESULT_CACHE=0`` turns the store off.
     """
-    bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
-                                               damping, tick_s)
-    if int(max_seeds) != max_seeds or max_seeds < 1:
-        raise UserError(f"max_seeds: need a whole number ≥ 1, got {max_seeds!r}")
+    checked = _checked(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s, max_seeds)
     args = (bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s, max_seeds, safety_stop_s,
             reference)
     if not cache:
         return _design_band_command(*args)
     from shapegen import cachedir
     t0 = time.monotonic()
-    key = _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference)
-    hit = cachedir.load_result(key)
+    key = _stored_key(*checked, tick_s, max_seeds, reference)
+    hit = _stored(key, t0)
     if hit is None:
         t, a, report = _design_band_command(*args)
-        hit = cachedir.store_result(key, {"times_s": cachedir.plain(t), "amplitudes": cachedir.plain(a),
-                                          "report": cachedir.plain(report)})
-    else:
-        hit["report"]["design_time_s"] = time.monotonic() - t0
-    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
-            hit["report"])
+        stored = cachedir.store_result(key, {"times_s": cachedir.plain(t), "amplitudes": cachedir.plain(a),
+                                             "report": cachedir.plain(report)})
+        hit = (np.asarray(stored["times_s"], dtype=float), np.asarray(stored["amplitudes"], dtype=float),
+               stored["report"])
+    return hit
+
+
+def _checked(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s, max_seeds) -> tuple:
+    """The validated inputs (bands, vtol, min interval, impulse cap, damping) of a design;
+    UserError for inputs :func:`design_band_command` refuses."""
+    checked = _validate(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s)
+    if int(max_seeds) != max_seeds or max_seeds < 1:
+        raise UserError(f"max_seeds: need a whole number ≥ 1, got {max_seeds!r}")
+    return checked
 
 
 def _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference) -> str:
@@ -329,21 +334,28 @@ def _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference) ->
     return cachedir.result_key("band-design", inputs, cachedir.code_hash(*DESIGN_CODE))
 
 
+def _stored(key: str, t0: float):
+    """The stored design of ``key`` as (times, amplitudes, report), its ``design_time_s`` the
+    lookup's time since ``t0``; None when the store does not hold it (or is off)."""
+    from shapegen import cachedir
+    hit = cachedir.load_result(key)
+    if hit is None:
+        return None
+    hit["report"]["design_time_s"] = time.monotonic() - t0
+    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
+            hit["report"])
+
+
 def band_command_stored(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
                         tick_s=None, max_seeds: int = MAX_SEEDS_PER_SEARCH,
                         reference: ReferenceCap | None = None) -> bool:
     """Whether :func:`design_band_command` ``(cache=True)`` with these inputs is a lookup (its
     result is in the user's store); False for inputs it refuses, or with the store off."""
-    from shapegen import cachedir
     try:
-        bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
-                                                   damping, tick_s)
+        return load_stored_band_command(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s,
+                                        max_seeds, reference) is not None
     except UserError:
         return False
-    if not cachedir.results_enabled() or int(max_seeds) != max_seeds or max_seeds < 1:
-        return False
-    key = _stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference)
-    return cachedir.load_result(key) is not None
 
 
 def load_stored_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, damping=0.0,
@@ -351,16 +363,9 @@ def load_stored_band_command(bands_hz, vtol, min_interval_s, max_impulses=None, 
                              reference: ReferenceCap | None = None):
     """What :func:`design_band_command` ``(cache=True)`` would return from the user's store, or
     None when it would have to search (a caller with many designs sends only these to workers)."""
-    from shapegen import cachedir
     t0 = time.monotonic()
-    bands, v, d_min, max_imp, zeta = _validate(bands_hz, vtol, min_interval_s, max_impulses,
-                                               damping, tick_s)
-    hit = cachedir.load_result(_stored_key(bands, v, d_min, max_imp, zeta, tick_s, max_seeds, reference))
-    if hit is None:
-        return None
-    hit["report"]["design_time_s"] = time.monotonic() - t0
-    return (np.asarray(hit["times_s"], dtype=float), np.asarray(hit["amplitudes"], dtype=float),
-            hit["report"])
+    checked = _checked(bands_hz, vtol, min_interval_s, max_impulses, damping, tick_s, max_seeds)
+    return _stored(_stored_key(*checked, tick_s, max_seeds, reference), t0)
 
 
 @single_threaded("scipy.optimize")
