@@ -273,6 +273,21 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
         designer.close()
 
 
+def schedule_stored(base: CraneParameters, length_range_m, offset_range_m, vtol: float, min_interval_s: float,
+                    band_margin_pct: float = 0.0, damping: float = 0.0, tick_s: float | None = None,
+                    **_design_kw) -> bool:
+    """Whether :func:`design_schedule` ``(cache=True)`` with these arguments finds its first
+    design, the full-envelope fallback, in the result store (the other keywords of
+    design_schedule are accepted and do not change that design). False for inputs it refuses."""
+    try:
+        from shapegen.shaping.banddesign import band_command_stored
+        env = (float(length_range_m[0]), float(length_range_m[1]))
+        return band_command_stored(segment_bands_hz(base, env, offset_range_m, band_margin_pct), vtol,
+                                   min_interval_s, damping=damping, tick_s=tick_s)
+    except UserError:
+        return False
+
+
 def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, segments, max_segments,
                      max_total_toggles, max_hoist_speed_m_s, maneuver_time_s, band_margin_pct, damping,
                      tick_s, dominance, boundary_rounds) -> dict:

@@ -45,12 +45,8 @@ def _stored(args: tuple, kw: dict) -> bool:
     """Whether the schedule's designs are in the result store (its fallback's stands for all:
     design_schedule designs it first, with these arguments)."""
     try:
-        from shapegen.shaping.banddesign import band_command_stored
-        from shapegen.shaping.schedule import segment_bands_hz
-        base, lengths, offsets, vtol, min_iv = args
-        bands = segment_bands_hz(base, (float(lengths[0]), float(lengths[1])), offsets,
-                                 kw["band_margin_pct"])
-        return band_command_stored(bands, vtol, min_iv, damping=0.0, tick_s=kw["tick_s"])
+        from shapegen.shaping.schedule import schedule_stored
+        return schedule_stored(*args, **kw)
     except Exception:  # noqa: BLE001 - not known to be stored: designed early, as on a first run
         return False
 
