@@ -172,15 +172,16 @@ def _schedule_mode(args, damping, vtol) -> int:
         cfg_given = getattr(args, "config_data", None) is not None
         if value and not cfg_given:
             raise UserError(f"{option}: a schedule's bands come from the envelope; drop {option}")
+    # Their ranges are checked where every option's is (RANGES["segments"], ["max_segments"]).
     seg = str(args.segments)
     if seg != "auto":
         v = _number("--segments", seg)
-        if v != int(v) or v < 1:
-            raise UserError(f"--segments: a whole number ≥ 1 or auto, got {seg!r}")
+        if v != int(v):
+            raise UserError(f"--segments: a whole number or auto, got {seg!r}")
         seg = int(v)
     v = _number("--max-segments", args.max_segments)
-    if v != int(v) or not 1 <= v <= 32:
-        raise UserError(f"--max-segments: a whole number from 1 to 32, got {args.max_segments!r}")
+    if v != int(v):
+        raise UserError(f"--max-segments: a whole number, got {args.max_segments!r}")
     max_seg = int(v)
     capacity = None
     if args.target is not None:
