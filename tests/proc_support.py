@@ -125,18 +125,22 @@ def marked_processes(marker: str, where: str = "cmdline") -> list[int]:
     return found
 
 
+def wait_gone(marker: str, where: str = "cmdline", timeout_s: float = 5.0, poll_s: float = 0.05) -> list[int]:
+    """Wait up to ``timeout_s`` for the processes :func:`marked_processes` finds to end; the
+    pids still there (empty: all gone)."""
+    deadline = time.monotonic() + timeout_s
+    while (left := marked_processes(marker, where)) and time.monotonic() < deadline:
+        time.sleep(poll_s)
+    return left
+
+
 def kill_marked(marker: str, grace_s: float = 5.0) -> None:
     """SIGTERM, then SIGKILL, to the processes whose command line contains ``marker``."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
-        pids = marked_processes(marker)
-        for pid in pids:
+        for pid in marked_processes(marker):
             try:
                 os.kill(pid, sig)
             except (ProcessLookupError, PermissionError):
                 pass
-        deadline = time.monotonic() + grace_s
-        while pids and time.monotonic() < deadline:
-            pids = marked_processes(marker)
-            time.sleep(0.05)
-        if not pids:
+        if not wait_gone(marker, timeout_s=grace_s):
             return

@@ -285,7 +285,7 @@ def test_a_failing_hmi_test_leaves_no_process_behind(tmp_path):
     import os
     import uuid
 
-    from proc_support import marked_processes
+    from proc_support import wait_gone
     (tmp_path / "test_failing_rigs.py").write_text(_FAILING_RIGS)
     mark = f"SG_ORPHAN_PROBE={uuid.uuid4().hex}"
     env = {**os.environ, mark.split("=")[0]: mark.split("=")[1],
@@ -296,9 +296,7 @@ def test_a_failing_hmi_test_leaves_no_process_behind(tmp_path):
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
     assert run.returncode == 1 and "2 failed" in run.stdout, run.stdout[-3000:] + run.stderr[-2000:]
     assert "never came up (on purpose)" in run.stdout and "Failed: Timeout" in run.stdout, run.stdout[-3000:]
-    deadline = time.monotonic() + 10
-    while (left := marked_processes(mark, "environ")) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    left = wait_gone(mark, "environ", timeout_s=10, poll_s=0.1)
     names = []
     for pid in left:
         try:

@@ -15,10 +15,7 @@ from proc_support import marked_processes, spawn, stop_process
 
 
 def _gone(needle: str, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while marked_processes(needle) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return not marked_processes(needle)
+    return not proc_support.wait_gone(needle, timeout_s=timeout_s)
 
 
 def test_stop_ends_the_group_and_the_marked_stray_that_left_it():

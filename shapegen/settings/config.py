@@ -211,8 +211,7 @@ def _coerce(key: Key, v: Any, where: str) -> Any:
             return v
         if isinstance(v, str):
             raise UserError(f'{where}: expected a whole number of segments or "auto", got {v!r}', param=lead(where))
-        n = _check_number(key, v, where, integer=True)
-        return n
+        return _check_number(key, v, where, integer=True)
     if key.kind == "range":
         if not isinstance(v, list) or len(v) != 2:
             raise UserError(f"{where}: expected [min, max], got {_fmt_value(v)}", param=lead(where))
