@@ -215,3 +215,47 @@ def test_stored_designs_are_keyed_by_every_module_the_design_runs():
                     todo.append(m)
     assert "shapegen.shaping.bandsolve" in seen
     assert sorted(seen - set(banddesign.DESIGN_CODE)) == []
+
+
+def test_symmetric_seeds_are_palindromic_unity_magnitude_and_repeatable():
+    from shapegen.shaping.banddesign import SYMMETRIC_IMPULSES, _symmetric_seeds
+    seeds = _symmetric_seeds(7.5, 0.2, 35)
+    assert [t.size for _, t, _ in seeds] == list(SYMMETRIC_IMPULSES)
+    for _, t, a in seeds:
+        assert_unity_magnitude_alternating(t, a)
+        np.testing.assert_allclose(t + t[::-1], t[-1], atol=1e-12)     # mirrored about T/2
+        assert np.min(np.diff(t)) >= 0.2 - 1e-12
+        assert 0.9 * 7.5 - 1e-9 <= t[-1] <= 1.05 * 7.5 + 1e-9
+    again = _symmetric_seeds(7.5, 0.2, 35)
+    assert all(np.array_equal(t, u) for (_, t, _), (_, u, _) in zip(seeds, again))
+    assert [t.size for _, t, _ in _symmetric_seeds(7.5, 0.2, 9)] == [9]   # the impulse cap holds
+    assert _symmetric_seeds(1.0, 0.2, 35) == []        # no room for 9 gaps of 0.2 s in ~1 s
+
+
+def test_a_capped_schedule_segment_is_shorter_with_the_symmetric_seeds(monkeypatch):
+    """The default crane's segment ℓ 24.91–27.11 m, V ≤ the fixed command's V in f1: the
+    convolution seeds stop at 7.546 s; a palindromic seed reaches the shorter optimum (issue
+    15's 7.5 s), checked here against the crane's modes and the cap, not the optimiser."""
+    import shapegen.shaping.banddesign as bd
+    from shapegen.dynamics.crane import CraneParameters
+    from shapegen.dynamics.linear import frequencies_hz
+    from shapegen.shaping.schedule import DOMINANCE, segment_bands_hz
+    base, R = CraneParameters(), (1.295, 3.295)
+    t_fix, a_fix, _ = design_band_command(segment_bands_hz(base, (10.0, 30.0), R), 0.05, 0.2, cache=True)
+    bands = segment_bands_hz(base, (24.91, 27.11), R)
+    cap = bd.ReferenceCap(tuple(t_fix), tuple(a_fix), *DOMINANCE, within_hz=(tuple(bands[0]),))
+    t, a, rep = design_band_command(bands, 0.05, 0.2, reference=cap)
+    assert rep["seed"].startswith("symmetric")
+    assert_unity_magnitude_alternating(t, a)
+    assert t[-1] <= 7.5 and np.min(np.diff(t)) >= 0.2 - 1e-12
+    np.testing.assert_allclose(t + t[::-1], t[-1], atol=1e-5)        # the optimum is symmetric too
+    L, RR = np.meshgrid(np.linspace(24.91, 27.11, 9), np.linspace(*R, 9), indexing="ij")
+    f1, f2 = frequencies_hz(L, RR, base.mu, base.container_height_m, base.container_width_m, base.g)
+    for f in (f1.ravel(), f2.ravel()):
+        assert residual_vibration(t, a, f, 0.0).max() <= 0.05 + 1e-9
+    f = np.linspace(*bands[0], 20001)
+    v_fix = residual_vibration(t_fix, a_fix, f, 0.0)
+    assert np.all(residual_vibration(t, a, f, 0.0) <= DOMINANCE[0] * v_fix + DOMINANCE[1] + 1e-9)
+    monkeypatch.setattr(bd, "SYMMETRIC_IMPULSES", ())
+    t_conv, _, rep_conv = design_band_command(bands, 0.05, 0.2, reference=cap)
+    assert not rep_conv["seed"].startswith("symmetric") and t_conv[-1] > t[-1] + 0.02

@@ -283,3 +283,40 @@ def test_the_demos_auto_schedule_holds_its_guarantee_before_and_after_the_tick(d
             for offset in np.linspace(*ENV_R, 7):
                 f = crane_frequencies_hz(CraneParameters(hoisting_length_m=length, offset_m=offset))
                 assert np.all(residual_vibration(t, a, np.array(f)) <= VTOL + 1e-6), (lo, hi, length, offset)
+
+
+def _entries(edges, duration):
+    return [{"hoisting_length_m": [lo, hi], "duration_s": duration(lo, hi)} for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def _hard_at_25(lo, hi):
+    # wider is longer; any segment holding ℓ = 25 m pays 6 s (the fixed command's zero)
+    return 1.0 + 0.3 * (hi - lo) + (6.0 if lo <= 25.0 <= hi else 0.0)
+
+
+def test_split_for_mean_lowers_the_mean_under_the_same_worst():
+    from shapegen.shaping.schedule import split_for_mean, _mean_duration_s
+    asked = []
+
+    def design(plans):
+        asked.extend(plans)
+        return [_entries(p, _hard_at_25) for p in plans]
+    start = _entries([10.0, 24.0, 26.0, 30.0], _hard_at_25)      # worst: 24-26 (7.6 s)
+    out = split_for_mean(start, design, max_segments=5)
+    edges = [out[0]["hoisting_length_m"][0]] + [s["hoisting_length_m"][1] for s in out]
+    assert len(out) == 5 and edges[0] == 10.0 and edges[-1] == 30.0 and edges == sorted(edges)
+    assert max(s["duration_s"] for s in out) == max(s["duration_s"] for s in start)
+    assert _mean_duration_s(out) < _mean_duration_s(start) - 0.5
+    # the widest segment (10-24 m) is split first, at its geometric middle (equal f1 ratio)
+    assert asked[0] == [10.0, round((10.0 * 24.0) ** 0.5, 3), 24.0, 26.0, 30.0]
+    assert out == design([edges])[0]                 # the entries are the design's, unchanged
+    # a split is kept only if neither half is longer than the worst: with narrower segments
+    # longer (no real design does that) both tries are refused and the partition stays
+    asked.clear()
+
+    def narrower_is_longer(plans):
+        asked.extend(plans)
+        return [_entries(p, lambda lo, hi: 10.0 - 0.3 * (hi - lo)) for p in plans]
+    even = _entries([10.0, 20.0, 30.0], lambda lo, hi: 10.0 - 0.3 * (hi - lo))
+    assert split_for_mean(even, narrower_is_longer, max_segments=4) == even and len(asked) == 2
+    assert split_for_mean(start, design, max_segments=3) == start     # no table left

@@ -129,6 +129,15 @@ MAX_SEEDS_PER_SEARCH = 24
 # or a machine too loaded to be useful; it fails (DesignSafetyStop) rather than returning
 # whatever was found so far, which would make the result depend on the load.
 SAFETY_STOP_S = 600.0
+# After the convolution seeds: palindromic seeds (times symmetric about the midpoint, as the
+# time-optimal commands of undamped modes are). They reach optima no convolution of per-band
+# shapers lies near: on the default crane's hoist-schedule segments the convolutions' best is
+# 0.6–1.4 % longer (7.546 vs 7.496 s at ℓ 24.9–27.1 m, 5.691 vs 5.613 s at ℓ 10–12 m). A fixed generator seed: the same inputs give the same design.
+SYMMETRIC_IMPULSES = (11, 9)     # one seed each: the winners on those segments
+SYMMETRIC_RNG_SEED = 20261215
+# A symmetric result replaces the convolution seeds' best only when shorter by more than this
+# (an equal optimum reached both ways keeps the convolution's name and bits).
+SYMMETRIC_GAIN_S = 1e-4
 
 
 DETUNING_POINTS = 17      # samples of f·(1 ± detuning) for ReferenceCap's neighbourhood minimum
@@ -224,6 +233,24 @@ def _ranked_seeds(bands, vtol, zeta, cap, weight=None):
     return seeds
 
 
+def _symmetric_seeds(duration_s, d_min, cap):
+    """Palindromic UM seeds of ≤ cap impulses near ``duration_s``, one per count of
+    SYMMETRIC_IMPULSES: random gaps (≥ d_min, mirrored about the midpoint), amplitudes
+    +1, −1, …, +1."""
+    rng = np.random.default_rng(SYMMETRIC_RNG_SEED)
+    seeds = []
+    for n in (n for n in SYMMETRIC_IMPULSES if n <= cap):
+        total = duration_s * rng.uniform(0.9, 1.05)
+        half = rng.dirichlet(np.full((n - 1) // 2, rng.uniform(0.5, 3.0)))
+        free = total - d_min * (n - 1)
+        if free <= 0:
+            continue
+        gaps = np.concatenate([half, half[::-1]]) * (free / 2) + d_min
+        seeds.append((f"symmetric ({n} impulses)", np.concatenate([[0.0], np.cumsum(gaps)]),
+                      np.array([(-1.0) ** i for i in range(n)])))
+    return seeds
+
+
 def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH, weight=None,
             reference=None):
     """Optimise the seeds of ≤ cap impulses, most promising first; stop once SEEDS_AGREEING of
@@ -243,6 +270,13 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
             results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
             if len(results) >= SEEDS_AGREEING:
                 break
+    if results:
+        best = min(float(r["times"][-1]) for r in results)
+        for name, t0, a in _symmetric_seeds(best, d_min, cap):
+            clock.check()
+            out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight)
+            if out is not None and float(out[0][-1]) < best - SYMMETRIC_GAIN_S:
+                results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
     return results
 
 

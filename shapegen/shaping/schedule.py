@@ -15,7 +15,9 @@ width of its command. ``segments="auto"`` designs the geometric split of 1 … `
 segments, moves the boundaries of the largest counts to shorten the worst segment
 (:func:`minimax_boundaries`: the duration is not a function of the f₁ ratio alone — the band's
 position against the fixed command's zeros matters under the dominance cap, and f₂ and R do
-too) and keeps the fewest segments whose worst and mean durations are within 1 % of the best.
+too), splits the widest segment of the partition with the shortest worst while tables are left
+(:func:`split_for_mean`: a lower mean, the same worst) and keeps the fewest segments whose worst
+and mean durations are within 1 % of the best.
 
 Each segment's command also keeps V ≤ V_fixed + floor in its f₁ band, V_fixed being the fixed
 full-envelope command's (the fallback's) V at the same frequency (``dominance``). Without it a
@@ -54,6 +56,8 @@ MOVED_COUNTS = 2            # auto: the counts whose boundaries are moved (the l
 BISECTION_STEPS = 2         # pairs of designs per move (a halving, then a secant step)
 BOUNDARY_DECIMALS = 3       # moved boundaries in whole millimetres (readable, and the same key twice)
 DURATION_TOL_S = 1e-4       # a move must shorten the pair's worst by more than this
+SPLIT_TRIES = 2             # auto: the widest segments tried per split (split_for_mean)
+SPLIT = "split (the minimax partition's widest segments halved in f1 ratio: lower mean, same worst)"
 
 
 def segment_bands_hz(base: CraneParameters, length_range_m: Sequence[float],
@@ -214,8 +218,8 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
     segments : int or "auto"
         Number of segments (boundaries of equal f₁ ratio), or ``"auto"``: choose the count
         (1 … ``max_segments``) and move the boundaries to shorten the worst segment
-        (:func:`minimax_boundaries`); the fewest segments whose worst and mean durations are
-        within 1 % of the best.
+        (:func:`minimax_boundaries`), split for the mean (:func:`split_for_mean`); the fewest
+        segments whose worst and mean durations are within 1 % of the best.
     max_segments : int
         Upper bound of ``auto``.
     max_total_toggles : int, optional
@@ -333,12 +337,9 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
         return out
 
     def summary(segs: list[dict], how: str) -> dict:
-        spans = np.array([s["hoisting_length_m"][1] - s["hoisting_length_m"][0] for s in segs])
-        durs = np.array([s["duration_s"] for s in segs])
         toggles = int(sum(s["toggles"] for s in segs) + fallback["toggles"])
-        return {"segments": len(segs), "worst_duration_s": float(durs.max()),
-                # over the envelope: each segment weighted by its share of the ℓ range
-                "mean_duration_s": float(np.sum(durs * spans) / np.sum(spans)),
+        return {"segments": len(segs), "worst_duration_s": max(float(s["duration_s"]) for s in segs),
+                "mean_duration_s": _mean_duration_s(segs),
                 "toggles": toggles,
                 "fits": max_total_toggles is None or toggles <= max_total_toggles,
                 "boundaries": how,
@@ -373,6 +374,15 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
             plans.append((row, segs))
             if _choose(plans)[0]["segments"] != n:
                 break
+        # The shortest worst segment is often reached with fewer segments than the tables
+        # allow (their boundaries moved towards it, one segment left wide): split for the mean.
+        row0, segs0 = min(plans, key=lambda p: (p[0]["worst_duration_s"], p[0]["segments"]))
+        if row0["segments"] < max_segments:
+            segs = split_for_mean(segs0, lambda p: segments_of(p, "splitting for the mean"), max_segments)
+            row = summary(segs, SPLIT)
+            if len(segs) > len(segs0) and row["fits"]:
+                pareto.append(row)
+                plans.append((row, segs))
         chosen_row, chosen = _choose(plans)
         how = chosen_row["boundaries"]
     else:
@@ -498,6 +508,56 @@ def minimax_boundaries(segs: list[dict], design: Callable[[list[list[float]]], l
         segs = best[1]
         stuck.discard(b - 1)
         stuck.discard(b + 1)
+    return segs
+
+
+def _mean_duration_s(segs: list[dict]) -> float:
+    """Over the envelope: each segment's duration weighted by its share of the ℓ range."""
+    spans = [s["hoisting_length_m"][1] - s["hoisting_length_m"][0] for s in segs]
+    return sum(s["duration_s"] * w for s, w in zip(segs, spans)) / sum(spans)
+
+
+def split_for_mean(segs: list[dict], design: Callable[[list[list[float]]], list[list[dict]]],
+                   max_segments: int, tries: int = SPLIT_TRIES) -> list[dict]:
+    """Split segments of a partition, while tables are left, to lower its mean duration.
+
+    Each step tries the ``tries`` widest segments (in metres: the mean weighs each segment by
+    its share of the ℓ range) and keeps the first split at the geometric middle (equal f₁
+    ratio) whose two halves are no longer than the partition's worst segment and that lowers
+    the mean: the worst stays what it was, the moves of the split part get shorter.
+
+    Parameters
+    ----------
+    segs : list of segment entries
+        The starting partition (contiguous).
+    design : callable
+        ``design([edges, ...])`` → the segment entries of each list of edges.
+    max_segments : int
+        Upper bound of the count.
+    tries : int
+        Splits tried per step.
+
+    Returns
+    -------
+    list of segment entries
+        The partition found (``segs`` itself if no split helped).
+    """
+    segs = list(segs)
+    worst = max(s["duration_s"] for s in segs)
+    while len(segs) < max_segments:
+        edges = edges_m(segs)
+        order = sorted(range(len(segs)), key=lambda i: (edges[i] - edges[i + 1], i))
+        for i in order[:tries]:
+            mid = round(math.sqrt(edges[i] * edges[i + 1]), BOUNDARY_DECIMALS)
+            if not edges[i] < mid < edges[i + 1]:
+                continue
+            new, = design([edges[:i + 1] + [mid] + edges[i + 1:]])
+            halves = max(new[i]["duration_s"], new[i + 1]["duration_s"])
+            if halves <= worst + DURATION_TOL_S and _mean_duration_s(new) < _mean_duration_s(segs) - DURATION_TOL_S:
+                segs = new
+                break
+        else:
+            break
     return segs
 
 
