@@ -4,7 +4,8 @@ The library raises :class:`~shapegen.errors.UserError` with ``param=`` (``"vtol"
 shows it as the option (``--vtol``, ``shapegen.settings.climap.PARAM_OPTIONS``) or, when the option's value came from
 the ``--config`` file, as ``file:line: [section] key``. :data:`OPTION_PARAMETERS` goes the other
 way: an option to the parameter whose physical range (:data:`shapegen.settings.ranges.RANGES`)
-checks its numbers. :func:`default` gives an option the schema's default.
+checks its numbers. :func:`default` gives an option the schema's default; :func:`keyed_option`
+adds an option whose default, and the help's ``(default …)``, are a schema key's.
 """
 
 from __future__ import annotations
@@ -78,3 +79,18 @@ def default(key: str) -> str:
     if k.kind == "int":
         return str(int(v))
     return _g(v)
+
+
+def keyed_option(group, flag: str, key: str, help: str, *, type=None, suffix: str = "", **kwargs):
+    """Add ``flag`` to ``group`` (a parser or an argument group) with the default of the schema's
+    ``key`` (:func:`default`), the help ending ``(default VALUE<suffix>)``: the key named once,
+    so the argparse default and the text the user reads cannot drift apart.
+
+    ``type`` converts the default too (argparse would store the text otherwise, and an ``int``
+    option's default is then a string); ``suffix`` follows the value inside the parentheses
+    (a unit, ``" m"``, or a note, ``": distance / speed"``). The ``--config`` row that sets the
+    option stays data in :data:`shapegen.settings.climap.CLI_MAP` (the demo and the docs read it
+    without the CLI)."""
+    text = default(key)
+    return group.add_argument(flag, default=text if type is None else type(text), type=type,
+                              help=f"{help} (default {text}{suffix})", **kwargs)

@@ -110,21 +110,19 @@ def check_output_files(args, options=("csv", "plot")) -> None:
 
 def add_s7_hoist_options(p: argparse.ArgumentParser) -> None:
     """The S7-200 listing's hoist input for a hoist-length schedule ([hoist_s7200] in --config)."""
-    from shapegen.cli.parameters import default
+    from shapegen.cli.parameters import default, keyed_option
     raw = f"{default('hoist_s7200.raw_min')}:{default('hoist_s7200.raw_max')}"
     mm = f"{default('hoist_s7200.length_at_raw_min_mm')}:{default('hoist_s7200.length_at_raw_max_mm')}"
     g = p.add_argument_group("hoist-length schedule (s7-200): the hoist input and its scaling")
-    g.add_argument("--hoist-input", default=default("hoist_s7200.input"), metavar="AIWn|VWn",
-                   help=f"analog input word, or a V word a drive link writes (default "
-                        f"{default('hoist_s7200.input')})")
+    keyed_option(g, "--hoist-input", "hoist_s7200.input", "analog input word, or a V word a drive link writes",
+                 metavar="AIWn|VWn")
     g.add_argument("--hoist-raw", default=raw, metavar="MIN:MAX",
                    help=f"live range in raw counts (default {raw} = 4-20 mA on an EM 231); "
                         f"outside it the reading is stale, 32767/-32768 invalid")
     g.add_argument("--hoist-mm", default=mm, metavar="AT_MIN:AT_MAX",
                    help=f"hoisting length in mm at the live range's ends (default {mm})")
-    g.add_argument("--hoist-raw-step", default=default("hoist_s7200.raw_step"), metavar="N",
-                   help=f"the module's resolution in raw counts (default "
-                        f"{default('hoist_s7200.raw_step')}: 12 bits left-justified)")
+    keyed_option(g, "--hoist-raw-step", "hoist_s7200.raw_step", "the module's resolution in raw counts",
+                 suffix=": 12 bits left-justified", metavar="N")
 
 
 def _int_pair(option: str, text) -> tuple[int, int]:

@@ -12,7 +12,7 @@ import numpy as np
 
 from shapegen.shaping.convolution import convolve, unity_magnitude_report
 from shapegen.errors import UserError
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import keyed_option
 from shapegen.shaping.sensitivity import residual_vibration
 from shapegen.shaping.document import load_shaper, save_shaper, shaper_document
 from shapegen.shaping.grid import min_safe_hold
@@ -23,8 +23,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("convolve", help="convolve shaper files into one command",
                               description=__doc__.splitlines()[0])
     p.add_argument("files", nargs="+", metavar="FILE", help="shaper document (JSON) or CSV")
-    p.add_argument("--damping", type=float, default=float(default("shaper.damping")), metavar="Z",
-                   help=f"damping ratio for the eq. (20) product check (default {default('shaper.damping')})")
+    keyed_option(p, "--damping", "shaper.damping", "damping ratio for the eq. (20) product check", type=float,
+                 metavar="Z")
     p.add_argument("--out", metavar="FILE", help="write the convolved shaper document")
     add_force_option(p)
     add_standard_options(p)

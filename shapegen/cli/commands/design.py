@@ -22,7 +22,7 @@ from shapegen.shaping.document import save_shaper, shaper_document
 from shapegen.shaping.grid import hold_is_safe, maneuver_toggles, min_safe_hold
 from shapegen.cli.commands._common import (add_force_option, add_standard_options, check_budget,
                                            check_output_files)
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import default, keyed_option
 
 
 def register(subparsers) -> None:
@@ -36,10 +36,9 @@ def register(subparsers) -> None:
     vtol = default("shaper.vtol")
     p.add_argument("--vtol", default=vtol, metavar="V",
                    help=f"tolerable residual vibration, a fraction (default {vtol} = {float(vtol) * 100:g} %%)")
-    p.add_argument("--damping", default=default("shaper.damping"), metavar="Z",
-                   help=f"damping ratio ζ in [0, 1) (default {default('shaper.damping')})")
-    p.add_argument("--min-interval", default=default("shaper.min_interval_s"), metavar="S",
-                   help=f"band design: no two toggles closer than S seconds (default {default('shaper.min_interval_s')})")
+    keyed_option(p, "--damping", "shaper.damping", "damping ratio ζ in [0, 1)", metavar="Z")
+    keyed_option(p, "--min-interval", "shaper.min_interval_s", "band design: no two toggles closer than S seconds",
+                 metavar="S")
     p.add_argument("--max-impulses", default=None, metavar="N",
                    help="band design: at most N impulses (odd)")
     p.add_argument("--tick-us", default=None, metavar="US",
@@ -55,8 +54,7 @@ def register(subparsers) -> None:
     g.add_argument("--segments", default=default("schedule.segments"), metavar="N|auto",
                    help="number of ℓ segments (boundaries of equal f1 ratio), or auto (count and "
                         f"boundaries chosen for the shortest worst duration; default {default('schedule.segments')})")
-    g.add_argument("--max-segments", default=default("schedule.max_segments"), metavar="N",
-                   help=f"upper bound of --segments auto (default {default('schedule.max_segments')})")
+    keyed_option(g, "--max-segments", "schedule.max_segments", "upper bound of --segments auto", metavar="N")
     g.add_argument("--target", default=None, metavar="psoc5lp|s7-200",
                    help="cap the schedule's toggles (all segments + fallback) by this target's table capacity")
     add_force_option(p)

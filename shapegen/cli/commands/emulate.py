@@ -19,7 +19,7 @@ from shapegen.cli.commands._common import (add_force_option, add_s7_hoist_option
                                            s7_hoist_from_args,
                                            add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       crane_from_args, hoist_profile_option, positive_float)
-from shapegen.cli.parameters import default, from_config
+from shapegen.cli.parameters import default, from_config, keyed_option
 
 TARGETS = ("psoc5lp", "s7-200")
 CPUS = ("host", "cortex-m3")
@@ -44,8 +44,8 @@ def register(subparsers) -> None:
     p.add_argument("--target", metavar="|".join(TARGETS), help="controller (default: DIR's, else psoc5lp)")
     p.add_argument("--tick-us", default=None, metavar="US",
                    help=f"timer tick when rendering SHAPER (default {default('controller.tick_us')})")
-    p.add_argument("--hold", default=default("maneuver.press_hold_s"), metavar="S",
-                   help=f"joystick hold time (default {default('maneuver.press_hold_s')}: distance / speed)")
+    keyed_option(p, "--hold", "maneuver.press_hold_s", "joystick hold time", suffix=": distance / speed",
+                 metavar="S")
     p.add_argument("--unshaped", action="store_true", help="mode input off: the unshaped (direct) command")
     p.add_argument("--cpu", default="host", metavar="|".join(CPUS),
                    help="psoc5lp: run the generated core built for the host (default) or the linked "
@@ -59,8 +59,7 @@ def register(subparsers) -> None:
     g = p.add_argument_group("disturbances (all zero by default)")
     g.add_argument("--jitter-us", default=None, metavar="J", help="tick ISR entry jitter, U[0, J] (PSoC)")
     g.add_argument("--scan-ms", default=None, metavar="MIN:MAX", help="S7-200 scan time range")
-    g.add_argument("--s7-timing", default=default("controller.s7_timing"), metavar="|".join(S7_TIMINGS),
-                   help=f"S7-200 strategy (default {default('controller.s7_timing')})")
+    keyed_option(g, "--s7-timing", "controller.s7_timing", "S7-200 strategy", metavar="|".join(S7_TIMINGS))
     g.add_argument("--relay-operate-ms", default=None, metavar="X", help="relay operate delay")
     g.add_argument("--relay-release-ms", default=None, metavar="Y", help="relay release delay")
     g.add_argument("--min-interval-ms", default=None, metavar="M",

@@ -8,7 +8,7 @@ import sys
 
 from shapegen.cli.commands._common import add_standard_options
 from shapegen.errors import UserError
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import keyed_option
 from shapegen.firmware import modbus_map
 
 
@@ -21,10 +21,8 @@ def register(subparsers) -> None:
                    help="Modbus RTU register map (default) or the bench link")
     p.add_argument("--listen", default="127.0.0.1:8080", metavar="HOST:PORT",
                    help="where the page is served (default 127.0.0.1:8080; port 0 = any free port)")
-    p.add_argument("--address", default=default("controller.modbus_slave_address"), metavar="N",
-                   help=f"Modbus slave address (default {default('controller.modbus_slave_address')})")
-    p.add_argument("--baud", default=default("controller.modbus_baud"), metavar="BAUD",
-                   help=f"serial baud (default {default('controller.modbus_baud')})")
+    keyed_option(p, "--address", "controller.modbus_slave_address", "Modbus slave address", metavar="N")
+    keyed_option(p, "--baud", "controller.modbus_baud", "serial baud", metavar="BAUD")
     p.add_argument("--rate-hz", default="20", metavar="HZ", help="controller reads per second (default 20)")
     add_standard_options(p)
     p.set_defaults(func=run)

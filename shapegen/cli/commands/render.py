@@ -16,7 +16,7 @@ from shapegen.shaping.grid import parse_tick_us
 from shapegen.shaping.document import load_shaper
 from shapegen.cli.commands._common import (add_s7_hoist_options, add_standard_options, positive_float,
                                            s7_hoist_from_args)
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import default, keyed_option
 
 
 def _pin(text: str) -> tuple[str, str]:
@@ -33,29 +33,22 @@ def register(subparsers) -> None:
                    "or a hoist-length schedule (shapegen.schedule/1)")
     p.add_argument("--target", default=None, metavar="|".join(TARGETS),
                    help="controller target (required unless the --config file sets [controller] target)")
-    p.add_argument("--tick-us", default=default("controller.tick_us"), metavar="US",
-                   help=f"timer tick period (default {default('controller.tick_us')})")
+    keyed_option(p, "--tick-us", "controller.tick_us", "timer tick period", metavar="US")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (replaced atomically)")
     g = p.add_argument_group("psoc5lp schematic")
-    g.add_argument("--isr-name", default=default("psoc5lp.isr_name"),
-                   help=f"interrupt instance isr_NAME (default {default('psoc5lp.isr_name')})")
-    g.add_argument("--timer-name", default=default("psoc5lp.timer_name"),
-                   help=f"timer instance Timer_NAME (default {default('psoc5lp.timer_name')})")
-    g.add_argument("--timer-width", type=int, default=int(default("psoc5lp.timer_width_bits")), metavar="BITS",
-                   help=f"8, 16, 24 or 32 (default {default('psoc5lp.timer_width_bits')})")
-    g.add_argument("--timer-clock-hz", type=int, default=int(default("psoc5lp.timer_clock_hz")), metavar="HZ",
-                   help=f"timer clock (default {default('psoc5lp.timer_clock_hz')})")
-    g.add_argument("--dead-time-ms", default=default("controller.dead_time_ms"), metavar="MS",
-                   help=f"direction-change dead time after standstill (default {default('controller.dead_time_ms')})")
+    keyed_option(g, "--isr-name", "psoc5lp.isr_name", "interrupt instance isr_NAME")
+    keyed_option(g, "--timer-name", "psoc5lp.timer_name", "timer instance Timer_NAME")
+    keyed_option(g, "--timer-width", "psoc5lp.timer_width_bits", "8, 16, 24 or 32", type=int, metavar="BITS")
+    keyed_option(g, "--timer-clock-hz", "psoc5lp.timer_clock_hz", "timer clock", type=int, metavar="HZ")
+    keyed_option(g, "--dead-time-ms", "controller.dead_time_ms", "direction-change dead time after standstill",
+                 metavar="MS")
     g.add_argument("--pin", action="append", type=_pin, default=[], metavar="ROLE=INSTANCE",
                    help=f"pin instance per role ({', '.join(psoc5lp.DEFAULT_PINS)})")
     m = p.add_argument_group("Modbus RTU slave (both targets; docs/modbus.md)")
-    m.add_argument("--modbus-address", default=default("controller.modbus_slave_address"), metavar="N",
-                   help=f"slave address 1..247 (default {default('controller.modbus_slave_address')})")
-    m.add_argument("--modbus-baud", default=default("controller.modbus_baud"), metavar="BAUD",
-                   help=f"baud (default {default('controller.modbus_baud')})")
-    m.add_argument("--modbus-uart", default=default("psoc5lp.modbus_uart"), metavar="INSTANCE",
-                   help=f"psoc5lp: the second UART's instance name (default {default('psoc5lp.modbus_uart')})")
+    keyed_option(m, "--modbus-address", "controller.modbus_slave_address", "slave address 1..247", metavar="N")
+    keyed_option(m, "--modbus-baud", "controller.modbus_baud", "baud", metavar="BAUD")
+    keyed_option(m, "--modbus-uart", "psoc5lp.modbus_uart", "psoc5lp: the second UART's instance name",
+                 metavar="INSTANCE")
     h = p.add_argument_group("hoist-length schedule (psoc5lp)")
     h.add_argument("--hoist-encoder", default=default("hoist_psoc5lp.encoder"), metavar="INSTANCE",
                    help="hoist encoder component instance (SPI Master reading an SSI absolute "
@@ -63,9 +56,8 @@ def register(subparsers) -> None:
     h.add_argument("--hoist-read", default=None, metavar="FUNCTION",
                    help="call returning one frame: bits 0-23 mm, bit 31 error (default: "
                         "INSTANCE_ReadRxData)")
-    h.add_argument("--hoist-max-age-ms", default=default("hoist_psoc5lp.max_age_ms"), metavar="MS",
-                   help="a hoist reading older than this selects the fallback table "
-                        f"(default {default('hoist_psoc5lp.max_age_ms')})")
+    keyed_option(h, "--hoist-max-age-ms", "hoist_psoc5lp.max_age_ms",
+                 "a hoist reading older than this selects the fallback table", metavar="MS")
     add_s7_hoist_options(p)
     add_standard_options(p)
     p.set_defaults(func=run)

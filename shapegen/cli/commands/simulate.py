@@ -4,7 +4,7 @@ on the nonlinear multibody model, unshaped and shaped."""
 from __future__ import annotations
 
 from shapegen.errors import UserError
-from shapegen.cli.parameters import default
+from shapegen.cli.parameters import default, keyed_option
 from shapegen.cli.commands._common import (add_force_option, add_crane_options, add_executor_option, add_standard_options, check_output_files,
                       hoist_profile_option, positive_float)
 from shapegen.cli.commands.sweep import grid_from_args
@@ -19,12 +19,10 @@ def register(subparsers) -> None:
                    help="shaper document (JSON) or CSV amplitude,time_s; omitted: unshaped only")
     p.add_argument("--length", metavar="L1,L2,...", help="hoisting lengths ℓ (m), comma-separated")
     p.add_argument("--offset", metavar="R1,R2,...", help="offsets R (m), comma-separated")
-    p.add_argument("--distance", default=default("maneuver.distance_m"), metavar="M",
-                   help=f"travel distance (default {default('maneuver.distance_m')} m)")
-    p.add_argument("--speed", default=default("maneuver.trolley_speed_m_s"), metavar="M/S",
-                   help=f"trolley speed (default {default('maneuver.trolley_speed_m_s')} m/s)")
-    p.add_argument("--hold", default=default("maneuver.settle_s"), metavar="S",
-                   help=f"observation window after the trolley stops (default {default('maneuver.settle_s')} s)")
+    keyed_option(p, "--distance", "maneuver.distance_m", "travel distance", suffix=" m", metavar="M")
+    keyed_option(p, "--speed", "maneuver.trolley_speed_m_s", "trolley speed", suffix=" m/s", metavar="M/S")
+    keyed_option(p, "--hold", "maneuver.settle_s", "observation window after the trolley stops", suffix=" s",
+                 metavar="S")
     p.add_argument("--model", default=default("payload.model"), metavar="MODEL",
                    help="multibody (double pendulum, default) | masoud | masoud-articulated "
                         "(the rope-pair models of §2.4)")
