@@ -12,6 +12,7 @@ import io
 import numpy as np
 
 from shapegen.fileio import write_text_atomic
+from shapegen.report.figures import styled
 
 from emulator.run import Emulation
 
@@ -73,9 +74,10 @@ def plot_png(path, em: Emulation, title: str = "", option: str = "plot") -> None
     save_png(trace_figure(em, title), path, option)
 
 
+@styled
 def trace_figure(em: Emulation, title: str = ""):
     """The figure of :func:`plot_png` (laid out, not yet drawn)."""
-    from shapegen.report.figures import TITLE_Y, pyplot
+    from shapegen.report.figures import pyplot
     plt = pyplot()
     resp, ideal = em.plant_response, em.ideal_response
     n = 3 if resp is not None else 1
@@ -91,7 +93,7 @@ def trace_figure(em: Emulation, title: str = ""):
     ax.plot(lt, 0.5 * ll - 0.7, color="C3", lw=1.0, label="relay → drive command (offset)")
     ax.set_ylabel("command")
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(title or "shapegen emulate", y=TITLE_Y)
+    ax.set_title(title or "shapegen emulate")
     if resp is not None:
         ax = axes[1]
         ax.plot(resp.t_s, resp.trolley_v_m_s, color="C0", label="emulated trolley velocity")

@@ -160,3 +160,26 @@ def test_fixed_margin_figures_hold_every_label_inside_the_picture():
             assert boxes[0].x1 < boxes[1].x0       # the left panel's labels stop before the right's
         finally:
             plt.close(fig)
+
+
+def test_the_figures_style_places_the_titles_where_matplotlib_would(monkeypatch, tmp_path):
+    """figures.STYLE fixes every axes title at the top of its axes (no automatic placement at
+    draw time): the pixels are the automatic placement's, and the style does reach the titles
+    (moved, they are not)."""
+    from shapegen.report import figures
+    from shapegen.report.demo_figures import modes_figure
+    from shapegen.report.dynamics_plots import plot_residual_maps
+    residual_rows = [{"length_m": L, "offset_m": R, "unshaped_pp_m": 0.1 * L, "shaped_pp_m": 0.01 * L,
+                      "reduction_pct": 90.0 + R} for R in (1.5, 3.5) for L in (10.0, 20.0, 30.0)]
+
+    def pictures(style):
+        monkeypatch.setattr(figures, "STYLE", style)
+        modes = figures.png_bytes(modes_figure(_modes_rows(), _modes_rows(), [(0.08, 0.3), (0.5, 0.6)]))
+        plot_residual_maps(residual_rows, tmp_path / "r.png")
+        return _pixels(modes), _pixels((tmp_path / "r.png").read_bytes())
+    styled = pictures(figures.STYLE)
+    automatic = pictures({"axes.titley": None})
+    moved = pictures({"axes.titley": 1.05})
+    for s, a, m in zip(styled, automatic, moved):
+        assert np.array_equal(s, a)
+        assert not np.array_equal(s, m)

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapegen.report.figures import TITLE_Y, fixed_margins, pyplot
+from shapegen.report.figures import fixed_margins, pyplot, styled
 
 
+@styled
 def modes_figure(lin_rows, mb_rows, bands_hz):
     """f1 and f2 against ℓ, one colour per R: lines linear, markers multibody, bands shaded."""
     plt = pyplot()
@@ -34,12 +35,13 @@ def modes_figure(lin_rows, mb_rows, bands_hz):
         ax.set_ylabel(f"{key[:2]} (Hz)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    axes[0].set_title("global pendular mode f1", y=TITLE_Y)
-    axes[1].set_title("spreader–container ringing f2", y=TITLE_Y)
+    axes[0].set_title("global pendular mode f1")
+    axes[1].set_title("spreader–container ringing f2")
     fixed_margins(fig, left=0.7, right=0.06, bottom=0.48, top=0.27, wgap=0.72)
     return fig
 
 
+@styled
 def commands_figure(commands: dict, bands_hz, vtol: float, damping: float):
     """V(f) of every command with the bands and the tolerance; below, the ON/OFF commands.
     ``commands``: name → (times_s, amplitudes, label)."""
@@ -74,6 +76,7 @@ def commands_figure(commands: dict, bands_hz, vtol: float, damping: float):
 MANEUVER_STYLES = (("-", "solid"), ("--", "dashed"), (":", "dotted"))
 
 
+@styled
 def maneuvers_figure(plt, rows, names):
     """Residual sway (left) and reduction (right) vs ℓ: one colour per R, one line style per
     command. Each panel's legend names both encodings, so either panel reads alone."""
@@ -115,6 +118,7 @@ def maneuvers_figure(plt, rows, names):
     return fig
 
 
+@styled
 def hoisting_figure(res: dict, first_length_m: float, last_length_m: float, bands_hz):
     """Left: residual per command, hoisting (bars) vs the rope held (markers); right: the
     frozen-length frequencies along the hoist profile over the design bands."""
@@ -152,6 +156,7 @@ def hoisting_figure(res: dict, first_length_m: float, last_length_m: float, band
     return fig
 
 
+@styled
 def schedule_figure(segments, fallback, rows):
     """(a) each segment's command duration against the fixed command; (b) emulated residual sway
     of the scheduled and the fixed controller at every configuration; (c) their ratio on the
@@ -164,14 +169,14 @@ def schedule_figure(segments, fallback, rows):
     ax1.axhline(fallback["duration_s"], color="tab:red", ls="--", label="fixed (full envelope)")
     ax1.set_xlabel("hoisting length ℓ (m)")
     ax1.set_ylabel("command duration (s)")
-    ax1.set_title("(a) duration per segment", y=TITLE_Y)
+    ax1.set_title("(a) duration per segment")
     ax1.legend(loc="lower right", fontsize=8)
     L = np.array([r["length_m"] for r in rows])
     ax2.plot(L, [r["fixed_pp_m"] for r in rows], "o", mfc="none", color="tab:red", label="fixed")
     ax2.plot(L, [r["scheduled_pp_m"] for r in rows], "x", color="tab:blue", label="scheduled")
     ax2.set_xlabel("hoisting length ℓ (m)")
     ax2.set_ylabel("residual sway p-p (m)")
-    ax2.set_title("(b) residual, every (ℓ, R)", y=TITLE_Y)
+    ax2.set_title("(b) residual, every (ℓ, R)")
     ax2.legend(fontsize=8)
     for key, colour, label, dx in (("", "tab:blue", "velocity-step actuator", -0.25),
                                    ("machine_", "tab:orange", "configured machine", 0.25)):
@@ -183,7 +188,7 @@ def schedule_figure(segments, fallback, rows):
     ax3.set_yscale("log")
     ax3.set_xlabel("hoisting length ℓ (m)")
     ax3.set_ylabel("scheduled / fixed residual")
-    ax3.set_title("(c) the criterion per configuration", y=TITLE_Y)
+    ax3.set_title("(c) the criterion per configuration")
     ax3.legend(fontsize=7)
     fixed_margins(fig, left=0.78, right=0.16, bottom=0.6, top=0.37, wgap=1.02)
     return fig

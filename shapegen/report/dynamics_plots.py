@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapegen.report.figures import TITLE_Y, pyplot as _pyplot, save_png
+from shapegen.report.figures import pyplot as _pyplot, save_png, styled
 
 
 # Fixed subplot margins instead of tight_layout(): the layout pass costs a draw of its own
@@ -22,6 +22,7 @@ def _save(fig, path, option: str) -> None:
     save_png(fig, path, option)
 
 
+@styled
 def plot_validity_map(vmap, path, option: str = "plot") -> None:
     """Figure 4: the small-angle validity region over (ρ, μ)."""
     plt = _pyplot()
@@ -32,7 +33,7 @@ def plot_validity_map(vmap, path, option: str = "plot") -> None:
     ax.plot(vmap.boundary_rho(), vmap.mu, "w--", lw=1)
     ax.set_xlabel("ρ = ℓ/R")
     ax.set_ylabel("μ = m_s/m")
-    ax.set_title(f"small-angle validity (yellow: max|φ|, max|θ| ≤ {vmap.limit_deg:g}°)", y=TITLE_Y)
+    ax.set_title(f"small-angle validity (yellow: max|φ|, max|θ| ≤ {vmap.limit_deg:g}°)")
     ax = axes[1]
     worst = np.maximum(vmap.phi_max_deg, vmap.theta_max_deg)
     mesh = ax.pcolormesh(vmap.rho, vmap.mu, worst, cmap="inferno", shading="auto")
@@ -40,11 +41,12 @@ def plot_validity_map(vmap, path, option: str = "plot") -> None:
     fig.colorbar(mesh, ax=ax, label="max(|φ|, |θ|) under the unit impulse [°]")
     ax.set_xlabel("ρ = ℓ/R")
     ax.set_ylabel("μ = m_s/m")
-    ax.set_title("peak angle, linear model", y=TITLE_Y)
+    ax.set_title("peak angle, linear model")
     fig.subplots_adjust(**FIXED_MARGINS)
     _save(fig, path, option)
 
 
+@styled
 def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
                         f1_ref_hz=None, f2_ref_hz=None, title: str = "",
                         option: str = "plot") -> None:
@@ -65,7 +67,7 @@ def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
         fig.colorbar(mesh, ax=ax, label=label)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        ax.set_title(label, y=TITLE_Y)
+        ax.set_title(label)
     if title:
         fig.suptitle(title)
     margins = dict(FIXED_MARGINS_2ROWS if with_err else FIXED_MARGINS)
@@ -75,6 +77,7 @@ def plot_frequency_maps(x, y, f1_hz, f2_hz, path, xlabel: str, ylabel: str,
     _save(fig, path, option)
 
 
+@styled
 def plot_residual_maps(rows, path, option: str = "plot") -> None:
     """Figure 11: (a) reduction [%] over (ℓ, R); (b) peak-to-peak residual vs ℓ, log scale,
     solid unshaped, dashed shaped, one colour per R."""
@@ -93,7 +96,7 @@ def plot_residual_maps(rows, path, option: str = "plot") -> None:
         fig.colorbar(mesh, ax=ax, label="residual reduction [%]")
         ax.set_xlabel("hoisting length ℓ [m]")
         ax.set_ylabel("R [m]")
-        ax.set_title("(a) reduction by the shaper", y=TITLE_Y)
+        ax.set_title("(a) reduction by the shaper")
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(offsets)))
     for c, r in zip(colours, offsets):
         ax_lines.semilogy(lengths, [idx[(ell, r)]["unshaped_pp_m"] for ell in lengths], "-o",
@@ -105,13 +108,14 @@ def plot_residual_maps(rows, path, option: str = "plot") -> None:
     ax_lines.set_ylabel("residual peak-to-peak [m]")
     # panel letters only when there are two panels (without SHAPER there is no (a) map)
     ax_lines.set_title("(b) unshaped (solid) vs shaped (dashed)" if shaped
-                       else "residual sway of the unshaped maneuver", y=TITLE_Y)
+                       else "residual sway of the unshaped maneuver")
     ax_lines.grid(True, which="both", alpha=0.3)
     ax_lines.legend(fontsize=8)
     fig.subplots_adjust(**(FIXED_MARGINS if shaped else FIXED_MARGINS_SINGLE))
     _save(fig, path, option)
 
 
+@styled
 def plot_identification(entries, path, option: str = "plot") -> None:
     """One row per log: the record and the fitted modes (left), the Hann spectrum with each
     identified frequency and its interval (right). ``entries``: [(SwayLog, Identification)]."""
@@ -126,7 +130,7 @@ def plot_identification(entries, path, option: str = "plot") -> None:
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"{log.signal} ({log.unit})")
         ell = f", ℓ = {log.hoisting_length_m:g} m" if log.hoisting_length_m else ""
-        ax.set_title(f"{log.file}{ell}", fontsize=9, y=TITLE_Y)
+        ax.set_title(f"{log.file}{ell}", fontsize=9)
         ax.legend(fontsize=7, loc="upper right")
         ax.grid(alpha=0.3)
         trend = np.polyval(np.polyfit(log.t_s - log.t_s[0], log.values, 1), log.t_s - log.t_s[0])

@@ -16,19 +16,20 @@ file is no larger, since the alpha channel it drops is 255 everywhere.
 
 from __future__ import annotations
 
+import functools
 import io
 from pathlib import Path
 
 from shapegen.fileio import write_bytes_atomic
 
 DPI = 110
-#: Where an axes title sits (axes fraction), given to ``set_title(y=...)``: the height at which
-#: matplotlib's automatic placement leaves it when nothing rises above the axes (no tick labels
-#: or x label on top, no y offset text under the title: none of these figures has any), so the
-#: picture is the same. Left automatic, every draw would first run a tick pass over the y axis
-#: of the axes and of each twin to look for such an offset text (a tenth of a trace figure's
-#: drawing time).
-TITLE_Y = 1.0
+#: The rc settings every figure is made under (:func:`styled`). ``axes.titley``: an axes title
+#: sits at the top of the axes, the height at which matplotlib's automatic placement leaves it
+#: when nothing rises above the axes (no tick labels or x label on top, no y offset text under
+#: the title: none of these figures has any), so the picture is the same. Left automatic, every
+#: draw would first run a tick pass over the y axis of the axes and of each twin to look for
+#: such an offset text (a tenth of a trace figure's drawing time).
+STYLE = {"axes.titley": 1.0}
 #: zlib level of the PNG encoding: 3 is as small as matplotlib's 6 on RGB line art (±2 %) and
 #: about 1.6× faster to encode; higher levels buy < 5 % of size for several times the time.
 PNG_COMPRESS_LEVEL = 3
@@ -39,6 +40,18 @@ def pyplot():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def styled(make):
+    """Decorate a function that makes a figure: it runs under :data:`STYLE`, so every figure
+    has the same settings without changing matplotlib's for anyone else in the process (and
+    without importing matplotlib before a figure is made)."""
+    @functools.wraps(make)
+    def made(*args, **kwargs):
+        import matplotlib as mpl
+        with mpl.rc_context(STYLE):
+            return make(*args, **kwargs)
+    return made
 
 
 def fixed_margins(fig, left: float, right: float, bottom: float, top: float, wgap: float = 0.0,

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapegen.report.figures import pyplot, save_png
+from shapegen.report.figures import pyplot, save_png, styled
 from shapegen.shaping.sensitivity import residual_vibration
 
 
+@styled
 def plot_design(path, curves, bands_hz=(), vtol=None, damping: float = 0.0, command=None,
                 f_max_hz: float | None = None, title: str = "", option: str = "plot") -> None:
     """Write a two-panel PNG.

@@ -23,6 +23,7 @@ import time
 
 from shapegen.errors import UserError
 from shapegen.cli.commands import _common
+from shapegen.report.figures import styled
 
 ACTIONS = ("identify", "upload", "verify", "arm", "press", "release", "status", "trace", "abort")
 
@@ -486,6 +487,7 @@ def _write_vcd(path: str, edges, tick_us: int) -> None:
     write_text_atomic(path, buf.getvalue(), "--vcd")
 
 
+@styled
 def _write_plot(path: str, edges, tick_s: float, hold_s: float | None = None) -> None:
     import numpy as np
 
