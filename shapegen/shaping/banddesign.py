@@ -274,7 +274,7 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
         best = min(float(r["times"][-1]) for r in results)
         for name, t0, a in _symmetric_seeds(best, d_min, cap):
             clock.check()
-            out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight)
+            out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight, longest_s=best - SYMMETRIC_GAIN_S)
             if out is not None and float(out[0][-1]) < best - SYMMETRIC_GAIN_S:
                 results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
     return results

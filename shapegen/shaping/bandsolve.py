@@ -127,9 +127,11 @@ def node_scale2(weight, nodes):
     return None if weight is None else weight(nodes) ** 2
 
 
-def optimise_seed(times0, amps, bands, vtol, d_min, zeta, weight=None):
+def optimise_seed(times0, amps, bands, vtol, d_min, zeta, weight=None, longest_s=None):
     """Seed → (times, worst dense V) of the shortest feasible command near it, or None.
-    ``weight(f_hz)``: a frequency-dependent tolerance Vtol / weight(f) (V is weighted)."""
+    ``weight(f_hz)``: a frequency-dependent tolerance Vtol / weight(f) (V is weighted).
+    ``longest_s``: give up once a round's duration exceeds it — each exchange round adds nodes
+    (constraints), so the rounds' durations only grow: a seed past it cannot come back."""
     nodes = band_nodes(bands, NODES_PER_BAND)
     gaps = np.maximum(np.diff(times0), d_min)
     gaps = minimax_spread(gaps, amps, 2 * np.pi * nodes, zeta, d_min, node_scale2(weight, nodes))
@@ -137,6 +139,8 @@ def optimise_seed(times0, amps, bands, vtol, d_min, zeta, weight=None):
     for _ in range(EXCHANGE_ROUNDS):
         gaps = shortest_feasible(gaps, amps, 2 * np.pi * nodes, zeta, d_min, vtol, node_scale2(weight, nodes))
         times = np.concatenate([[0.0], np.cumsum(gaps)])
+        if longest_s is not None and times[-1] > longest_s:
+            return None
         worst, extra = dense_violations(times, amps, bands, zeta, vtol, weight)
         if worst <= vtol:
             return times, worst
