@@ -416,14 +416,14 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
 def _choose(plans: list[tuple[dict, list]]) -> tuple[dict, list]:
     """The partition auto keeps: of those whose worst duration is within AUTO_SAVING_MIN of the
     best and whose mean is within it of the best mean among those, the fewest segments (then
-    the shortest worst). One more table must shorten the worst or the mean move by ≥ 1 %; with
+    the shortest worst, then the shortest mean). One more table must shorten the worst or the mean move by ≥ 1 %; with
     the dominance cap the worst segment is often nearly the same at several counts, while the
     mean still falls."""
     worst = min(r["worst_duration_s"] for r, _ in plans)
     near = [p for p in plans if p[0]["worst_duration_s"] <= worst * (1 + AUTO_SAVING_MIN)]
     mean = min(r["mean_duration_s"] for r, _ in near)
     return min((p for p in near if p[0]["mean_duration_s"] <= mean * (1 + AUTO_SAVING_MIN)),
-               key=lambda p: (p[0]["segments"], p[0]["worst_duration_s"]))
+               key=lambda p: (p[0]["segments"], p[0]["worst_duration_s"], p[0]["mean_duration_s"]))
 
 
 def edges_m(segs: list[dict]) -> list[float]:
