@@ -320,3 +320,13 @@ def test_split_for_mean_lowers_the_mean_under_the_same_worst():
     even = _entries([10.0, 20.0, 30.0], lambda lo, hi: 10.0 - 0.3 * (hi - lo))
     assert split_for_mean(even, narrower_is_longer, max_segments=4) == even and len(asked) == 2
     assert split_for_mean(start, design, max_segments=3) == start     # no table left
+
+
+def test_auto_keeps_the_lower_mean_of_partitions_alike_in_count_and_worst():
+    from shapegen.shaping.schedule import _choose
+
+    def row(n, worst, mean):
+        return ({"segments": n, "worst_duration_s": worst, "mean_duration_s": mean}, f"{n}/{worst}/{mean}")
+    plans = [row(6, 7.835, 6.965), row(6, 7.835, 6.920), row(5, 7.835, 7.016)]
+    assert _choose(plans)[1] == "6/7.835/6.92"          # 5 segments' mean is > 1 % longer
+    assert _choose([row(5, 7.835, 6.93), *plans])[1] == "5/7.835/6.93"   # within 1 %: fewer tables
