@@ -57,7 +57,7 @@ BISECTION_STEPS = 2         # pairs of designs per move (a halving, then a secan
 BOUNDARY_DECIMALS = 3       # moved boundaries in whole millimetres (readable, and the same key twice)
 DURATION_TOL_S = 1e-4       # a move must shorten the pair's worst by more than this
 SPLIT_TRIES = 2             # auto: the widest segments tried per split (split_for_mean)
-SPLIT = "split (the minimax partition's widest segments halved in f1 ratio: lower mean, same worst)"
+SPLIT = "split (the partition with the shortest worst, its widest segments halved in f1 ratio: lower mean, same worst)"
 
 
 def segment_bands_hz(base: CraneParameters, length_range_m: Sequence[float],
@@ -247,7 +247,8 @@ def design_schedule(base: CraneParameters, length_range_m, offset_range_m, vtol:
         cores, at most 2). The schedule is the same for any count.
     boundary_rounds : int
         ``auto``: boundary moves tried per segment count (each a bisection of one boundary,
-        :data:`BISECTION_STEPS` pairs of designs); 0 keeps the geometric split.
+        :data:`BISECTION_STEPS` pairs of designs); 0 keeps the geometric split (no moves and
+        no split for the mean).
 
     Returns
     -------
@@ -377,7 +378,7 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
         # The shortest worst segment is often reached with fewer segments than the tables
         # allow (their boundaries moved towards it, one segment left wide): split for the mean.
         row0, segs0 = min(plans, key=lambda p: (p[0]["worst_duration_s"], p[0]["segments"]))
-        if row0["segments"] < max_segments:
+        if row0["segments"] < max_segments and boundary_rounds > 0:
             segs = split_for_mean(segs0, lambda p: segments_of(p, "splitting for the mean"), max_segments)
             row = summary(segs, SPLIT)
             if len(segs) > len(segs0) and row["fits"]:
@@ -416,9 +417,9 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
 def _choose(plans: list[tuple[dict, list]]) -> tuple[dict, list]:
     """The partition auto keeps: of those whose worst duration is within AUTO_SAVING_MIN of the
     best and whose mean is within it of the best mean among those, the fewest segments (then
-    the shortest worst, then the shortest mean). One more table must shorten the worst or the mean move by ≥ 1 %; with
-    the dominance cap the worst segment is often nearly the same at several counts, while the
-    mean still falls."""
+    the shortest worst, then the shortest mean). One more table must shorten the worst or the
+    mean move by ≥ 1 %; with the dominance cap the worst segment is often nearly the same at
+    several counts, while the mean still falls."""
     worst = min(r["worst_duration_s"] for r, _ in plans)
     near = [p for p in plans if p[0]["worst_duration_s"] <= worst * (1 + AUTO_SAVING_MIN)]
     mean = min(r["mean_duration_s"] for r, _ in near)
