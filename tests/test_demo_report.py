@@ -177,6 +177,11 @@ def test_human_summary_quotes_the_results(quick_demo):
     assert f"{paper['toggles']:3d} toggles, {paper['duration_s']:.3f} s" in text
     b = results["steps"]["modes"]["multibody"]["bands"]
     assert f"f1 {b['f1_hz'][0]:.4f}-{b['f1_hz'][1]:.4f} Hz" in text
+    sc = results["steps"]["maneuvers"]["schedule"]         # the saving of step 3c, quoted
+    passing = sum(r["pass"] for r in sc["rows"])
+    assert (f"{len(sc['segments'])} ℓ segments, worst {sc['worst_duration_s']:.3f} s, mean "
+            f"{sc['mean_duration_s']:.3f} s vs fixed {sc['fallback_duration_s']:.3f} s") in text
+    assert f"at {passing}/{len(sc['rows'])} configurations" in text
 
 
 def test_shapegens_command_is_designed_for_the_envelope_it_found(quick_demo):

@@ -48,6 +48,14 @@ def summary_lines(results: dict, out: str | os.PathLike) -> list[str]:
             sel = [r for r in hs if r["command"] == name]
             lines.append(f"3 hoisting   {name:9s} residual {max(r['hoisting_pp_m'] for r in sel):.3g} m p-p "
                          f"hoisting vs {max(r['constant_end_pp_m'] for r in sel):.3g} m held at the end length")
+        sc = mv.get("schedule")
+        if sc:
+            crit = sc["criterion"]["model"]
+            lines.append(f"3 schedule   {len(sc['segments'])} ℓ segments, worst {sc['worst_duration_s']:.3f} s, "
+                         f"mean {sc['mean_duration_s']:.3f} s vs fixed {sc['fallback_duration_s']:.3f} s "
+                         f"({sc['saving_pct']['worst']:.1f} % / {sc['saving_pct']['mean']:.1f} % shorter), "
+                         f"residual ≤ 1.1 × fixed at {len(sc['rows']) - crit['failures']}/{len(sc['rows'])} "
+                         f"configurations")
     fw = st.get("firmware", {})
     if status("firmware"):
         lines.append(f"4 firmware   {status('firmware')}")
