@@ -1,7 +1,9 @@
 """The scripted face of shapegen, as the interface contract (docs/interfaces.md of the shared folder) fixes it, through the real CLI.
 
-Every check runs ``python -m shapegen ...`` in a subprocess, the way a commissioning script
-calls it, and pins only what interfaces.md promises:
+Every check runs ``shapegen ...`` with a subprocess's observables (exit status, stdout and
+stderr at the file-descriptor level: the ``cli`` fixture of conftest.py), the way a commissioning
+script sees it, and pins only what interfaces.md promises. The checks marked ``process`` (and all
+of them under ``SHAPEGEN_TEST_CLI=subprocess``) run a real ``python -m shapegen`` interpreter:
 
 * ``--json`` puts exactly one JSON document on stdout (progress goes to stderr), with the
   documented keys and units;
@@ -21,9 +23,7 @@ min-max definition of the sweep's bands.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,14 +38,22 @@ UM_EI_HIGH = REF / "um_ei_high_0.5070hz.csv"
 SHAPER_KEYS = {"format", "impulses", "duration_s", "unity_magnitude", "min_interval_s"}
 
 
-ROOT = Path(__file__).resolve().parents[1]
-# The checkout under test, whatever cwd and whatever else is installed.
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+_runner = None
+
+
+@pytest.fixture(autouse=True)
+def _the_tests_cli(cli):
+    """:func:`sg` runs through the test's ``cli`` runner: in-process (about 0.4 s CPU less per
+    command than an interpreter loading numpy and scipy), a real interpreter for a test marked
+    ``process``."""
+    global _runner
+    _runner = cli
+    yield
+    _runner = None
 
 
 def sg(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "shapegen", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, timeout=timeout, env=ENV)
+    return _runner(*map(str, args), cwd=cwd, timeout=timeout)
 
 
 def sg_json(*args, cwd=None):
@@ -80,6 +88,7 @@ def assert_shaper_document(doc: dict) -> None:
 
 # ----------------------------------------------------------------------------- dynamics
 
+@pytest.mark.process
 def test_modes_keys_and_methods_agree():
     lin = sg_json("modes", "--length", 30, "--offset", 1.5)
     mb = sg_json("modes", "--length", 30, "--offset", 1.5, "--method", "multibody")
@@ -251,8 +260,14 @@ def _bad_cases():
     ]
 
 
-@pytest.mark.parametrize("argv,names", _bad_cases(), ids=[c[0].split(" ")[0] + ":" + c[1]
-                                                            for c in _bad_cases()])
+#: Refusals also checked from a real interpreter: one of a value, one where the first of two
+#: outputs was already open when the second failed.
+_IN_A_REAL_INTERPRETER = {"modes --length 0 --offset 2", "sweep --length 10 --offset 2 --csv c.csv --plot plain_dir"}
+
+
+@pytest.mark.parametrize("argv,names", [
+    pytest.param(*c, marks=[pytest.mark.process] if c[0] in _IN_A_REAL_INTERPRETER else [],
+                 id=c[0].split(" ")[0] + ":" + c[1]) for c in _bad_cases()])
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path, argv, names):
     (tmp_path / "garbage.csv").write_text("amplitude,time_s\n1,0\nx,y\n")
     (tmp_path / "plain_dir").mkdir()
