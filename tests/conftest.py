@@ -72,6 +72,14 @@ def shared_across_workers(tmp_path_factory, key: str, compute):
         return value
 
 
+def demo_schedule_designs(base_temp: Path):
+    """Held while the session designs what the demo's schedule shares (the demo schedule of
+    :func:`demo_hoist_schedule`, the quick demo's step 3c): their fallback and two-segment split
+    are the same designs through the result store, so one waits for the other to store them
+    instead of searching them at the same time in another worker."""
+    return session_lock(session_dir(base_temp, "shared-fixtures") / "demo-schedule-designs.lock")
+
+
 def _json_exact_text(value) -> str | None:
     """``value`` as JSON if JSON gives it back exactly, else None."""
     import json
@@ -128,13 +136,14 @@ def demo_hoist_schedule(tmp_path_factory):
     def schedule(segments="auto", **kw) -> dict:
         key = (segments, tuple(sorted(kw.items())))
         if key not in designed:
-            designed[key] = shared_across_workers(
-                tmp_path_factory, f"demo_hoist_schedule:{key!r}",
-                lambda: design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
-                                        segments=segments, max_segments=d["max_segments"],
-                                        band_margin_pct=d["band_margin_pct"],
-                                        maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"],
-                                        cache=True, **kw))
+            def design():
+                with demo_schedule_designs(tmp_path_factory.getbasetemp()):
+                    return design_schedule(CraneParameters(), *d["envelope"], d["vtol"], d["min_interval_s"],
+                                           segments=segments, max_segments=d["max_segments"],
+                                           band_margin_pct=d["band_margin_pct"],
+                                           maneuver_time_s=d["maneuver_time_s"], tick_s=d["tick_s"],
+                                           cache=True, **kw)
+            designed[key] = shared_across_workers(tmp_path_factory, f"demo_hoist_schedule:{key!r}", design)
         return copy.deepcopy(designed[key])
     return schedule
 
