@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -160,12 +158,11 @@ def test_invalid_toml_and_missing_file(tmp_path):
         C.load_config(tmp_path / "nope.toml")
 
 
-def test_cli_broken_config_exits_2_with_one_line(tmp_path):
+def test_cli_broken_config_exits_2_with_one_line(tmp_path, cli):
     bad = tmp_path / "crane.toml"
     text = _template_with("g_m_s2 = 9.81", "g_m_s2 = 0")
     bad.write_text(text)
-    proc = subprocess.run([sys.executable, "-m", "shapegen", "modes", "--config", str(bad)],
-                          capture_output=True, text=True, cwd=REPO)
+    proc = cli("modes", "--config", str(bad), cwd=REPO)
     assert proc.returncode == 2
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()

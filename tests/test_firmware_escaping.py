@@ -5,12 +5,9 @@ position of every template goes through a validating marker filter."""
 from __future__ import annotations
 
 import json
-import os
 import random
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -21,7 +18,6 @@ from shapegen.firmware.render import render_tree
 from shapegen.firmware.templating import (C_MARKERS, STL_MARKERS, c_environment, c_text,
                                           stl_environment, stl_text)
 
-ROOT = Path(__file__).resolve().parents[1]
 
 # The issue's reproductions: C that runs at load time of the host library, and an STL network
 # that switches the run output on before the press.
@@ -175,10 +171,10 @@ def test_hostile_metadata_changes_only_the_escaped_comment(tmp_path, target, hos
 
 
 # ---------------------------------------------------------------- the real thing: build + emulate
-def _shapegen(*args, cwd):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}        # this checkout, whatever the cwd
-    return subprocess.run([sys.executable, "-m", "shapegen", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=300)
+def _shapegen(cli, *args, cwd):
+    """``shapegen ARGS`` through the test's ``cli`` runner (a process's result: exit status,
+    fd-level output; the compiler and the emulated firmware run in processes of their own)."""
+    return cli(*map(str, args), cwd=cwd, timeout=300)
 
 
 def _hostile_doc(path: Path, kind: str) -> Path:
@@ -190,27 +186,27 @@ def _hostile_doc(path: Path, kind: str) -> Path:
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no host C compiler")
-def test_hostile_psoc_tree_builds_and_emulates_without_running_anything(tmp_path):
+def test_hostile_psoc_tree_builds_and_emulates_without_running_anything(tmp_path, cli):
     pwned = tmp_path / "PWNED"
     payload = HOSTILE_C.replace("id > PWNED", f"id > {pwned}")
     shaper = _hostile_doc(tmp_path / "hostile.json", payload)
-    r = _shapegen("render", shaper, "--target", "psoc5lp", "--out", tmp_path / "fw", cwd=tmp_path)
+    r = _shapegen(cli, "render", shaper, "--target", "psoc5lp", "--out", tmp_path / "fw", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _shapegen("emulate", "--firmware", tmp_path / "fw", "--json", cwd=tmp_path)
+    r = _shapegen(cli, "emulate", "--firmware", tmp_path / "fw", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _shapegen("emulate", shaper, "--target", "psoc5lp", "--json", cwd=tmp_path)
+    r = _shapegen(cli, "emulate", shaper, "--target", "psoc5lp", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert [e["time_s"] for e in json.loads(r.stdout)["edges"]][:3] == [0.0, 0.3, 0.7]
     if shutil.which("arm-none-eabi-gcc"):
-        r = _shapegen("build", tmp_path / "fw", "--json", cwd=tmp_path)
+        r = _shapegen(cli, "build", tmp_path / "fw", "--json", cwd=tmp_path)
         assert r.returncode == 0, r.stderr
     assert not pwned.exists() and not (tmp_path / "fw" / "PWNED").exists()
 
 
-def test_hostile_s7_listing_keeps_the_run_output_off_until_the_press(tmp_path):
+def test_hostile_s7_listing_keeps_the_run_output_off_until_the_press(tmp_path, cli):
     shaper = _hostile_doc(tmp_path / "hostile.json", HOSTILE_STL)
     for strategy in ("interrupt", "scan"):
-        r = _shapegen("emulate", shaper, "--target", "s7-200", "--s7-timing", strategy, "--json",
+        r = _shapegen(cli, "emulate", shaper, "--target", "s7-200", "--s7-timing", strategy, "--json",
                       cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         edges = json.loads(r.stdout)["edges"]
@@ -218,30 +214,30 @@ def test_hostile_s7_listing_keeps_the_run_output_off_until_the_press(tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="arm-none-eabi toolchain missing")
-def test_hand_edited_manifest_pin_is_refused_by_build(tmp_path):
-    r = _shapegen("render", _hostile_doc(tmp_path / "s.json", "um"), "--target", "psoc5lp",
+def test_hand_edited_manifest_pin_is_refused_by_build(tmp_path, cli):
+    r = _shapegen(cli, "render", _hostile_doc(tmp_path / "s.json", "um"), "--target", "psoc5lp",
                   "--out", tmp_path / "fw", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     man_path = tmp_path / "fw" / "shapegen_project.json"
     man = json.loads(man_path.read_text())
     man["psoc5lp"]["pins"]["run"] = 'Pin_Run; int x(void){ return system("id > PWNED"); } int y'
     man_path.write_text(json.dumps(man))
-    r = _shapegen("build", tmp_path / "fw", cwd=tmp_path)
+    r = _shapegen(cli, "build", tmp_path / "fw", cwd=tmp_path)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "C identifier" in r.stderr and not (tmp_path / "PWNED").exists()
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no host C compiler")
-def test_a_hostile_file_name_is_only_comment_text(tmp_path):
+def test_a_hostile_file_name_is_only_comment_text(tmp_path, cli):
     # The shaper's path becomes provenance.source: a directory "*" and a file name with a
     # newline and a preprocessor line are legal on Linux.
     d = tmp_path / "a*"
     d.mkdir()
     shaper = _hostile_doc(d / "x\n#error injected\n.json", "um-ei")
-    r = _shapegen("render", shaper, "--target", "psoc5lp", "--out", tmp_path / "fw", cwd=tmp_path)
+    r = _shapegen(cli, "render", shaper, "--target", "psoc5lp", "--out", tmp_path / "fw", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     header = (tmp_path / "fw" / "shaper_table.h").read_text(encoding="utf-8")
     assert not any(line.startswith("#error") for line in header.splitlines())
     assert c_text(str(shaper)) in header
-    r = _shapegen("emulate", "--firmware", tmp_path / "fw", "--json", cwd=tmp_path)
+    r = _shapegen(cli, "emulate", "--firmware", tmp_path / "fw", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr          # the tree compiles: the name is inert text

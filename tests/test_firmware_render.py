@@ -33,9 +33,9 @@ def cli(capsys):
 
 @pytest.fixture(scope="module")
 def t4_dir(tmp_path_factory, reference_dir):
-    from conftest import run_cli
+    from conftest import run_cli_inprocess
     out = tmp_path_factory.mktemp("render") / "t4"
-    r = run_cli("render", str(reference_dir / T4), "--target", "psoc5lp", "--tick-us", "1000",
+    r = run_cli_inprocess("render", str(reference_dir / T4), "--target", "psoc5lp", "--tick-us", "1000",
                 "--out", str(out))
     assert r.returncode == 0, r.stderr
     return out
