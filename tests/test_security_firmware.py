@@ -18,8 +18,6 @@ import ctypes
 import os
 import shutil
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import eeprom_support as E
@@ -415,28 +413,29 @@ def test_a_link_planted_after_start_up_is_not_followed(fw, tmp_path, umei):
     assert victim.read_bytes() == b"precious\n" * 300
 
 
-def _serve(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "shapegen", "emulate", "--serve", *args],
-                          capture_output=True, text=True, cwd=cwd or ROOT, timeout=120)
+def _serve(cli, *args, cwd=None):
+    """``shapegen emulate --serve ARGS`` through the test's ``cli`` runner (in-process: these
+    are refused before anything is served; the time limit stops one that would serve)."""
+    return cli("emulate", "--serve", *args, cwd=cwd or ROOT, timeout=120)
 
 
-def test_serve_refuses_an_eeprom_file_that_is_one_of_its_inputs(fw, tmp_path, reference_dir):
+def test_serve_refuses_an_eeprom_file_that_is_one_of_its_inputs(fw, tmp_path, reference_dir, cli):
     """Issue 17: ``--serve s.csv --eeprom s.csv`` overwrote the shaper file."""
     shaper = tmp_path / "s.csv"
     shutil.copyfile(reference_dir / "um_ei_high_0.5070hz.csv", shaper)
     before = shaper.read_bytes()
-    proc = _serve(str(shaper), "--eeprom", str(shaper))
+    proc = _serve(cli, str(shaper), "--eeprom", str(shaper))
     assert proc.returncode == 2 and proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--eeprom" in lines[0] and "SHAPER" in lines[0], proc.stderr
     tree = tmp_path / "fw"
     shutil.copytree(fw, tree)
-    proc = _serve("--firmware", str(tree), "--eeprom", str(tree / "shaper_table.h"))
+    proc = _serve(cli, "--firmware", str(tree), "--eeprom", str(tree / "shaper_table.h"))
     assert proc.returncode == 2 and "--firmware input" in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     link = tmp_path / "ee.bin"
     link.symlink_to(shaper)
-    proc = _serve(str(shaper), "--eeprom", str(link))
+    proc = _serve(cli, str(shaper), "--eeprom", str(link))
     assert proc.returncode == 2 and "symbolic link" in proc.stderr and "Traceback" not in proc.stderr
     assert shaper.read_bytes() == before
 
