@@ -23,10 +23,30 @@ from shapegen.shaping.shapers import um_ei
 CORNERS = [(10.0, 3.295), (30.0, 1.295)]
 
 
-def test_free_decay_identification_matches_dop853():
+def _integrate_each_batch_once(monkeypatch):
+    """fixedstep.integrate remembering its last call: a call with exactly the same arguments
+    gets (a copy of) the same states instead of stepping them again. The two methods of
+    identify_batch read the same records; with other arguments it integrates afresh."""
+    real, last = fixedstep.integrate, {}
+
+    def same(x, y):
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            return np.array_equal(x, y)
+        return type(x) is type(y) and x == y
+
+    def integrate(*args, **kw):
+        if not ("args" in last and len(args) == len(last["args"]) and kw.keys() == last["kw"].keys()
+                and all(map(same, args, last["args"])) and all(same(kw[k], last["kw"][k]) for k in kw)):
+            last.update(args=args, kw=kw, states=real(*args, **kw))
+        return last["states"].copy()
+    monkeypatch.setattr(fixedstep, "integrate", integrate)
+
+
+def test_free_decay_identification_matches_dop853(monkeypatch):
     # The two corners also have records of different lengths (30 periods: 190 s and 330 s)
     # in one batch: each is cut to its own length.
     configs = [CraneParameters().with_geometry(ell, r) for ell, r in CORNERS]
+    _integrate_each_batch_once(monkeypatch)
     fit, fft = env.identify_batch(configs), env.identify_batch(configs, method="fft")
     for i, c in enumerate(configs):
         for mode in (1, 2):
