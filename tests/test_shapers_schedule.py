@@ -106,8 +106,23 @@ def test_auto_keeps_adding_segments_only_while_the_worst_duration_falls():
     worst = [r["worst_duration_s"] for r in doc["pareto"]]
     assert worst == sorted(worst, reverse=True) and len(doc["pareto"]) == 5
     assert len(doc["segments"]) == 5
+    asked = []
+
+    def counted(bands, *a, **kw):
+        asked.append(bands)
+        return fake_design(bands, *a, **kw)
     capped = design_schedule(CraneParameters(), ENV_L, ENV_R, VTOL, 0.2, segments="auto", max_segments=5,
-                             max_total_toggles=15, design_fn=fake_design)
+                             max_total_toggles=15, design_fn=counted)
+    # counts past the first that does not fit (3 segments) are never designed
+    from shapegen.shaping.schedule import segment_bands_hz
+    for n in (4, 5):
+        edges = segment_boundaries_m(ENV_L, n)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            bands = segment_bands_hz(CraneParameters(), (lo, hi), ENV_R)
+            assert not any(np.allclose(np.asarray(b, float), bands) for b in asked), (n, lo, hi)
+    three = segment_boundaries_m(ENV_L, 3)
+    assert any(np.allclose(np.asarray(b, float), segment_bands_hz(CraneParameters(), three[1:3], ENV_R))
+               for b in asked)                  # the check above can fail: 3 segments were designed
     assert len(capped["segments"]) == 2          # fallback 5 + 2 × 5 toggles fit in 15; 3 do not
     # the first count that does not fit ends the scan (and is never the one moved or chosen)
     assert [r["fits"] for r in capped["pareto"] if r["segments"] == 3] == [False]

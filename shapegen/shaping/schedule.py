@@ -350,7 +350,14 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
     how = GEOMETRIC
     if segments == "auto":
         counts = range(1, max_segments + 1)
-        geometric = segments_of([segment_boundaries_m(env, n) for n in counts], "geometric split")
+        if max_total_toggles is None:       # every count in one batch: both workers busy
+            geometric = segments_of([segment_boundaries_m(env, n) for n in counts], "geometric split")
+        else:                               # count by count: none designed past the first that does not fit
+            geometric = []
+            for n in counts:
+                geometric += segments_of([segment_boundaries_m(env, n)], "geometric split")
+                if not summary(geometric[-1], GEOMETRIC)["fits"]:
+                    break
         plans = []              # (row, segments) of every partition tried
         for n, segs in zip(counts, geometric):
             row = summary(segs, GEOMETRIC)
