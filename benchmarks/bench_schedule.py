@@ -5,9 +5,11 @@
 
 Default crane (ℓ 10–30 m, R 1.295–3.295 m), V ≤ 5 %, ≥ 0.2 s between toggles, segments auto:
 targets worst segment duration ≤ 7.5 s, mean (over ℓ) ≤ 6.8 s with at most 6 segments, and
-`design --schedule hoist --segments auto` ≤ 60 s on 2 cores (CPU time of the process and its
-design workers is printed: the figure depends less on how loaded the machine is than the wall
-time; each design is single-threaded, a search step's designs run in ``--workers`` processes).
+`design --schedule hoist --segments auto` ≤ 60 s on 2 cores: the wall time with the design's 2
+workers on this 2-core machine is judged; the CPU time of the process and its workers is printed
+beside it (it inflates too when the machine is shared, and ≤ 60 s of it would be a stricter
+target: ≈ 30 s on 2 cores). Each design is single-threaded; a search step's designs run in
+``--workers`` processes.
 
 Every segment's command also keeps V ≤ the fixed command's V in its f₁ band (the dominance cap
 that makes the scheduled-vs-fixed criterion hold); the same design without the cap is printed
@@ -102,8 +104,9 @@ def main() -> int:
     checks = [("worst segment duration ≤ 7.5 s", doc["worst_duration_s"] <= 7.5, f"{doc['worst_duration_s']:.3f} s"),
               ("mean duration ≤ 6.8 s", doc["mean_duration_s"] <= 6.8, f"{doc['mean_duration_s']:.3f} s"),
               ("at most 6 segments", n <= 6, f"{n}"),
-              ("design ≤ 60 s (CPU incl. the workers)", cpu <= 60.0,
-               f"{cpu:.1f} s CPU ({wall:.1f} s wall, {args.workers} workers)")]
+              (f"design ≤ 60 s on 2 cores (wall, {args.workers} workers, {os.cpu_count()} cores)",
+               wall <= 60.0 and args.workers == 2 and (os.cpu_count() or 1) >= 2,
+               f"{wall:.1f} s wall ({cpu:.1f} s CPU incl. the workers, load {os.getloadavg()[0]:.1f})")]
     if args.criterion:
         checks += _criterion(doc, args.tick_us or 1000)
     for what, ok, value in checks:
