@@ -13,10 +13,13 @@ the grid's worst local maxima join the node set until the dense check passes (th
 solve is :mod:`shapegen.shaping.bandsolve`; this module searches over seeds, puts the result
 on the tick grid and reports).
 
-Initial guesses are structured, not random: the convolutions of per-band exact UM shapers
-(UM-ZV, UM-ZVD, UM-EI and UM-2EI at several tolerances, at each band's geometric centre) that
-are themselves unity magnitude. Each is first spread by a minimax step (minimise max V over
-the nodes at the seed's duration), then shortened. For the paper's bands at 5 % this turns
+Initial guesses are structured first: the convolutions of per-band exact UM shapers (UM-ZV,
+UM-ZVD, UM-EI and UM-2EI at several tolerances, at each band's geometric centre) that are
+themselves unity magnitude. Each is first spread by a minimax step (minimise max V over the
+nodes at the seed's duration), then shortened. Then two palindromic seeds from a generator with
+a fixed seed (:func:`_symmetric_seeds`) near the best duration found: they reach optima no
+convolution lies near (a narrow f₁ band under a reference cap) and replace the convolutions'
+result only when shorter. For the paper's bands at 5 % this turns
 UM-ZV(low) ⊛ UM-EI at Vtol 0.2 (high), 15 impulses, into a 15-impulse command of 9.68 s with
 V ≤ 5 % everywhere in both bands and no interval below 0.21 s, where the paper's 25-impulse
 convolved UM-EI command leaves 15 % at the low band's edge, 9 % in the high band, and has
