@@ -135,7 +135,8 @@ SAFETY_STOP_S = 600.0
 # After the convolution seeds: palindromic seeds (times symmetric about the midpoint, as the
 # time-optimal commands of undamped modes are). They reach optima no convolution of per-band
 # shapers lies near: on the default crane's hoist-schedule segments the convolutions' best is
-# 0.6–1.4 % longer (7.546 vs 7.496 s at ℓ 24.9–27.1 m, 5.691 vs 5.613 s at ℓ 10–12 m). A fixed generator seed: the same inputs give the same design.
+# 0.6–1.4 % longer (7.546 vs 7.496 s at ℓ 24.9–27.1 m, 5.691 vs 5.613 s at ℓ 10–12 m).
+# A fixed generator seed: the same inputs give the same design.
 SYMMETRIC_IMPULSES = (11, 9)     # one seed each: the winners on those segments
 SYMMETRIC_RNG_SEED = 20261215
 # A symmetric result replaces the convolution seeds' best only when shorter by more than this
@@ -277,7 +278,8 @@ def _search(bands, vtol, d_min, zeta, cap, clock, max_seeds=MAX_SEEDS_PER_SEARCH
         best = min(float(r["times"][-1]) for r in results)
         for name, t0, a in _symmetric_seeds(best, d_min, cap):
             clock.check()
-            out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight, longest_s=best - SYMMETRIC_GAIN_S)
+            out = optimise_seed(t0, a, bands, vtol, d_min, zeta, weight,
+                                longest_s=best - SYMMETRIC_GAIN_S)
             if out is not None and float(out[0][-1]) < best - SYMMETRIC_GAIN_S:
                 results.append({"seed": name, "times": out[0], "amps": a, "worst_v": out[1]})
     return results

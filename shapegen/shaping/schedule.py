@@ -57,7 +57,8 @@ BISECTION_STEPS = 2         # pairs of designs per move (a halving, then a secan
 BOUNDARY_DECIMALS = 3       # moved boundaries in whole millimetres (readable, and the same key twice)
 DURATION_TOL_S = 1e-4       # a move must shorten the pair's worst by more than this
 SPLIT_TRIES = 2             # auto: the widest segments tried per split (split_for_mean)
-SPLIT = "split (the partition with the shortest worst, its widest segments halved in f1 ratio: lower mean, same worst)"
+SPLIT = ("split (the partition with the shortest worst, its widest segments halved in f1 ratio: "
+         "lower mean, same worst)")
 
 
 def segment_bands_hz(base: CraneParameters, length_range_m: Sequence[float],
@@ -350,16 +351,15 @@ def _design_schedule(designer, base, env, offset_range_m, vtol, min_interval_s, 
     how = GEOMETRIC
     if segments == "auto":
         counts = range(1, max_segments + 1)
-        if max_total_toggles is None:       # every count in one batch: both workers busy
-            geometric = segments_of([segment_boundaries_m(env, n) for n in counts], "geometric split")
-        else:                               # count by count: none designed past the first that does not fit
-            geometric = []
-            for n in counts:
-                geometric += segments_of([segment_boundaries_m(env, n)], "geometric split")
-                if not summary(geometric[-1], GEOMETRIC)["fits"]:
-                    break
+
+        def geometric():
+            if max_total_toggles is None:   # every count in one batch: both workers busy
+                yield from segments_of([segment_boundaries_m(env, n) for n in counts], "geometric split")
+            else:                           # count by count: the loop's break ends the designs too
+                for n in counts:
+                    yield from segments_of([segment_boundaries_m(env, n)], "geometric split")
         plans = []              # (row, segments) of every partition tried
-        for n, segs in zip(counts, geometric):
+        for segs in geometric():
             row = summary(segs, GEOMETRIC)
             pareto.append(row)
             if not row["fits"]:
@@ -561,7 +561,8 @@ def split_for_mean(segs: list[dict], design: Callable[[list[list[float]]], list[
                 continue
             new, = design([edges[:i + 1] + [mid] + edges[i + 1:]])
             halves = max(new[i]["duration_s"], new[i + 1]["duration_s"])
-            if halves <= worst + DURATION_TOL_S and _mean_duration_s(new) < _mean_duration_s(segs) - DURATION_TOL_S:
+            lower = _mean_duration_s(new) < _mean_duration_s(segs) - DURATION_TOL_S
+            if halves <= worst + DURATION_TOL_S and lower:
                 segs = new
                 break
         else:
